@@ -1,0 +1,102 @@
+"""Scenes as data: ``make_scene(split, index)`` is a pure, cheap function of its arguments.
+
+A million training scenes cost no storage: any worker rebuilds scene ``i`` of a split bit-for-bit
+from ``(split, i)``. The only expensive part, posing the hand on an object, is solved once per
+(object, grasp index) and memoised, as a grasp data set (DexGraspNet in the paper) would be.
+"""
+
+from __future__ import annotations
+
+import json
+import zlib
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..geometry import random_quaternion
+from .hand import HandGrasp, object_hand_grasp
+from .objects.library import object_ids, object_spec
+from .trajectories import Trajectory, sample_simple_trajectory, sample_t0_trajectory
+
+HAND_GRASPS_PER_OBJECT = 8
+MAX_SEGMENTS = 6
+
+
+@dataclass(frozen=True)
+class SplitInfo:
+    name: str
+    size: int
+    object_split: str  # which object ids the split draws from
+    kind: str  # "t0" (Bezier curves, 8 s) or "simple" (straight reach, ~3 s)
+
+
+SPLITS: dict[str, SplitInfo] = {
+    s.name: s
+    for s in (
+        SplitInfo("t0_train", 1_000_000, "train", "t0"),
+        SplitInfo("t0_val", 1_000, "val", "t0"),
+        SplitInfo("t0_test", 3_260, "test", "t0"),
+        SplitInfo("simple_train", 10_000, "train", "simple"),
+        SplitInfo("simple_test", 144, "test", "simple"),
+        SplitInfo("unseen_test", 1_000, "unseen", "t0"),
+    )
+}
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """A complete handover scene: the object, the hand's grasp on it, and the object's trajectory."""
+
+    split: str
+    index: int
+    object_id: int
+    object_family: str
+    object_size: float
+    hand: HandGrasp  # includes T_obj^hand (hand.pose_in_object) and the handedness (hand.side)
+    trajectory: Trajectory
+
+    def to_json(self) -> str:
+        """A canonical text form: byte-identical for the same (split, index) on every machine."""
+        return json.dumps(asdict(self), sort_keys=True, separators=(",", ":"))
+
+
+def check_split(split: str, index: int | None = None) -> SplitInfo:
+    """The split's description; a clear error for an unknown split or an index out of range."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; allowed: {sorted(SPLITS)}")
+    info = SPLITS[split]
+    if index is not None and not (isinstance(index, int | np.integer) and 0 <= index < info.size):
+        raise ValueError(f"scene index {index!r} out of range for split {split!r}; allowed: 0..{info.size - 1}")
+    return info
+
+
+def scene_rng(split: str, index: int) -> np.random.Generator:
+    return np.random.default_rng([zlib.crc32(split.encode()), int(index)])
+
+
+def make_scene(split: str, index: int) -> SceneSpec:
+    """Scene ``index`` of ``split``: the same description on every call and every machine."""
+    info = check_split(split, index)
+    rng = scene_rng(split, index)
+    u = rng.random(8 + 5 * MAX_SEGMENTS)
+    ids = object_ids(info.object_split)
+    object_id = int(ids[int(u[0] * len(ids))])
+    grasp_index = int(u[1] * HAND_GRASPS_PER_OBJECT)
+    quat = random_quaternion(u[2:5])
+    if info.kind == "t0":
+        traj = sample_t0_trajectory(u[5:], rng.standard_normal(6 * MAX_SEGMENTS), quat, MAX_SEGMENTS)
+    else:
+        traj = sample_simple_trajectory(u[5:], quat)
+    obj = object_spec(object_id)
+    return SceneSpec(
+        split=split,
+        index=int(index),
+        object_id=object_id,
+        object_family=obj.family,
+        object_size=obj.size,
+        hand=object_hand_grasp(object_id, grasp_index),
+        trajectory=traj,
+    )
+
+
+__all__ = ["SPLITS", "SceneSpec", "SplitInfo", "check_split", "make_scene"]

@@ -1,0 +1,219 @@
+"""A procedural human hand (palm, five fingers of three phalanges, left or right) and its grasp on an object.
+
+MANO is not available here. The hand is an articulated proxy: flexion joints per phalanx, forward
+kinematics to capsules, posed on the object by (1) bringing the palm along an approach direction until
+it nearly touches the surface and (2) curling each finger until it touches without deep penetration.
+Signed distances come from Open3D's RaycastingScene. During a scene the posed hand is rigid (the
+grasp is fixed per scene), so the simulator builds it as one kinematic body of capsules and a box.
+
+Hand frame: origin at the palm centre on its inner surface, +z the palm normal (towards the object),
++x towards the fingers, +y towards the thumb of a right hand (a left hand mirrors y).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from ..geometry import axis_angle_to_matrix, make_pose, transform_points, unit_vector
+
+PALM_LENGTH, PALM_WIDTH, PALM_THICKNESS = 0.095, 0.085, 0.028
+FINGER_RADIUS = 0.009
+# (base x, base y) on the palm edge, phalanx lengths, for index..little; the thumb is separate.
+FINGERS = {
+    "index": ((0.0475, 0.030), (0.045, 0.026, 0.022)),
+    "middle": ((0.0475, 0.010), (0.049, 0.030, 0.024)),
+    "ring": ((0.0475, -0.010), (0.046, 0.028, 0.023)),
+    "little": ((0.0475, -0.030), (0.036, 0.022, 0.020)),
+    "thumb": ((-0.010, 0.045), (0.040, 0.032, 0.028)),
+}
+FINGER_NAMES = tuple(FINGERS)
+CURL_MAX = np.array([1.45, 1.6, 1.2])  # max flexion (rad) of the three joints at curl = 1
+CURL_STEPS = np.linspace(0.0, 1.0, 33)
+CONTACT_TOL = 0.006  # a finger "touches" when it comes within 6 mm of the surface
+PENETRATION_TOL = 0.003  # and may not sink more than 3 mm into it
+
+
+@dataclass(frozen=True)
+class HandGrasp:
+    """A posed hand on an object: which hand, its size, its joint curls and its pose in the object frame."""
+
+    side: str  # "right" or "left"
+    scale: float
+    curls: tuple[float, ...]  # one curl in [0, 1] per finger, FINGER_NAMES order
+    pose_in_object: tuple[tuple[float, ...], ...]  # 4x4 T_obj^hand
+    fingers_in_contact: int
+    covered_fraction: float  # share of the object's surface within 2 cm of the hand
+
+    @property
+    def T_obj_hand(self) -> np.ndarray:
+        return np.array(self.pose_in_object)
+
+
+def finger_segments(side: str, scale: float, curls: np.ndarray) -> np.ndarray:
+    """(5, 3, 2, 3) capsule end points (finger, phalanx, start/end, xyz) in the hand frame."""
+    mirror = 1.0 if side == "right" else -1.0
+    segs = np.zeros((5, 3, 2, 3))
+    for i, (name, ((bx, by), lengths)) in enumerate(FINGERS.items()):
+        angles = curls[i] * CURL_MAX
+        if name == "thumb":
+            # The thumb leaves the palm side, pointing forward-in, and flexes towards the palm centre.
+            direction = np.array([0.55, 0.5, 0.35])
+            bend_axis = np.array([0.5, -0.6, 0.6])
+        else:
+            direction = np.array([1.0, 0.0, 0.0])
+            bend_axis = np.array([0.0, -1.0, 0.0])  # flex towards +z (the palm side)
+        direction = direction / np.linalg.norm(direction)
+        bend_axis = bend_axis / np.linalg.norm(bend_axis)
+        point = np.array([bx, by, PALM_THICKNESS * 0.2]) * scale
+        rot = np.eye(3)
+        for j, length in enumerate(lengths):
+            rot = rot @ axis_angle_to_matrix(bend_axis * angles[j])
+            end = point + rot @ direction * length * scale
+            segs[i, j] = point, end
+            point = end
+    segs[..., 1] *= mirror
+    return segs
+
+
+def sample_segments(segs: np.ndarray, n: int = 5) -> np.ndarray:
+    """Points along each capsule axis: (..., n, 3)."""
+    t = np.linspace(0, 1, n)[:, None]
+    return segs[..., 0, None, :] * (1 - t) + segs[..., 1, None, :] * t
+
+
+def palm_points(scale: float) -> np.ndarray:
+    """Points on the palm's inner face (z = 0), in the hand frame."""
+    xs = np.linspace(-PALM_LENGTH / 2, PALM_LENGTH / 2, 6) * scale
+    ys = np.linspace(-PALM_WIDTH / 2, PALM_WIDTH / 2, 5) * scale
+    gx, gy = np.meshgrid(xs, ys)
+    return np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
+
+
+def hand_primitives(grasp: HandGrasp) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """The hand as primitives in the hand frame: ('box', half_sizes, pose) and ('capsule', (r, half_len), pose).
+
+    Capsules follow SAPIEN's convention (axis along local x).
+    """
+    s = grasp.scale
+    prims = [("box", np.array([PALM_LENGTH / 2, PALM_WIDTH / 2, PALM_THICKNESS / 2]) * s,
+              make_pose(translation=[0, 0, -PALM_THICKNESS / 2 * s]))]
+    for a, b in finger_segments(grasp.side, s, np.array(grasp.curls)).reshape(-1, 2, 3):
+        axis = b - a
+        length = float(np.linalg.norm(axis))
+        x = axis / length
+        helper = np.array([0, 0, 1.0]) if abs(x[2]) < 0.9 else np.array([1.0, 0, 0])
+        y = np.cross(helper, x)
+        y /= np.linalg.norm(y)
+        rot = np.stack([x, y, np.cross(x, y)], axis=1)
+        prims.append(("capsule", np.array([FINGER_RADIUS * s, length / 2]), make_pose(rot, (a + b) / 2)))
+    return prims
+
+
+def hand_mesh(grasp: HandGrasp) -> trimesh.Trimesh:
+    """The posed hand as one triangle mesh in the hand frame (for the ray-cast camera and pictures)."""
+    parts = []
+    for kind, size, pose in hand_primitives(grasp):
+        if kind == "box":
+            m = trimesh.creation.box(extents=2 * size)
+        else:
+            m = trimesh.creation.capsule(height=2 * size[1], radius=size[0], count=[8, 8])
+            m.apply_transform(make_pose(axis_angle_to_matrix([0, np.pi / 2, 0])))  # trimesh: along z -> x
+        m.apply_transform(pose)
+        parts.append(m)
+    return trimesh.util.concatenate(parts)
+
+
+class SignedDistance:
+    """Signed distance to a watertight mesh (negative inside), backed by Open3D's RaycastingScene."""
+
+    def __init__(self, mesh: trimesh.Trimesh):
+        import open3d as o3d
+
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(
+            o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32))
+        )
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        import open3d as o3d
+
+        flat = np.asarray(points, np.float32).reshape(-1, 3)
+        d = self._scene.compute_signed_distance(o3d.core.Tensor(flat), nsamples=3).numpy()
+        return d.reshape(points.shape[:-1])
+
+
+def _frame_from_normal(normal: np.ndarray, roll: float) -> np.ndarray:
+    """A rotation whose z axis is ``normal`` and whose x axis is rolled by ``roll`` about it."""
+    z = normal / np.linalg.norm(normal)
+    helper = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    c, s = np.cos(roll), np.sin(roll)
+    return np.stack([c * x + s * y, -s * x + c * y, z], axis=1)
+
+
+def solve_grasp(mesh: trimesh.Trimesh, rng: np.random.Generator, sdf: SignedDistance | None = None,
+                attempts: int = 12) -> HandGrasp:
+    """Pose the hand on ``mesh``: try several approach directions, keep the best plausible grasp.
+
+    Plausible = at least three fingers (thumb included) touch, nothing penetrates more than 3 mm, and
+    the hand covers at most 55 % of the surface so a gripper can still take the object.
+    """
+    sdf = sdf or SignedDistance(mesh)
+    surface = mesh.sample(400, seed=int(rng.integers(2**31)))
+    side = "right" if rng.random() < 0.5 else "left"
+    scale = float(rng.uniform(0.85, 1.15))
+    palm = palm_points(scale)
+    radius = float(np.linalg.norm(mesh.extents)) / 2 + 0.05
+    best, best_score = None, -np.inf
+    for _ in range(attempts):
+        approach = unit_vector(rng.random(2))  # from the object centre towards the palm
+        rot = _frame_from_normal(-approach, float(rng.uniform(0, 2 * np.pi)))
+        # (1) slide the palm in along -approach until it is within 4 mm of the surface.
+        offsets = np.linspace(radius, 0.0, 80)
+        pts = (palm @ rot.T)[None] + offsets[:, None, None] * approach
+        dmin = sdf(pts).min(axis=1)
+        hit = np.nonzero(dmin <= 0.004)[0]
+        if len(hit) == 0:
+            continue
+        T = make_pose(rot, offsets[hit[0]] * approach)
+        # (2) curl each finger until it touches, never past the penetration tolerance.
+        segs = np.stack([finger_segments(side, scale, np.full(5, c)) for c in CURL_STEPS])  # (C,5,3,2,3)
+        d = sdf(transform_points(T, sample_segments(segs).reshape(-1, 3)).reshape(len(CURL_STEPS), 5, -1, 3))
+        d = d - FINGER_RADIUS * scale
+        curls, touching = np.zeros(5), 0
+        for f in range(5):
+            ok = np.nonzero(d[:, f].min(axis=1) >= -PENETRATION_TOL)[0]
+            first_bad = np.nonzero(d[:, f].min(axis=1) < -PENETRATION_TOL)[0]
+            limit = first_bad[0] if len(first_bad) else len(CURL_STEPS)
+            ok = ok[ok < limit]
+            c_idx = ok[-1] if len(ok) else 0
+            curls[f] = CURL_STEPS[c_idx]
+            touching += int(d[c_idx, f].min() <= CONTACT_TOL)
+        thumb_touch = d[int(np.round(curls[4] * (len(CURL_STEPS) - 1))), 4].min() <= CONTACT_TOL
+        grasp_pts = np.concatenate([palm, sample_segments(finger_segments(side, scale, curls)).reshape(-1, 3)])
+        world_hand = transform_points(T, grasp_pts)
+        near = np.linalg.norm(surface[:, None] - world_hand[None], axis=-1).min(axis=1) < 0.02
+        covered = float(near.mean())
+        score = touching + 2 * thumb_touch - 10 * max(0.0, covered - 0.55)
+        if score > best_score:
+            best_score = score
+            best = HandGrasp(side, scale, tuple(float(c) for c in curls), tuple(map(tuple, T)), touching, covered)
+        if touching >= 3 and thumb_touch and covered <= 0.55:
+            break
+    if best is None:
+        raise RuntimeError("no approach direction reached the object surface")
+    return best
+
+
+@functools.lru_cache(maxsize=4096)
+def object_hand_grasp(object_id: int, grasp_index: int) -> HandGrasp:
+    """Grasp ``grasp_index`` of the object's hand-grasp set (as DexGraspNet gives a set per object)."""
+    from .objects.library import object_mesh, object_rng
+
+    return solve_grasp(object_mesh(object_id), object_rng(object_id, f"hand-grasp-{grasp_index}"))

@@ -1,0 +1,156 @@
+"""Handover trajectories: quadratic Bezier curves between sampled end points, at constant speed, with
+a constant-rate rotation about a random axis on each curve (GenH2R-Sim, SPEC section 1).
+
+A trajectory is data -- a tuple of segments -- and :func:`object_pose_at` evaluates it at any time.
+After the last segment the object holds still (the person waits).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import axis_angle_to_matrix, make_pose, quat_to_matrix
+
+TABLE_HEIGHT = 0.92
+START_LOW, START_HIGH = (0.3, 0.0, TABLE_HEIGHT + 0.1), (0.9, 0.2, TABLE_HEIGHT + 0.3)
+ACTIVE_LOW, ACTIVE_HIGH = (0.1, -0.3, TABLE_HEIGHT + 0.1), (1.1, 0.1, TABLE_HEIGHT + 0.7)
+T0_DURATION = 8.0
+SIMPLE_DURATION = 3.0
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One curve: positions p0 -> p2 through control point p1, from t_start to t_end, rotating at omega."""
+
+    p0: tuple[float, float, float]
+    p1: tuple[float, float, float]
+    p2: tuple[float, float, float]
+    t_start: float
+    t_end: float
+    rot_axis: tuple[float, float, float]
+    omega: float  # rad/s
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    start_quat: tuple[float, float, float, float]  # wxyz, orientation at t = 0
+    segments: tuple[Segment, ...]
+
+    @property
+    def duration(self) -> float:
+        return self.segments[-1].t_end
+
+    @property
+    def endpoint_times(self) -> tuple[float, ...]:
+        """Times at which a segment ends (the "endpoints" that landmark planning caps its foresight at)."""
+        return tuple(s.t_end for s in self.segments)
+
+
+def bezier(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, u: np.ndarray) -> np.ndarray:
+    u = np.asarray(u)[..., None]
+    return (1 - u) ** 2 * p0 + 2 * (1 - u) * u * p1 + u**2 * p2
+
+
+_N_ARC = 33
+_U_ARC = np.linspace(0, 1, _N_ARC)
+_BASIS = np.stack([(1 - _U_ARC) ** 2, 2 * (1 - _U_ARC) * _U_ARC, _U_ARC**2], axis=1)  # (n, 3)
+
+
+def bezier_arc(ctrl: np.ndarray) -> np.ndarray:
+    """Cumulative arc length at the samples ``_U_ARC`` of quadratic Bezier curves, ctrl (S, 3, 3) -> (S, n)."""
+    pts = _BASIS @ ctrl
+    steps = np.sqrt((np.diff(pts, axis=1) ** 2).sum(-1))
+    return np.concatenate([np.zeros((len(ctrl), 1)), np.cumsum(steps, axis=1)], axis=1)
+
+
+@functools.lru_cache(maxsize=4096)
+def _arc_table(seg: Segment) -> tuple[np.ndarray, np.ndarray]:
+    """(u, normalised arc length) samples, to invert the curve's parameter for constant speed."""
+    pts = _BASIS @ np.array([seg.p0, seg.p1, seg.p2])
+    s = np.concatenate([[0.0], np.cumsum(np.sqrt((np.diff(pts, axis=0) ** 2).sum(-1)))])
+    return _U_ARC, s / max(s[-1], 1e-12)
+
+
+@functools.lru_cache(maxsize=4096)
+def _segment_start_rotations(traj: Trajectory) -> tuple[np.ndarray, ...]:
+    rots = [quat_to_matrix(np.array(traj.start_quat))]
+    for seg in traj.segments[:-1]:
+        angle = seg.omega * (seg.t_end - seg.t_start)
+        rots.append(axis_angle_to_matrix(np.array(seg.rot_axis) * angle) @ rots[-1])
+    return tuple(rots)
+
+
+def object_pose_at(traj: Trajectory, t: float) -> np.ndarray:
+    """World pose (4x4) of the object at time ``t`` seconds; constant before 0 and after the last segment."""
+    t = float(np.clip(t, 0.0, traj.duration))
+    k = int(np.searchsorted([s.t_end for s in traj.segments], t, side="left"))
+    k = min(k, len(traj.segments) - 1)
+    seg = traj.segments[k]
+    frac = (t - seg.t_start) / max(seg.t_end - seg.t_start, 1e-12)
+    u_tab, s_tab = _arc_table(seg)
+    u = np.interp(frac, s_tab, u_tab)  # constant speed: invert the arc-length table
+    p = bezier(np.array(seg.p0), np.array(seg.p1), np.array(seg.p2), u)
+    rot = axis_angle_to_matrix(np.array(seg.rot_axis) * seg.omega * (t - seg.t_start))
+    return make_pose(rot @ _segment_start_rotations(traj)[k], p)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / max(np.linalg.norm(v), 1e-12)
+
+
+def sample_t0_trajectory(u: np.ndarray, normal: np.ndarray, start_quat: np.ndarray, max_segments: int = 6) -> Trajectory:
+    """The t0 trajectory from pre-drawn uniforms ``u`` (3 + 5 per segment) and normals (6 per segment)."""
+    lo_s, hi_s = np.array(START_LOW), np.array(START_HIGH)
+    lo_a, hi_a = np.array(ACTIVE_LOW), np.array(ACTIVE_HIGH)
+    start = lo_s + u[:3] * (hi_s - lo_s)
+    per_seg = u[3 : 3 + 5 * max_segments].reshape(max_segments, 5)
+    ends = lo_a + per_seg[:, :3] * (hi_a - lo_a)
+    starts = np.concatenate([start[None], ends[:-1]])
+    controls = np.clip((starts + ends) / 2 + 0.2 * normal[: 3 * max_segments].reshape(-1, 3), lo_a, hi_a)
+    speeds = 0.1 + 0.1 * per_seg[:, 3]
+    omegas = 0.5 + 0.5 * per_seg[:, 4]
+    axes = normal[3 * max_segments : 6 * max_segments].reshape(-1, 3)
+    axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
+    ctrl = np.stack([starts, controls, ends], axis=1)
+    arc = bezier_arc(ctrl)
+    t_end = np.cumsum(arc[:, -1] / speeds)
+    n = min(int(np.searchsorted(t_end, T0_DURATION)) + 1, max_segments)
+    t_start = np.concatenate([[0.0], t_end[:-1]])
+    segments = [
+        Segment(tuple(starts[i].tolist()), tuple(controls[i].tolist()), tuple(ends[i].tolist()),
+                float(t_start[i]), float(t_end[i]), tuple(axes[i].tolist()), float(omegas[i]))
+        for i in range(n)
+    ]
+    # Cut the last curve at 8 s: the trajectory ends where the person is at the duration.
+    if segments[-1].t_end > T0_DURATION:
+        last = segments[-1]
+        frac = (T0_DURATION - last.t_start) / (last.t_end - last.t_start)
+        u_cut = float(np.interp(frac * arc[n - 1, -1], arc[n - 1], _U_ARC))
+        segments[-1] = _split_segment(last, ctrl[n - 1], u_cut, T0_DURATION)
+    return Trajectory(tuple(float(x) for x in start_quat), tuple(segments))
+
+
+def _split_segment(seg: Segment, ctrl: np.ndarray, u: float, t_cut: float) -> Segment:
+    """The part of ``seg`` before curve parameter ``u``, as a Bezier curve of its own (de Casteljau)."""
+    p0, p1, p2 = ctrl
+    q1 = (1 - u) * p0 + u * p1
+    end = (1 - u) * q1 + u * ((1 - u) * p1 + u * p2)
+    return Segment(seg.p0, tuple(q1.tolist()), tuple(end.tolist()), seg.t_start, t_cut, seg.rot_axis, seg.omega)
+
+
+def sample_simple_trajectory(u: np.ndarray, start_quat: np.ndarray) -> Trajectory:
+    """HandoverSim-like: a straight reach from the start region to a handover point in front of the
+    robot in about 3 s, with a slow rotation, then hold still."""
+    lo_s, hi_s = np.array(START_LOW), np.array(START_HIGH)
+    p0 = lo_s + u[:3] * (hi_s - lo_s)
+    handover_lo = np.array([0.45, -0.2, TABLE_HEIGHT + 0.2])
+    handover_hi = np.array([0.8, 0.0, TABLE_HEIGHT + 0.45])
+    p2 = handover_lo + u[3:6] * (handover_hi - handover_lo)
+    duration = SIMPLE_DURATION * (0.8 + 0.4 * u[6])
+    axis = _unit(np.array([u[7], u[8], u[9]]) - 0.5)
+    seg = Segment(tuple(p0.tolist()), tuple(((p0 + p2) / 2).tolist()), tuple(p2.tolist()), 0.0, float(duration),
+                  tuple(axis.tolist()), float(0.2 * u[10]))
+    return Trajectory(tuple(float(x) for x in start_quat), (seg,))
