@@ -16,7 +16,7 @@ import numpy as np
 from ..geometry import random_quaternion
 from .hand import HandGrasp, object_hand_grasp
 from .objects.library import object_ids, object_spec
-from .trajectories import Trajectory, sample_simple_trajectory, sample_t0_trajectory
+from .trajectories import Trajectory, facing_person_quat, sample_simple_trajectory, sample_t0_trajectory
 
 HAND_GRASPS_PER_OBJECT = 8
 MAX_SEGMENTS = 6
@@ -82,10 +82,12 @@ def make_scene(split: str, index: int) -> SceneSpec:
     ids = object_ids(info.object_split)
     object_id = int(ids[int(u[0] * len(ids))])
     grasp_index = int(u[1] * HAND_GRASPS_PER_OBJECT)
-    quat = random_quaternion(u[2:5])
+    hand = object_hand_grasp(object_id, grasp_index)
     if info.kind == "t0":
+        quat = random_quaternion(u[2:5])  # uniform on SO(3), as GenH2R-Sim
         traj = sample_t0_trajectory(u[5:], rng.standard_normal(6 * MAX_SEGMENTS), quat, MAX_SEGMENTS)
     else:
+        quat = facing_person_quat(hand.T_obj_hand[:3, 3], 2 * np.pi * u[2])
         traj = sample_simple_trajectory(u[5:], quat)
     obj = object_spec(object_id)
     return SceneSpec(
@@ -94,7 +96,7 @@ def make_scene(split: str, index: int) -> SceneSpec:
         object_id=object_id,
         object_family=obj.family,
         object_size=obj.size,
-        hand=object_hand_grasp(object_id, grasp_index),
+        hand=hand,
         trajectory=traj,
     )
 

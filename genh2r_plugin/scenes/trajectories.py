@@ -141,9 +141,23 @@ def _split_segment(seg: Segment, ctrl: np.ndarray, u: float, t_cut: float) -> Se
     return Segment(seg.p0, tuple(q1.tolist()), tuple(end.tolist()), seg.t_start, t_cut, seg.rot_axis, seg.omega)
 
 
+def facing_person_quat(hand_dir_obj: np.ndarray, roll: float) -> np.ndarray:
+    """An object orientation that puts the hand on the person's side (+y, away from the robot)."""
+    from ..geometry import matrix_to_quat
+
+    a = _unit(np.asarray(hand_dir_obj, np.float64))
+    b = np.array([0.0, 1.0, 0.0])
+    axis = np.cross(a, b)
+    angle = np.arctan2(np.linalg.norm(axis), np.dot(a, b))
+    align = axis_angle_to_matrix(_unit(axis) * angle) if np.linalg.norm(axis) > 1e-9 else (
+        np.eye(3) if angle < 1 else axis_angle_to_matrix(np.array([0, 0, np.pi])))
+    return matrix_to_quat(axis_angle_to_matrix(b * roll) @ align)
+
+
 def sample_simple_trajectory(u: np.ndarray, start_quat: np.ndarray) -> Trajectory:
     """HandoverSim-like: a straight reach from the start region to a handover point in front of the
-    robot in about 3 s, with a slow rotation, then hold still."""
+    robot in about 3 s, with a slow rotation, then hold still. ``start_quat`` should put the hand on
+    the person's side (:func:`facing_person_quat`), as a person offering an object does."""
     lo_s, hi_s = np.array(START_LOW), np.array(START_HIGH)
     p0 = lo_s + u[:3] * (hi_s - lo_s)
     handover_lo = np.array([0.45, -0.2, TABLE_HEIGHT + 0.2])

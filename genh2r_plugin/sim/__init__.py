@@ -1,0 +1,8 @@
+"""GenH2R-Sim: a SceneSpec brought to life in ManiSkill3/SAPIEN, with HandoverSim's rules."""
+
+ENV_ID = "GenH2R-Handover-v0"
+
+
+def register() -> None:
+    """Register the robot and the task with ManiSkill (idempotent: importing the modules registers)."""
+    from . import agent, task  # noqa: F401
