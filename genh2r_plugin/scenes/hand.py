@@ -174,10 +174,12 @@ def solve_grasp(mesh: trimesh.Trimesh, rng: np.random.Generator, sdf: SignedDist
     for _ in range(attempts):
         approach = unit_vector(rng.random(2))  # from the object centre towards the palm
         rot = _frame_from_normal(-approach, float(rng.uniform(0, 2 * np.pi)))
-        # (1) slide the palm in along -approach until it is within 4 mm of the surface.
+        # (1) slide the open hand in along -approach until palm or straight fingers come within 4 mm.
         offsets = np.linspace(radius, 0.0, 80)
-        pts = (palm @ rot.T)[None] + offsets[:, None, None] * approach
-        dmin = sdf(pts).min(axis=1)
+        open_fingers = sample_segments(finger_segments(side, scale, np.zeros(5))).reshape(-1, 3)
+        pts = (np.concatenate([palm, open_fingers]) @ rot.T)[None] + offsets[:, None, None] * approach
+        margin = np.concatenate([np.zeros(len(palm)), np.full(len(open_fingers), FINGER_RADIUS * scale)])
+        dmin = (sdf(pts) - margin).min(axis=1)
         hit = np.nonzero(dmin <= 0.004)[0]
         if len(hit) == 0:
             continue
@@ -186,15 +188,20 @@ def solve_grasp(mesh: trimesh.Trimesh, rng: np.random.Generator, sdf: SignedDist
         segs = np.stack([finger_segments(side, scale, np.full(5, c)) for c in CURL_STEPS])  # (C,5,3,2,3)
         d = sdf(transform_points(T, sample_segments(segs).reshape(-1, 3)).reshape(len(CURL_STEPS), 5, -1, 3))
         d = d - FINGER_RADIUS * scale
-        curls, touching = np.zeros(5), 0
+        curls, touching, rejected = np.zeros(5), 0, False
         for f in range(5):
             ok = np.nonzero(d[:, f].min(axis=1) >= -PENETRATION_TOL)[0]
             first_bad = np.nonzero(d[:, f].min(axis=1) < -PENETRATION_TOL)[0]
             limit = first_bad[0] if len(first_bad) else len(CURL_STEPS)
             ok = ok[ok < limit]
-            c_idx = ok[-1] if len(ok) else 0
+            if len(ok) == 0:
+                rejected = True  # this finger penetrates even when straight: reject the approach
+                break
+            c_idx = ok[-1]
             curls[f] = CURL_STEPS[c_idx]
             touching += int(d[c_idx, f].min() <= CONTACT_TOL)
+        if rejected:
+            continue
         thumb_touch = d[int(np.round(curls[4] * (len(CURL_STEPS) - 1))), 4].min() <= CONTACT_TOL
         grasp_pts = np.concatenate([palm, sample_segments(finger_segments(side, scale, curls)).reshape(-1, 3)])
         world_hand = transform_points(T, grasp_pts)
@@ -207,7 +214,7 @@ def solve_grasp(mesh: trimesh.Trimesh, rng: np.random.Generator, sdf: SignedDist
         if touching >= 3 and thumb_touch and covered <= 0.55:
             break
     if best is None:
-        raise RuntimeError("no approach direction reached the object surface")
+        raise RuntimeError("no approach direction gives a hand pose without deep penetration")
     return best
 
 
