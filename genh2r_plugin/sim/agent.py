@@ -29,6 +29,10 @@ class EgocentricEEPoseController(PDEEPoseController):
 
     config: EgocentricEEPoseControllerConfig
 
+    def _preprocess_action(self, action: torch.Tensor) -> torch.Tensor:
+        """Clip, whatever ``normalize_action`` says: translation per axis to +-6 cm, rotation by norm to pi/6."""
+        return self._clip_and_scale_action(super()._preprocess_action(action))
+
     def _clip_and_scale_action(self, action: torch.Tensor) -> torch.Tensor:
         pos = torch.clamp(action[:, :3], -MAX_DELTA_POS, MAX_DELTA_POS)
         rot = action[:, 3:6]

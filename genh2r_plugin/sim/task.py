@@ -125,6 +125,19 @@ class HandoverEnv(BaseEnv):
         self.agent.wrist_camera_enabled = self.camera_backend == "sapien"
         self.agent.wrist_camera_size = self.camera_size
 
+    def step(self, action):
+        """Reject non-finite or mis-shaped actions before they reach the physics; out-of-bounds values are
+        clipped by the controller (translation per axis to +-0.06 m, rotation by norm to pi/6)."""
+        if action is not None and not isinstance(action, dict):
+            arr = action.detach().cpu().numpy() if isinstance(action, torch.Tensor) else np.asarray(action)
+            expected = {(7,), (self.num_envs, 7)}
+            if arr.shape not in expected:
+                raise ValueError(f"action has shape {arr.shape}; expected one of {sorted(expected)} "
+                                 "([dx, dy, dz, rx, ry, rz, gripper] in the end-effector frame)")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"action must be finite (no NaN or inf); got {arr.tolist()}")
+        return super().step(action)
+
     # ------------------------------------------------------------------ scene loading
     def _choose_scenes(self, seed, options: dict) -> list[int]:
         if "scene_index" in options:

@@ -1,0 +1,86 @@
+"""HandoverSim metrics and the outcome rules on their own."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from genh2r_plugin.sim.metrics import EpisodeResult, compute_metrics, success_curve
+from genh2r_plugin.sim.rules import GOAL_CENTER, HandoverRules, Outcome, Reading
+
+
+def test_spec_example():
+    # SPEC section 2: 4 scenes, successes at 2.6 s and 6.5 s, one hand contact, one timeout.
+    results = [EpisodeResult("success", 2.6), EpisodeResult("success", 6.5),
+               EpisodeResult("hand_contact", 1.0), EpisodeResult("timeout", 13.0)]
+    m = compute_metrics(results)
+    assert m.success_rate == pytest.approx(50.0)
+    assert m.mean_success_time == pytest.approx(4.55)
+    assert m.average_success == pytest.approx(32.5)
+    assert m.hand_contact_rate == pytest.approx(25.0) and m.timeout_rate == pytest.approx(25.0)
+    assert m.drop_rate == 0.0
+    assert "50.00 (2/4)" in m.summary()
+
+
+def test_success_curve_integrates_to_as():
+    rng = np.random.default_rng(0)
+    results = [EpisodeResult("success" if rng.random() < 0.6 else "drop", float(rng.uniform(1, 13)))
+               for _ in range(50)]
+    ts, curve = success_curve(results, num=20001)
+    assert np.all(np.diff(curve) >= 0)
+    assert np.trapezoid(curve, ts) * 100 == pytest.approx(compute_metrics(results).average_success, abs=0.05)
+
+
+def test_metrics_reject_bad_input():
+    with pytest.raises(ValueError, match="at least one"):
+        compute_metrics([])
+    with pytest.raises(ValueError, match="unknown outcome 'win'"):
+        compute_metrics([EpisodeResult("win", 1.0)])
+
+
+def _reading(t, **kw):
+    base = dict(robot_hand_force=0.0, left_finger_contact=False, right_finger_contact=False,
+                object_table_contact=False, object_z=1.2, ee_position=np.array([0.6, 0.2, 1.2]))
+    base.update(kw)
+    return Reading(t=t, **base)
+
+
+def test_release_needs_0_1_s_of_pad_contact_then_success_needs_0_1_s_in_goal():
+    rules = HandoverRules(table_height=0.92)
+    assert not rules.update(_reading(1.00, left_finger_contact=True))
+    assert not rules.update(_reading(1.05, left_finger_contact=True))
+    assert rules.update(_reading(1.10, left_finger_contact=True))  # released now
+    assert rules.released and rules.release_time == pytest.approx(1.10)
+    held = dict(left_finger_contact=True, right_finger_contact=True, ee_position=GOAL_CENTER)
+    rules.update(_reading(2.00, **held))
+    rules.update(_reading(2.05, **held))
+    assert rules.outcome == Outcome.RUNNING
+    rules.update(_reading(2.10, **held))
+    assert rules.outcome == Outcome.SUCCESS and rules.outcome_time == pytest.approx(2.10)
+
+
+def test_interrupted_pad_contact_restarts_the_release_clock():
+    rules = HandoverRules(table_height=0.92)
+    rules.update(_reading(1.00, right_finger_contact=True))
+    rules.update(_reading(1.05))
+    rules.update(_reading(1.10, right_finger_contact=True))
+    assert not rules.released
+
+
+def test_hand_contact_drop_and_timeout():
+    r = HandoverRules(table_height=0.92)
+    r.update(_reading(0.5, robot_hand_force=1e-3))
+    assert r.outcome == Outcome.HAND_CONTACT
+    r = HandoverRules(table_height=0.92, released=True)
+    r.update(_reading(3.0, left_finger_contact=True, object_table_contact=True))
+    assert r.outcome == Outcome.DROP
+    r = HandoverRules(table_height=0.92, released=True)
+    r.update(_reading(3.0, left_finger_contact=True, right_finger_contact=True, object_z=0.5))
+    assert r.outcome == Outcome.RUNNING  # held by both fingers: not a drop
+    r = HandoverRules(table_height=0.92)
+    r.update(_reading(13.0))
+    assert r.outcome == Outcome.TIMEOUT
+    # before release, the object cannot drop (the person holds it)
+    r = HandoverRules(table_height=0.92)
+    r.update(_reading(3.0, object_z=0.5))
+    assert r.outcome == Outcome.RUNNING
