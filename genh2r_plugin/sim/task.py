@@ -116,7 +116,7 @@ class HandoverEnv(BaseEnv):
 
     @property
     def _default_human_render_camera_configs(self):
-        pose = sapien_utils.look_at(eye=[1.6, -1.0, 1.9], target=[0.55, 0.0, 1.1])
+        pose = sapien_utils.look_at(eye=[1.75, 0.25, 1.55], target=[0.6, -0.2, 1.15])
         return CameraConfig("render_camera", pose=pose, width=512, height=512, fov=1.0, near=0.01, far=10)
 
     def _load_agent(self, options: dict):
@@ -168,6 +168,15 @@ class HandoverEnv(BaseEnv):
         builder.add_box_visual(half_size=TABLE_HALF_SIZE, material=sapien.render.RenderMaterial(base_color=[0.55, 0.42, 0.3, 1]))
         builder.initial_pose = sapien.Pose(p=[*TABLE_CENTER, TABLE_HEIGHT - TABLE_HALF_SIZE[2]])
         self.table = builder.build_static(name="table")
+        floor = self.scene.create_actor_builder()
+        floor.add_box_visual(half_size=(3, 3, 0.01), material=sapien.render.RenderMaterial(base_color=[0.8, 0.8, 0.78, 1]))
+        floor.initial_pose = sapien.Pose(p=[0.6, 0, -0.01])
+        self.floor = floor.build_static(name="floor")  # visual only: nothing rests on the floor
+        stand = self.scene.create_actor_builder()
+        stand.add_box_visual(half_size=(0.12, 0.12, ROBOT_BASE_POSITION[2] / 2),
+                             material=sapien.render.RenderMaterial(base_color=[0.35, 0.35, 0.38, 1]))
+        stand.initial_pose = sapien.Pose(p=[*ROBOT_BASE_POSITION[:2], ROBOT_BASE_POSITION[2] / 2])
+        self.robot_stand = stand.build_static(name="robot_stand")
 
         objects, hands = [], []
         self._object_surface: list[np.ndarray] = []

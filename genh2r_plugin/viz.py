@@ -1,0 +1,146 @@
+"""Pictures: an episode video (third-person view beside the wrist point cloud) and a montage of scenes.
+
+    genh2r-viz episode --split simple_test --index 1 --out docs/episode.mp4
+    genh2r-viz montage --split t0_test --num 8 --out docs/montage.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("genh2r.viz")
+
+
+def point_cloud_image(pc: np.ndarray, size: int = 512, title: str = "") -> np.ndarray:
+    """The wrist point cloud (N, 5: xyz in the EE frame + one-hot) as seen along the approach axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(size / 100, size / 100), dpi=100)
+    ax = fig.add_axes([0.08, 0.08, 0.88, 0.84])
+    visible = pc[:, 3:].sum(axis=1) > 0
+    obj, hand = visible & (pc[:, 3] > 0), visible & (pc[:, 4] > 0)
+    ax.scatter(pc[obj, 1], -pc[obj, 0], s=3, c=pc[obj, 2], cmap="Blues_r", vmin=0, vmax=0.8, label="object")
+    ax.scatter(pc[hand, 1], -pc[hand, 0], s=3, c=pc[hand, 2], cmap="Oranges_r", vmin=0, vmax=0.8, label="hand")
+    ax.add_patch(plt.Rectangle((-0.05, -0.02), 0.1, 0.04, fill=False, ls="--", color="k"))
+    ax.set_xlim(-0.4, 0.4)
+    ax.set_ylim(-0.4, 0.4)
+    ax.set_aspect("equal")
+    ax.set_title(title or "wrist point cloud (EE frame, colour = depth)", fontsize=8)
+    ax.legend(loc="upper right", fontsize=7)
+    ax.tick_params(labelsize=6)
+    fig.canvas.draw()
+    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return img
+
+
+def _make_env(split: str, camera: str):
+    import gymnasium as gym
+    import torch
+
+    import genh2r_plugin  # noqa: F401
+
+    torch.set_num_threads(1)
+    return gym.make("GenH2R-Handover-v0", split=split, camera=camera, render_mode="rgb_array")
+
+
+def record_episode(split: str, index: int, out: Path, policy: str = "scripted", camera: str = "raycast",
+                   fps: int = 8) -> dict:
+    """Run one episode and write a side-by-side video; returns the outcome."""
+    import imageio.v2 as imageio
+    from tqdm import tqdm
+
+    from .sim.rules import Outcome
+    from .sim.scripted import ScriptedHandover
+
+    env = _make_env(split, camera)
+    obs, info = env.reset(options={"scene_index": index})
+    actor = ScriptedHandover(env) if policy == "scripted" else None
+    frames = []
+    for step in tqdm(range(100), desc=f"{split}[{index}]", unit="step"):
+        action = actor.act() if actor else np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)
+        obs, _, term, trunc, info = env.step(action)
+        view = env.render()[0].cpu().numpy()
+        pc = point_cloud_image(obs["extra"]["pointcloud"][0].numpy(), view.shape[0],
+                               f"t = {float(info['elapsed_time']):.2f} s  {Outcome(int(info['outcome'])).label}")
+        frames.append(np.concatenate([view, pc], axis=1))
+        if term or trunc:
+            break
+    env.close()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix == ".gif":
+        imageio.mimsave(out, frames, duration=1 / fps, loop=0)
+    else:
+        imageio.mimsave(out, frames, fps=fps)
+    result = {"split": split, "index": index, "outcome": Outcome(int(info["outcome"])).label,
+              "time": float(info["outcome_time"]), "frames": len(frames), "video": str(out)}
+    log.info("episode %s", result)
+    return result
+
+
+def scene_montage(split: str, num: int, out: Path, cols: int = 4, start: int = 0, steps: int = 10) -> Path:
+    """A grid of third-person views of ``num`` scenes, each after ``steps`` control steps of waiting."""
+    import imageio.v2 as imageio
+    from PIL import Image, ImageDraw
+    from tqdm import tqdm
+
+    env = _make_env(split, "raycast")
+    tiles = []
+    for index in tqdm(range(start, start + num), desc="scenes", unit="scene"):
+        env.reset(options={"scene_index": index})
+        for _ in range(steps):
+            env.step(np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32))
+        img = Image.fromarray(env.render()[0].cpu().numpy()).resize((320, 320))
+        spec = env.unwrapped.scene_specs[0]
+        ImageDraw.Draw(img).text((6, 6), f"{split}[{index}] {spec.object_family} {spec.object_size * 100:.0f} cm "
+                                          f"{spec.hand.side} hand", fill=(255, 255, 255))
+        tiles.append(np.asarray(img))
+    env.close()
+    rows = int(np.ceil(len(tiles) / cols))
+    blank = np.zeros_like(tiles[0])
+    tiles += [blank] * (rows * cols - len(tiles))
+    grid = np.concatenate([np.concatenate(tiles[r * cols:(r + 1) * cols], axis=1) for r in range(rows)], axis=0)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    imageio.imwrite(out, grid)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    parser = argparse.ArgumentParser(prog="genh2r-viz", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    ep = sub.add_parser("episode", help="video of one episode beside its wrist point cloud")
+    ep.add_argument("--split", default="simple_test")
+    ep.add_argument("--index", type=int, default=1)
+    ep.add_argument("--policy", choices=["scripted", "idle"], default="scripted")
+    ep.add_argument("--camera", choices=["raycast", "sapien"], default="raycast")
+    ep.add_argument("--out", type=Path, default=Path("outputs/episode.mp4"))
+    mo = sub.add_parser("montage", help="PNG grid of scenes")
+    mo.add_argument("--split", default="t0_test")
+    mo.add_argument("--num", type=int, default=8)
+    mo.add_argument("--start", type=int, default=0)
+    mo.add_argument("--out", type=Path, default=Path("outputs/montage.png"))
+    args = parser.parse_args(argv)
+    from .scenes import check_split
+
+    check_split(args.split)
+    if args.command == "episode":
+        check_split(args.split, args.index)
+        print(record_episode(args.split, args.index, args.out, args.policy, args.camera))
+    else:
+        if args.num < 1:
+            parser.error(f"--num must be >= 1, got {args.num}")
+        check_split(args.split, args.start + args.num - 1)
+        print(scene_montage(args.split, args.num, args.out, start=args.start))
+
+
+if __name__ == "__main__":
+    main()
