@@ -55,6 +55,28 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
     return q if q[0] >= 0 else -q
 
 
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of (..., 4) wxyz quaternions."""
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, np.float64), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, np.float64), -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+
+
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate (..., 3) vectors by (..., 4) wxyz unit quaternions."""
+    q = np.asarray(q, np.float64)
+    w, u = q[..., :1], q[..., 1:]
+    t = 2 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def axis_angle_to_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions for rotations by ``angle`` (...) about unit ``axis`` (3,) or (..., 3)."""
+    half = np.asarray(angle, np.float64)[..., None] / 2
+    return np.concatenate([np.cos(half), np.sin(half) * np.asarray(axis, np.float64)], -1)
+
+
 def axis_angle_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rodrigues' formula for a (3,) rotation vector."""
     rotvec = np.asarray(rotvec, dtype=np.float64)

@@ -7,6 +7,7 @@ from ``(split, i)``. The only expensive part, posing the hand on an object, is s
 
 from __future__ import annotations
 
+import functools
 import json
 import zlib
 from dataclasses import asdict, dataclass
@@ -70,8 +71,14 @@ def check_split(split: str, index: int | None = None) -> SplitInfo:
     return info
 
 
+@functools.lru_cache(maxsize=64)
+def _split_key(split: str) -> int:
+    return zlib.crc32(split.encode())
+
+
 def scene_rng(split: str, index: int) -> np.random.Generator:
-    return np.random.default_rng([zlib.crc32(split.encode()), int(index)])
+    """The scene's own generator: PCG64 seeded by (split checksum, index), the same on every machine."""
+    return np.random.Generator(np.random.PCG64(_split_key(split) << 32 | int(index)))
 
 
 def make_scene(split: str, index: int) -> SceneSpec:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import axis_angle_to_matrix, make_pose, quat_to_matrix
+from ..geometry import axis_angle_to_matrix, axis_angle_to_quat, make_pose, quat_multiply, quat_to_matrix
 
 TABLE_HEIGHT = 0.92
 START_LOW, START_HIGH = (0.3, 0.0, TABLE_HEIGHT + 0.1), (0.9, 0.2, TABLE_HEIGHT + 0.3)
@@ -59,11 +59,15 @@ _U_ARC = np.linspace(0, 1, _N_ARC)
 _BASIS = np.stack([(1 - _U_ARC) ** 2, 2 * (1 - _U_ARC) * _U_ARC, _U_ARC**2], axis=1)  # (n, 3)
 
 
+_DBASIS = np.diff(_BASIS, axis=0)  # (n - 1, 3): chord vectors of the samples, as a linear map
+
+
 def bezier_arc(ctrl: np.ndarray) -> np.ndarray:
     """Cumulative arc length at the samples ``_U_ARC`` of quadratic Bezier curves, ctrl (S, 3, 3) -> (S, n)."""
-    pts = _BASIS @ ctrl
-    steps = np.sqrt((np.diff(pts, axis=1) ** 2).sum(-1))
-    return np.concatenate([np.zeros((len(ctrl), 1)), np.cumsum(steps, axis=1)], axis=1)
+    chords = _DBASIS @ ctrl
+    arc = np.zeros((len(ctrl), _N_ARC))
+    np.cumsum(np.sqrt((chords * chords).sum(-1)), axis=1, out=arc[:, 1:])
+    return arc
 
 
 @functools.lru_cache(maxsize=4096)
@@ -75,26 +79,40 @@ def _arc_table(seg: Segment) -> tuple[np.ndarray, np.ndarray]:
 
 
 @functools.lru_cache(maxsize=4096)
-def _segment_start_rotations(traj: Trajectory) -> tuple[np.ndarray, ...]:
-    rots = [quat_to_matrix(np.array(traj.start_quat))]
+def _segment_start_quats(traj: Trajectory) -> np.ndarray:
+    """(S, 4) orientation at the start of each segment."""
+    quats = [np.array(traj.start_quat, np.float64)]
     for seg in traj.segments[:-1]:
         angle = seg.omega * (seg.t_end - seg.t_start)
-        rots.append(axis_angle_to_matrix(np.array(seg.rot_axis) * angle) @ rots[-1])
-    return tuple(rots)
+        quats.append(quat_multiply(axis_angle_to_quat(seg.rot_axis, angle), quats[-1]))
+    return np.stack(quats)
+
+
+def object_poses_at(traj: Trajectory, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (T, 3) and wxyz quaternions (T, 4) of the object at times ``ts`` (vectorised).
+
+    Constant before 0 and after the last segment: the person holds still.
+    """
+    ts = np.clip(np.asarray(ts, np.float64).reshape(-1), 0.0, traj.duration)
+    t_ends = np.array([s.t_end for s in traj.segments])
+    ks = np.minimum(np.searchsorted(t_ends, ts, side="left"), len(traj.segments) - 1)
+    pos, quat = np.empty((len(ts), 3)), np.empty((len(ts), 4))
+    q_start = _segment_start_quats(traj)
+    for k in np.unique(ks):
+        m = ks == k
+        seg = traj.segments[k]
+        frac = (ts[m] - seg.t_start) / max(seg.t_end - seg.t_start, 1e-12)
+        u_tab, s_tab = _arc_table(seg)
+        u = np.interp(frac, s_tab, u_tab)  # constant speed: invert the arc-length table
+        pos[m] = bezier(np.array(seg.p0), np.array(seg.p1), np.array(seg.p2), u)
+        quat[m] = quat_multiply(axis_angle_to_quat(seg.rot_axis, seg.omega * (ts[m] - seg.t_start)), q_start[k])
+    return pos, quat
 
 
 def object_pose_at(traj: Trajectory, t: float) -> np.ndarray:
-    """World pose (4x4) of the object at time ``t`` seconds; constant before 0 and after the last segment."""
-    t = float(np.clip(t, 0.0, traj.duration))
-    k = int(np.searchsorted([s.t_end for s in traj.segments], t, side="left"))
-    k = min(k, len(traj.segments) - 1)
-    seg = traj.segments[k]
-    frac = (t - seg.t_start) / max(seg.t_end - seg.t_start, 1e-12)
-    u_tab, s_tab = _arc_table(seg)
-    u = np.interp(frac, s_tab, u_tab)  # constant speed: invert the arc-length table
-    p = bezier(np.array(seg.p0), np.array(seg.p1), np.array(seg.p2), u)
-    rot = axis_angle_to_matrix(np.array(seg.rot_axis) * seg.omega * (t - seg.t_start))
-    return make_pose(rot @ _segment_start_rotations(traj)[k], p)
+    """World pose (4x4) of the object at time ``t`` seconds (see :func:`object_poses_at`)."""
+    pos, quat = object_poses_at(traj, np.array([t]))
+    return make_pose(quat_to_matrix(quat[0]), pos[0])
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -109,7 +127,7 @@ def sample_t0_trajectory(u: np.ndarray, normal: np.ndarray, start_quat: np.ndarr
     per_seg = u[3 : 3 + 5 * max_segments].reshape(max_segments, 5)
     ends = lo_a + per_seg[:, :3] * (hi_a - lo_a)
     starts = np.concatenate([start[None], ends[:-1]])
-    controls = np.clip((starts + ends) / 2 + 0.2 * normal[: 3 * max_segments].reshape(-1, 3), lo_a, hi_a)
+    controls = np.minimum(np.maximum((starts + ends) / 2 + 0.2 * normal[: 3 * max_segments].reshape(-1, 3), lo_a), hi_a)
     speeds = 0.1 + 0.1 * per_seg[:, 3]
     omegas = 0.5 + 0.5 * per_seg[:, 4]
     axes = normal[3 * max_segments : 6 * max_segments].reshape(-1, 3)
@@ -119,11 +137,9 @@ def sample_t0_trajectory(u: np.ndarray, normal: np.ndarray, start_quat: np.ndarr
     t_end = np.cumsum(arc[:, -1] / speeds)
     n = min(int(np.searchsorted(t_end, T0_DURATION)) + 1, max_segments)
     t_start = np.concatenate([[0.0], t_end[:-1]])
-    segments = [
-        Segment(tuple(starts[i].tolist()), tuple(controls[i].tolist()), tuple(ends[i].tolist()),
-                float(t_start[i]), float(t_end[i]), tuple(axes[i].tolist()), float(omegas[i]))
-        for i in range(n)
-    ]
+    cols = (starts[:n].tolist(), controls[:n].tolist(), ends[:n].tolist(), t_start[:n].tolist(),
+            t_end[:n].tolist(), axes[:n].tolist(), omegas[:n].tolist())
+    segments = [Segment(tuple(a), tuple(b), tuple(c), t0, t1, tuple(ax), om) for a, b, c, t0, t1, ax, om in zip(*cols)]
     # Cut the last curve at 8 s: the trajectory ends where the person is at the duration.
     if segments[-1].t_end > T0_DURATION:
         last = segments[-1]

@@ -43,7 +43,7 @@ class RaycastCamera:
         self.intrinsics = intrinsics
         self.far = far
         self._dirs = intrinsics.ray_directions().astype(np.float32)
-        self._meshes: dict[str, tuple[object, int]] = {}
+        self._meshes: dict[str, tuple[object, int, np.ndarray, float]] = {}
 
     def set_mesh(self, name: str, mesh: trimesh.Trimesh, label: int) -> None:
         o3d = self._o3d
@@ -51,7 +51,9 @@ class RaycastCamera:
         scene.add_triangles(
             o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32))
         )
-        self._meshes[name] = (scene, label)
+        center = np.asarray(mesh.bounds, np.float64).mean(axis=0)
+        radius = float(np.linalg.norm(np.asarray(mesh.vertices) - center, axis=1).max()) + 1e-4
+        self._meshes[name] = (scene, label, center, radius)
 
     def capture(self, cam_pose: np.ndarray, mesh_poses: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """World points (N, 3) and labels (N,) of object/hand hits for a camera at ``cam_pose`` (world 4x4)."""
@@ -59,15 +61,23 @@ class RaycastCamera:
         dirs_world = self._dirs @ cam_pose[:3, :3].T.astype(np.float32)
         best_t = np.full(len(dirs_world), np.inf, np.float32)
         best_label = np.zeros(len(dirs_world), np.int64)
-        for name, (scene, label) in self._meshes.items():
-            inv = invert_pose(mesh_poses[name])
+        for name, (scene, label, center, radius) in self._meshes.items():
+            pose = mesh_poses[name]
+            # Cull: only the rays that pass through the mesh's bounding sphere are cast.
+            oc = pose[:3, :3] @ center + pose[:3, 3] - origin
+            along = dirs_world @ oc.astype(np.float32)
+            near = (float(oc @ oc) - along**2 <= radius**2) & (along + radius > 0)
+            if not near.any():
+                continue
+            idx = np.nonzero(near)[0]
+            inv = invert_pose(pose)
             o_local = (inv[:3, :3] @ origin + inv[:3, 3]).astype(np.float32)
-            d_local = dirs_world @ inv[:3, :3].T.astype(np.float32)
+            d_local = dirs_world[idx] @ inv[:3, :3].T.astype(np.float32)
             rays = np.concatenate([np.broadcast_to(o_local, d_local.shape), d_local], axis=1)
             t = scene.cast_rays(self._o3d.core.Tensor(np.ascontiguousarray(rays)), nthreads=1)["t_hit"].numpy()
-            closer = t < best_t
-            best_t[closer] = t[closer]
-            best_label[closer] = label
+            closer = t < best_t[idx]
+            best_t[idx[closer]] = t[closer]
+            best_label[idx[closer]] = label
         keep = (best_t < self.far) & (best_label != LABEL_NONE)
         points = origin + dirs_world[keep] * best_t[keep, None]
         return points.astype(np.float64), best_label[keep]

@@ -8,8 +8,8 @@ within 0.1 m of the object (the reactive human). Outcomes follow HandoverSim (``
 Timing: a control step is 0.13 s (HandoverSim's action repeat) and T_max = 13 s (100 steps). Physics
 runs at 200 Hz (26 sub-steps a control step): ManiSkill's own pick tasks hold grasps at 100 Hz; twice
 that keeps grasps of 3 cm objects and contacts with the moving kinematic hand stable, for a third
-more time per step than 100 Hz (see scripts/bench_sim.py). The rules are checked every 2 sub-steps
-(10 ms), which is finer than both 0.1 s windows.
+more time per step than 100 Hz (see scripts/bench_sim.py). The rules are checked every 4 sub-steps
+(20 ms), which resolves both 0.1 s windows.
 
 Only the CPU physics backend can switch a body from kinematic to dynamic mid-episode; the code is in
 ManiSkill's batched style (per-env tensors, ``env_idx``) and loops over sub-scenes where PhysX needs it.
@@ -29,11 +29,11 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Actor, Pose
 from mani_skill.utils.structs.types import SimConfig
 
-from ..geometry import matrix_to_quat, pose_from_pq, transform_points
+from ..geometry import matrix_to_quat, pose_from_pq, quat_multiply, quat_rotate, transform_points
 from ..scenes import SceneSpec, check_split, make_scene
 from ..scenes.hand import hand_mesh, hand_primitives
 from ..scenes.objects.library import object_mesh, object_spec
-from ..scenes.trajectories import TABLE_HEIGHT, object_pose_at
+from ..scenes.trajectories import TABLE_HEIGHT, object_pose_at, object_poses_at
 from . import camera as cam
 from .agent import CONTROL_MODE, READY_QPOS, ROBOT_BASE_POSITION, ROBOT_BASE_QUAT
 from .assets import finger_mesh, mesh_files
@@ -42,7 +42,7 @@ from .rules import GOAL_CENTER, GOAL_RADIUS, HandoverRules, Outcome, Reading
 CONTROL_DT = 0.13
 SIM_FREQ = 200
 SUBSTEPS = 26  # SIM_FREQ * CONTROL_DT
-CHECK_EVERY = 2
+CHECK_EVERY = 4  # rules and the reactive stop are checked at 50 Hz (every 20 ms)
 MAX_EPISODE_STEPS = 100  # 13 s
 STOP_DISTANCE = 0.1
 TABLE_CENTER = (0.61, 0.28)
@@ -180,6 +180,7 @@ class HandoverEnv(BaseEnv):
 
         objects, hands = [], []
         self._object_surface: list[np.ndarray] = []
+        self._hand_in_object: list[tuple[np.ndarray, np.ndarray]] = []
         self._raycams: list[cam.RaycastCamera] = []
         for i, spec in enumerate(self.scene_specs):
             obj = object_spec(spec.object_id)
@@ -209,6 +210,8 @@ class HandoverEnv(BaseEnv):
             hands.append(hb.build_kinematic(name=f"hand-{i}"))
 
             self._object_surface.append(mesh.sample(256, seed=spec.object_id))
+            T = spec.hand.T_obj_hand
+            self._hand_in_object.append((T[:3, 3], matrix_to_quat(T[:3, :3])))
             if self.camera_backend == "raycast":
                 rc = cam.RaycastCamera(cam.CameraIntrinsics(self.camera_size, self.camera_size, np.pi / 2))
                 rc.set_mesh("object", mesh, cam.LABEL_OBJECT)
@@ -246,6 +249,7 @@ class HandoverEnv(BaseEnv):
             self._substep = 0
             self._rules = [HandoverRules(TABLE_HEIGHT) for _ in range(n)]
         self._pc_rng = [None] * n
+        self._substep = 0
         for i in env_idx.tolist():
             self._human_t[i] = self._sim_t[i] = 0.0
             self._stopped[i] = False
@@ -267,17 +271,30 @@ class HandoverEnv(BaseEnv):
     def tcp_world_pose(self, i: int) -> np.ndarray:
         return _sapien_to_matrix(self._tcp._objs[i].entity_pose)
 
+    def _before_control_step(self):
+        # The person's poses for every sub-step of this control step, computed at once (vectorised).
+        ticks = np.arange(1, SUBSTEPS + 1) / SIM_FREQ
+        self._step_poses = []
+        for i, spec in enumerate(self.scene_specs):
+            p, q = object_poses_at(spec.trajectory, self._human_t[i] + ticks)
+            oh = self._hand_in_object[i]
+            self._step_poses.append((p, q, p + quat_rotate(q, oh[0]), quat_multiply(q, oh[1])))
+        self._step_tick = np.zeros(self.num_envs, np.int64)
+
     def _before_simulation_step(self):
         dt = 1.0 / SIM_FREQ
         for i, spec in enumerate(self.scene_specs):
             self._sim_t[i] += dt
             rules = self._rules[i]
-            if not self._stopped[i] and rules.outcome == Outcome.RUNNING:
-                self._human_t[i] = min(self._human_t[i] + dt, spec.trajectory.duration)
-            obj_pose = object_pose_at(spec.trajectory, self._human_t[i])
+            if self._stopped[i] or rules.outcome != Outcome.RUNNING:
+                continue  # the person holds still: the kinematic targets stay where they are
+            k = self._step_tick[i]
+            self._step_tick[i] += 1
+            self._human_t[i] = min(self._human_t[i] + dt, spec.trajectory.duration)
+            p, q, hp, hq = self._step_poses[i]
             if not rules.released:
-                self.object._bodies[i].set_kinematic_target(_pose_to_sapien(obj_pose))
-            self.hand._bodies[i].set_kinematic_target(_pose_to_sapien(obj_pose @ spec.hand.T_obj_hand))
+                self.object._bodies[i].set_kinematic_target(sapien.Pose(p[k], q[k]))
+            self.hand._bodies[i].set_kinematic_target(sapien.Pose(hp[k], hq[k]))
 
     def _after_simulation_step(self):
         self._substep += 1
@@ -343,10 +360,12 @@ class HandoverEnv(BaseEnv):
         info["object_pose"] = torch.stack([torch.from_numpy(self.object_world_pose(i)) for i in range(n)]).float()
         info["hand_pose"] = torch.stack([torch.from_numpy(self.hand_world_pose(i)) for i in range(n)]).float()
         info["human_time"] = torch.tensor(self._human_t.copy(), dtype=torch.float32)
-        info["future_object_poses"] = torch.stack([
-            torch.from_numpy(np.stack([object_pose_at(self.scene_specs[i].trajectory,
-                                                      self._human_t[i] + (k + 1) * CONTROL_DT * (not self._stopped[i]))
-                                       for k in range(NUM_FUTURE_POSES)])) for i in range(n)]).float()
+        future = []
+        for i in range(n):  # where the person will hold the object at the next control steps
+            ts = self._human_t[i] + np.arange(1, NUM_FUTURE_POSES + 1) * CONTROL_DT * (not self._stopped[i])
+            p, q = object_poses_at(self.scene_specs[i].trajectory, ts)
+            future.append(np.stack([pose_from_pq(p[k], q[k]) for k in range(NUM_FUTURE_POSES)]))
+        info["future_object_poses"] = torch.from_numpy(np.stack(future)).float()
         return info
 
     def _get_obs_extra(self, info: dict):
