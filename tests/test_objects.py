@@ -38,6 +38,7 @@ def test_every_family_builds_a_valid_object(family, tmp_path, monkeypatch):
     assert mesh.is_watertight and mesh.volume > 0
     assert 0.03 <= mesh.extents.max() <= 0.30 + 1e-9
     assert mesh.extents.max() == pytest.approx(spec.size)
+    assert mesh.extents.min() <= 0.07 + 1e-9  # graspable across its thinnest dimension
     assert 300 <= spec.density <= 800 and 0.5 <= spec.dynamic_friction <= spec.static_friction + 0.3
     parts = convex_parts(mesh, spec.convex)
     assert parts and all(len(p.faces) >= 4 for p in parts)

@@ -11,7 +11,7 @@ from genh2r_plugin.sim.rules import Outcome
 from genh2r_plugin.sim.scripted import ScriptedHandover, servo_action
 from genh2r_plugin.sim.task import CONTROL_DT, MAX_EPISODE_STEPS, STOP_DISTANCE
 
-EASY_SCENE = 1  # simple_test scene 1: a 9 cm cup the scripted reference grasps
+EASY_SCENE = 4  # simple_test scene 4: a 7 cm box the scripted reference grasps
 
 
 def _tip_distance(env) -> float:

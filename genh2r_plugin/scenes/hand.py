@@ -35,6 +35,7 @@ CURL_MAX = np.array([1.45, 1.6, 1.2])  # max flexion (rad) of the three joints a
 CURL_STEPS = np.linspace(0.0, 1.0, 33)
 CONTACT_TOL = 0.006  # a finger "touches" when it comes within 6 mm of the surface
 PENETRATION_TOL = 0.003  # and may not sink more than 3 mm into it
+MAX_COVERAGE = 0.35  # share of the object's surface within 2 cm of the hand
 
 
 @dataclass(frozen=True)
@@ -158,11 +159,11 @@ def _frame_from_normal(normal: np.ndarray, roll: float) -> np.ndarray:
 
 
 def solve_grasp(mesh: trimesh.Trimesh, rng: np.random.Generator, sdf: SignedDistance | None = None,
-                attempts: int = 12) -> HandGrasp:
+                attempts: int = 24) -> HandGrasp:
     """Pose the hand on ``mesh``: try several approach directions, keep the best plausible grasp.
 
     Plausible = at least three fingers (thumb included) touch, nothing penetrates more than 3 mm, and
-    the hand covers at most 55 % of the surface so a gripper can still take the object.
+    the hand covers at most 35 % of the surface so a gripper can still take the object.
     """
     sdf = sdf or SignedDistance(mesh)
     surface = mesh.sample(400, seed=int(rng.integers(2**31)))
@@ -207,11 +208,11 @@ def solve_grasp(mesh: trimesh.Trimesh, rng: np.random.Generator, sdf: SignedDist
         world_hand = transform_points(T, grasp_pts)
         near = np.linalg.norm(surface[:, None] - world_hand[None], axis=-1).min(axis=1) < 0.02
         covered = float(near.mean())
-        score = touching + 2 * thumb_touch - 10 * max(0.0, covered - 0.55)
+        score = touching + 2 * thumb_touch - 10 * max(0.0, covered - MAX_COVERAGE)
         if score > best_score:
             best_score = score
             best = HandGrasp(side, scale, tuple(float(c) for c in curls), tuple(map(tuple, T)), touching, covered)
-        if touching >= 3 and thumb_touch and covered <= 0.55:
+        if touching >= 3 and thumb_touch and covered <= MAX_COVERAGE:
             break
     if best is None:
         raise RuntimeError("no approach direction gives a hand pose without deep penetration")

@@ -1,7 +1,7 @@
 """A privileged scripted handover: a reference behaviour for tests, pictures and smoke runs.
 
-It reads the object and hand poses (privileged), picks a side grasp that keeps the gripper clear of
-the hand, and servoes the end effector there with bounded egocentric actions, closes, and carries
+It reads the scene (privileged), picks a sampled grasp that keeps the gripper clear of the hand where
+the person will stop, and servoes the end effector there with bounded egocentric actions, closes, and carries
 the object to the goal. It does not forecast or plan around motion (the experts in ``demos/`` do):
 it relies on the person stopping once the gripper is within 0.1 m.
 """
@@ -10,52 +10,32 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import MAX_DELTA_POS, MAX_DELTA_ROT, egocentric_delta, make_pose, transform_points, unit_vector
-from ..scenes.hand import hand_mesh
-from ..scenes.objects.library import object_mesh
+from ..geometry import MAX_DELTA_POS, MAX_DELTA_ROT, egocentric_delta, make_pose
 from .rules import GOAL_CENTER
 
-# Gripper volume in the TCP frame (z = approach): finger slabs either side and the hand body behind.
-_FINGERS = np.array([[x, y, z] for x in (-0.01, 0.01) for y in (-0.05, -0.045, 0.045, 0.05)
-                     for z in np.linspace(-0.05, 0.0, 6)])
-_BODY = np.array([[x, y, z] for x in (-0.03, 0.0, 0.03) for y in np.linspace(-0.1, 0.1, 9)
-                  for z in (-0.11, -0.08, -0.06)])
-GRIPPER_POINTS = np.concatenate([_FINGERS, _BODY])
+def choose_grasp(obj_pose: np.ndarray, object_id: int, hand_grasp, tcp_pose: np.ndarray, robot_base: np.ndarray,
+                 ik, q0: np.ndarray, standoff: float = 0.12) -> np.ndarray | None:
+    """The sampled grasp (world 4x4) nearest the current gripper pose that approaches from the robot's
+    side and whose grasp and pre-grasp poses both have IK solutions (SPEC section 3's sequential rule)."""
+    from ..demos.grasps import scene_grasps
 
-
-def choose_grasp(obj_pose: np.ndarray, hand_pose: np.ndarray, object_id: int, hand_grasp, robot_base: np.ndarray,
-                 n_dirs: int = 96, seed: int = 0) -> np.ndarray | None:
-    """A TCP grasp pose (world 4x4): centred on the object, approach from the robot's side, clear of the hand."""
-    rng = np.random.default_rng(seed)
-    obj_pts = transform_points(obj_pose, object_mesh(object_id).sample(300, seed=1))
-    hand_pts = transform_points(hand_pose, hand_mesh(hand_grasp).sample(300, seed=1))
-    centroid = obj_pts.mean(axis=0)
-    away = centroid - hand_pts.mean(axis=0)
-    away /= max(np.linalg.norm(away), 1e-9)
-    best, best_score = None, -np.inf
-    for k in range(n_dirs):
-        center = centroid + away * 0.015 * (k % 3)  # also try grasp centres shifted away from the hand
-        d = unit_vector(rng.random(2))
-        toward = (center - robot_base) / np.linalg.norm(center - robot_base)
-        if np.dot(d, toward) < 0.5:
-            continue  # approach from the robot's side only (within 60 degrees of base -> object)
-        helper = np.array([0, 0, 1.0]) if abs(d[2]) < 0.9 else np.array([1.0, 0, 0])
-        for roll in np.linspace(0, np.pi, 6, endpoint=False):
-            x0 = np.cross(helper, d)
-            x0 /= np.linalg.norm(x0)
-            y0 = np.cross(d, x0)
-            y = np.cos(roll) * y0 + np.sin(roll) * x0
-            x = np.cross(y, d)
-            pose = make_pose(np.stack([x, y, d], axis=1), center)
-            local_obj = transform_points(np.linalg.inv(pose), obj_pts)
-            width = np.ptp(local_obj[np.abs(local_obj[:, 2]) < 0.02, 1]) if np.any(np.abs(local_obj[:, 2]) < 0.02) else 1
-            if width > 0.075:
-                continue
-            clearance = np.linalg.norm(transform_points(pose, GRIPPER_POINTS)[:, None] - hand_pts[None], axis=-1).min()
-            score = clearance - 0.5 * width + 0.02 * np.dot(d, toward)
-            if clearance > 0.015 and score > best_score:
-                best, best_score = pose, score
-    return best  # None when no side grasp fits the gripper
+    grasps = scene_grasps(object_id, hand_grasp)
+    if len(grasps) == 0:
+        return None
+    flip = make_pose(np.diag([-1.0, -1.0, 1.0]))  # the gripper is symmetric under a half turn about z
+    world = np.concatenate([obj_pose @ grasps, obj_pose @ grasps @ flip])
+    toward = world[:, :3, 3] - robot_base
+    toward /= np.linalg.norm(toward, axis=1, keepdims=True)
+    world = world[np.einsum("ij,ij->i", world[:, :3, 2], toward) > 0.3]
+    if len(world) == 0:
+        return None
+    rot = np.arccos(np.clip((np.einsum("nij,ij->n", world[:, :3, :3], tcp_pose[:3, :3]) - 1) / 2, -1, 1))
+    dist = np.linalg.norm(world[:, :3, 3] - tcp_pose[:3, 3], axis=1) + 0.1 * rot
+    for k in np.argsort(dist)[:40]:
+        q = ik.solve(world[k], q0)
+        if q is not None and ik.solve(world[k] @ make_pose(translation=[0, 0, -standoff]), q) is not None:
+            return world[k]
+    return None
 
 
 def servo_action(tcp_pose: np.ndarray, target: np.ndarray, gripper: float, max_pos: float = MAX_DELTA_POS
@@ -71,6 +51,19 @@ def servo_action(tcp_pose: np.ndarray, target: np.ndarray, gripper: float, max_p
     return np.concatenate([delta, [gripper]]).astype(np.float32)
 
 
+def joint_servo_action(ik, q_now: np.ndarray, tcp_pose: np.ndarray, target: np.ndarray, gripper: float,
+                       max_joint_step: float = 0.2, max_pos: float = MAX_DELTA_POS) -> np.ndarray:
+    """Move towards ``target`` along a straight line in joint space (IK seeded with the current joints),
+    expressed as the egocentric action to the next waypoint's TCP pose. Unlike Cartesian servoing it
+    does not drift into joint limits."""
+    q_goal = ik.solve(target, q_now)
+    if q_goal is None:
+        return servo_action(tcp_pose, target, gripper, max_pos)
+    dq = q_goal[:7] - q_now[:7]
+    dq *= min(1.0, max_joint_step / max(np.abs(dq).max(), 1e-9))
+    return servo_action(tcp_pose, ik.fk(q_now[:7] + dq), gripper, max_pos)
+
+
 class ScriptedHandover:
     """Phases: approach (pre-grasp 8 cm out), insert, close (0.52 s), carry to the goal."""
 
@@ -79,25 +72,36 @@ class ScriptedHandover:
         self.reset()
 
     def reset(self) -> None:
-        self.phase, self.grasp, self.counter = "approach", None, 0
+        self.phase, self.grasp_in_object, self.grasp, self.counter = "approach", None, None, 0
 
     def act(self) -> np.ndarray:
         env, i = self.env, 0
         tcp = env.tcp_world_pose(i)
         spec = env.scene_specs[i]
-        if self.grasp is None or (self.phase == "approach" and self.counter % 4 == 0):
-            grasp = choose_grasp(env.object_world_pose(i), env.hand_world_pose(i), spec.object_id, spec.hand,
-                                 env.agent.robot.pose.p[0].numpy())
-            self.grasp = grasp if grasp is not None else self.grasp
+        obj_pose = env.object_world_pose(i)
+        if self.grasp_in_object is None:
+            # Privileged: choose the grasp where the person will stop (the trajectory's end), keep it in
+            # the object frame, and follow the object there.
+            from ..scenes.trajectories import object_pose_at
+
+            from ..demos.ik import ArmIK
+
+            final = object_pose_at(spec.trajectory, spec.trajectory.duration)
+            self.ik = ArmIK(env)
+            grasp = choose_grasp(final, spec.object_id, spec.hand, tcp, env.agent.robot.pose.p[0].numpy(),
+                                 self.ik, env.agent.robot.get_qpos()[0].cpu().numpy())
+            if grasp is None:
+                return np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)
+            self.grasp_in_object = np.linalg.inv(final) @ grasp
+        if self.phase in ("approach", "insert"):
+            self.grasp = obj_pose @ self.grasp_in_object
         self.counter += 1
-        if self.grasp is None:
-            return np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)
         pre = self.grasp @ make_pose(translation=[0, 0, -0.12])
         if self.phase == "approach":
             rot_err = np.linalg.norm(egocentric_delta(tcp, pre)[3:])
             if np.linalg.norm(tcp[:3, 3] - pre[:3, 3]) < 0.015 and rot_err < 0.1:
                 self.phase, self.counter = "insert", 0
-            return servo_action(tcp, pre, 1.0)
+            return joint_servo_action(self.ik, env.agent.robot.get_qpos()[0].cpu().numpy(), tcp, pre, 1.0)
         if self.phase == "insert":
             if np.linalg.norm(tcp[:3, 3] - self.grasp[:3, 3]) < 0.008 or self.counter > 10:
                 self.phase, self.counter = "close", 0

@@ -81,23 +81,39 @@ def object_ids(split: str) -> np.ndarray:
     return ids
 
 
-@functools.lru_cache(maxsize=65536)
-def object_spec(object_id: int) -> ObjectSpec:
-    family = family_of(object_id)
-    u = object_rng(object_id, "object-props").random(4)
-    lo, hi = SIZE_RANGE[family]
-    return ObjectSpec(
-        object_id=int(object_id),
-        family=family,
-        size=float(np.exp(np.log(lo) + u[0] * (np.log(hi) - np.log(lo)))),
-        density=float(300 + 500 * u[1]),
-        static_friction=float(0.6 + 0.4 * u[2]),
-        dynamic_friction=float(0.5 + 0.3 * u[3]),
-    )
+MAX_GRASP_WIDTH = 0.07  # the Panda opens 8 cm: every object keeps one dimension it can close across
+
+
+def _sampled_size(object_id: int) -> float:
+    lo, hi = SIZE_RANGE[family_of(object_id)]
+    u = object_rng(object_id, "object-props").random(4)[0]
+    return float(np.exp(np.log(lo) + u * (np.log(hi) - np.log(lo))))
 
 
 @functools.lru_cache(maxsize=256)
 def object_mesh(object_id: int) -> trimesh.Trimesh:
-    """The watertight mesh of a procedural object in its own frame (bounding-box centred)."""
-    spec = object_spec(object_id)
-    return build_family_mesh(spec.family, object_rng(object_id, "object-shape"), spec.size)
+    """The watertight mesh of a procedural object in its own frame (bounding-box centred).
+
+    The family's shape is scaled to the sampled largest extent, then shrunk where needed so that its
+    thinnest dimension fits the gripper (as the paper keeps only objects with ACRONYM grasps).
+    """
+    family = family_of(object_id)
+    mesh = build_family_mesh(family, object_rng(object_id, "object-shape"), _sampled_size(object_id))
+    thinnest = float(mesh.extents.min())
+    if thinnest > MAX_GRASP_WIDTH:
+        mesh.apply_scale(MAX_GRASP_WIDTH / thinnest)
+    return mesh
+
+
+@functools.lru_cache(maxsize=65536)
+def object_spec(object_id: int) -> ObjectSpec:
+    family = family_of(object_id)
+    u = object_rng(object_id, "object-props").random(4)
+    return ObjectSpec(
+        object_id=int(object_id),
+        family=family,
+        size=float(object_mesh(object_id).extents.max()),
+        density=float(300 + 500 * u[1]),
+        static_friction=float(0.6 + 0.4 * u[2]),
+        dynamic_friction=float(0.5 + 0.3 * u[3]),
+    )

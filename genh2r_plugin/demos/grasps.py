@@ -1,0 +1,131 @@
+"""Parallel-jaw grasps for the Panda gripper: antipodal sampling on the mesh, a collision check of the
+gripper against the object, cached per object; then filtered per scene against the person's hand.
+
+A grasp is a TCP pose (4x4, object frame): +z is the approach direction, +y the finger-closing axis,
+the origin midway between the finger pads. ACRONYM is not available here, so this sampler is the
+source of candidate grasps (SPEC section 3).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+
+import numpy as np
+import trimesh
+
+from ..scenes.hand import SignedDistance, hand_mesh
+from ..scenes.objects.collision import cache_dir, mesh_hash
+
+log = logging.getLogger(__name__)
+
+MAX_OPENING = 0.08
+FRICTION_CONE = np.arctan(0.5)  # half-angle of the friction cone for mu = 0.5
+MIN_GRASPS = 200
+
+
+def gripper_points(opening: float = MAX_OPENING) -> np.ndarray:
+    """Points on the open Panda gripper (TCP frame): both fingers and the hand body behind them."""
+    half = opening / 2
+    fingers = np.array([[x, s * y, z] for s in (-1, 1) for x in (-0.009, 0.0, 0.009)
+                        for y in (half + 0.002, half + 0.012) for z in np.linspace(-0.045, 0.0, 6)])
+    body = np.array([[x, y, z] for x in (-0.025, 0.0, 0.025) for y in np.linspace(-0.1, 0.1, 11)
+                     for z in (-0.065, -0.085, -0.105)])
+    return np.concatenate([fingers, body])
+
+
+def _frames(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """TCP poses with closing axis ``axes`` (y) and the approach rotated by ``angles`` about it."""
+    y = axes / np.linalg.norm(axes, axis=1, keepdims=True)
+    helper = np.where(np.abs(y[:, 2:3]) < 0.9, [[0.0, 0, 1]], [[1.0, 0, 0]])
+    z0 = np.cross(helper, y)
+    z0 /= np.linalg.norm(z0, axis=1, keepdims=True)
+    x0 = np.cross(y, z0)
+    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    z = c * z0 + s * x0
+    x = np.cross(y, z)
+    poses = np.tile(np.eye(4), (len(centers), 1, 1))
+    poses[:, :3, 0], poses[:, :3, 1], poses[:, :3, 2], poses[:, :3, 3] = x, y, z, centers
+    return poses
+
+
+def sample_antipodal_grasps(mesh: trimesh.Trimesh, rng: np.random.Generator, num: int = 300,
+                            max_tries: int = 12) -> np.ndarray:
+    """(N, 4, 4) collision-free antipodal grasps in the mesh frame (N >= ``num`` when the shape allows)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    sdf = SignedDistance(mesh)
+    gpts = gripper_points()
+    found = []
+    for _ in range(max_tries):
+        pts, face = trimesh.sample.sample_surface(mesh, 2000, seed=int(rng.integers(2**31)))
+        normals = mesh.face_normals[face]
+        # Cast into the object from just inside the surface to find the opposite contact.
+        rays = np.concatenate([pts - normals * 1e-4, -normals], axis=1).astype(np.float32)
+        hit = scene.cast_rays(o3d.core.Tensor(rays), nthreads=1)
+        t = hit["t_hit"].numpy()
+        ok = np.isfinite(t) & (t < MAX_OPENING - 0.006) & (t > 0.004)
+        if not ok.any():
+            continue
+        p1, n1, t = pts[ok], normals[ok], t[ok]
+        p2 = p1 - n1 * t[:, None]
+        n2 = hit["primitive_normals"].numpy()[ok]
+        axis = (p2 - p1) / t[:, None]
+        # Antipodal: both contact normals inside the friction cone of the closing axis.
+        good = (np.einsum("ij,ij->i", -n1, axis) > np.cos(FRICTION_CONE)) & \
+               (np.einsum("ij,ij->i", n2, axis) > np.cos(FRICTION_CONE))
+        if not good.any():
+            continue
+        centers = ((p1 + p2) / 2)[good]
+        axes = axis[good]
+        k = 4  # approach directions around each closing axis
+        poses = _frames(np.repeat(centers, k, 0), np.repeat(axes, k, 0), rng.uniform(0, 2 * np.pi, len(centers) * k))
+        # The open gripper must not intersect the object.
+        world = np.einsum("nij,pj->npi", poses[:, :3, :3], gpts) + poses[:, None, :3, 3]
+        clear = sdf(world).min(axis=1) > 0.002
+        found.append(poses[clear])
+        if sum(len(f) for f in found) >= num:
+            break
+    grasps = np.concatenate(found) if found else np.zeros((0, 4, 4))
+    return grasps[:num] if len(grasps) > num else grasps
+
+
+@functools.lru_cache(maxsize=256)
+def object_grasps(object_id: int) -> np.ndarray:
+    """The object's candidate grasps (object frame), sampled once and cached on disk by mesh content."""
+    from ..scenes.objects.library import object_mesh, object_rng
+
+    mesh = object_mesh(object_id)
+    path = cache_dir() / "grasps" / f"{mesh_hash(mesh)}.npy"
+    if path.exists():
+        return np.load(path)
+    grasps = sample_antipodal_grasps(mesh, object_rng(object_id, "gripper-grasps"))
+    if len(grasps) < MIN_GRASPS:
+        log.warning("object %d: only %d collision-free antipodal grasps", object_id, len(grasps))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.stem}.tmp{os.getpid()}.npy")
+    np.save(tmp, grasps)
+    os.replace(tmp, path)
+    return grasps
+
+
+def filter_against_hand(grasps: np.ndarray, hand_grasp, clearance: float = 0.01) -> np.ndarray:
+    """Grasps whose open gripper keeps ``clearance`` from the person's hand (both in the object frame)."""
+    if len(grasps) == 0:
+        return grasps
+    hand_sdf = SignedDistance(hand_mesh(hand_grasp))
+    T = hand_grasp.T_obj_hand
+    gpts = gripper_points()
+    world = np.einsum("nij,pj->npi", grasps[:, :3, :3], gpts) + grasps[:, None, :3, 3]
+    local = (world - T[:3, 3]) @ T[:3, :3]  # into the hand frame
+    return grasps[hand_sdf(local).min(axis=1) > clearance]
+
+
+@functools.lru_cache(maxsize=1024)
+def scene_grasps(object_id: int, hand_grasp) -> np.ndarray:
+    """Candidate grasps for one scene: the object's grasps that stay clear of the person's hand."""
+    return filter_against_hand(object_grasps(object_id), hand_grasp)

@@ -1,0 +1,40 @@
+"""Seeded inverse kinematics for the Panda's TCP, with SAPIEN's Pinocchio model (about 0.1 ms a solve).
+
+The model is the one ManiSkill's arm controller already built, so joint order and link names agree.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import sapien
+
+from ..geometry import invert_pose, matrix_to_quat, pose_from_pq
+
+
+class ArmIK:
+    def __init__(self, env):
+        u = env.unwrapped
+        kin = u.agent.controller.controllers["arm"].kinematics
+        self._pmodel = kin.pmodel
+        self._link = kin.end_link_idx
+        self._mask = kin.qmask.cpu().numpy().astype(int).tolist()
+        self._active = kin.pmodel_active_joint_indices.cpu().numpy()
+        base = u.agent.robot.pose
+        self._base_inv = invert_pose(pose_from_pq(base.p[0].cpu().numpy(), base.q[0].cpu().numpy()))
+
+    def solve(self, target_world: np.ndarray, q0: np.ndarray, max_iterations: int = 100) -> np.ndarray | None:
+        """Joint positions (all 9) reaching ``target_world`` from seed ``q0``, or None."""
+        T = self._base_inv @ target_world
+        pose = sapien.Pose(T[:3, 3].astype(np.float32), matrix_to_quat(T[:3, :3]).astype(np.float32))
+        q, ok, _ = self._pmodel.compute_inverse_kinematics(
+            self._link, pose, initial_qpos=np.asarray(q0, np.float64)[self._active], active_qmask=self._mask,
+            max_iterations=max_iterations)
+        return np.asarray(q) if ok else None
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """World pose (4x4) of the TCP at joint positions ``q`` (the 7 arm joints, or all 9)."""
+        full = np.zeros(9)
+        full[: len(q)] = q
+        self._pmodel.compute_forward_kinematics(full[self._active] if len(self._active) == 9 else full)
+        p = self._pmodel.get_link_pose(self._link)
+        return invert_pose(self._base_inv) @ pose_from_pq(np.asarray(p.p, np.float64), np.asarray(p.q, np.float64))
