@@ -59,8 +59,15 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product of (..., 4) wxyz quaternions."""
     aw, ax, ay, az = np.moveaxis(np.asarray(a, np.float64), -1, 0)
     bw, bx, by, bz = np.moveaxis(np.asarray(b, np.float64), -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        -1,
+    )
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -130,8 +137,12 @@ def random_quaternion(u: np.ndarray) -> np.ndarray:
     """Uniform quaternion on SO(3) from three uniforms in [0, 1) (Shoemake, 1992)."""
     u1, u2, u3 = (float(x) for x in u)
     a, b = math.sqrt(1 - u1), math.sqrt(u1)
-    q = (b * math.cos(2 * math.pi * u3), a * math.sin(2 * math.pi * u2), a * math.cos(2 * math.pi * u2),
-         b * math.sin(2 * math.pi * u3))
+    q = (
+        b * math.cos(2 * math.pi * u3),
+        a * math.sin(2 * math.pi * u2),
+        a * math.cos(2 * math.pi * u2),
+        b * math.sin(2 * math.pi * u3),
+    )
     return np.array(q if q[0] >= 0 else [-x for x in q])
 
 

@@ -1,7 +1,7 @@
 """Pictures: an episode video (third-person view beside the wrist point cloud) and a montage of scenes.
 
-    genh2r-viz episode --split simple_test --index 1 --out docs/episode.mp4
-    genh2r-viz montage --split t0_test --num 8 --out docs/montage.png
+genh2r-viz episode --split simple_test --index 1 --out docs/episode.mp4
+genh2r-viz montage --split t0_test --num 8 --out docs/montage.png
 """
 
 from __future__ import annotations
@@ -27,7 +27,9 @@ def point_cloud_image(pc: np.ndarray, size: int = 512, title: str = "") -> np.nd
     visible = pc[:, 3:].sum(axis=1) > 0
     obj, hand = visible & (pc[:, 3] > 0), visible & (pc[:, 4] > 0)
     ax.scatter(pc[obj, 1], -pc[obj, 0], s=3, c=pc[obj, 2], cmap="Blues_r", vmin=0, vmax=0.8, label="object")
-    ax.scatter(pc[hand, 1], -pc[hand, 0], s=3, c=pc[hand, 2], cmap="Oranges_r", vmin=0, vmax=0.8, label="hand")
+    ax.scatter(
+        pc[hand, 1], -pc[hand, 0], s=3, c=pc[hand, 2], cmap="Oranges_r", vmin=0, vmax=0.8, label="hand"
+    )
     ax.add_patch(plt.Rectangle((-0.05, -0.02), 0.1, 0.04, fill=False, ls="--", color="k"))
     ax.set_xlim(-0.4, 0.4)
     ax.set_ylim(-0.4, 0.4)
@@ -51,8 +53,9 @@ def _make_env(split: str, camera: str):
     return gym.make("GenH2R-Handover-v0", split=split, camera=camera, render_mode="rgb_array")
 
 
-def record_episode(split: str, index: int, out: Path, policy: str = "scripted", camera: str = "raycast",
-                   fps: int = 8) -> dict:
+def record_episode(
+    split: str, index: int, out: Path, policy: str = "scripted", camera: str = "raycast", fps: int = 8
+) -> dict:
     """Run one episode and write a side-by-side video; returns the outcome."""
     import imageio.v2 as imageio
     from tqdm import tqdm
@@ -64,12 +67,15 @@ def record_episode(split: str, index: int, out: Path, policy: str = "scripted", 
     obs, info = env.reset(options={"scene_index": index})
     actor = ScriptedHandover(env) if policy == "scripted" else None
     frames = []
-    for step in tqdm(range(100), desc=f"{split}[{index}]", unit="step"):
+    for _ in tqdm(range(100), desc=f"{split}[{index}]", unit="step"):
         action = actor.act() if actor else np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)
         obs, _, term, trunc, info = env.step(action)
         view = env.render()[0].cpu().numpy()
-        pc = point_cloud_image(obs["extra"]["pointcloud"][0].numpy(), view.shape[0],
-                               f"t = {float(info['elapsed_time']):.2f} s  {Outcome(int(info['outcome'])).label}")
+        pc = point_cloud_image(
+            obs["extra"]["pointcloud"][0].numpy(),
+            view.shape[0],
+            f"t = {float(info['elapsed_time']):.2f} s  {Outcome(int(info['outcome'])).label}",
+        )
         frames.append(np.concatenate([view, pc], axis=1))
         if term or trunc:
             break
@@ -79,8 +85,14 @@ def record_episode(split: str, index: int, out: Path, policy: str = "scripted", 
         imageio.mimsave(out, frames, duration=1 / fps, loop=0)
     else:
         imageio.mimsave(out, frames, fps=fps)
-    result = {"split": split, "index": index, "outcome": Outcome(int(info["outcome"])).label,
-              "time": float(info["outcome_time"]), "frames": len(frames), "video": str(out)}
+    result = {
+        "split": split,
+        "index": index,
+        "outcome": Outcome(int(info["outcome"])).label,
+        "time": float(info["outcome_time"]),
+        "frames": len(frames),
+        "video": str(out),
+    }
     log.info("episode %s", result)
     return result
 
@@ -99,14 +111,19 @@ def scene_montage(split: str, num: int, out: Path, cols: int = 4, start: int = 0
             env.step(np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32))
         img = Image.fromarray(env.render()[0].cpu().numpy()).resize((320, 320))
         spec = env.unwrapped.scene_specs[0]
-        ImageDraw.Draw(img).text((6, 6), f"{split}[{index}] {spec.object_family} {spec.object_size * 100:.0f} cm "
-                                          f"{spec.hand.side} hand", fill=(255, 255, 255))
+        ImageDraw.Draw(img).text(
+            (6, 6),
+            f"{split}[{index}] {spec.object_family} {spec.object_size * 100:.0f} cm {spec.hand.side} hand",
+            fill=(255, 255, 255),
+        )
         tiles.append(np.asarray(img))
     env.close()
     rows = int(np.ceil(len(tiles) / cols))
     blank = np.zeros_like(tiles[0])
     tiles += [blank] * (rows * cols - len(tiles))
-    grid = np.concatenate([np.concatenate(tiles[r * cols:(r + 1) * cols], axis=1) for r in range(rows)], axis=0)
+    grid = np.concatenate(
+        [np.concatenate(tiles[r * cols : (r + 1) * cols], axis=1) for r in range(rows)], axis=0
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     imageio.imwrite(out, grid)
     return out
@@ -114,8 +131,9 @@ def scene_montage(split: str, num: int, out: Path, cols: int = 4, start: int = 0
 
 def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    parser = argparse.ArgumentParser(prog="genh2r-viz", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="genh2r-viz", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     ep = sub.add_parser("episode", help="video of one episode beside its wrist point cloud")
     ep.add_argument("--split", default="simple_test")

@@ -28,10 +28,13 @@ def bench_make_scene(n: int) -> dict:
     for i in range(pool):
         make_scene("t0_test", i)
     cold_per_scene = (time.perf_counter() - t) / pool
-    t = time.perf_counter()
-    for i in range(n):
-        make_scene("t0_test", i % pool)
-    warm = n / (time.perf_counter() - t)
+    rates = []
+    for _ in range(5):  # five repeats: the median resists the other tenants of a shared machine
+        t = time.perf_counter()
+        for i in range(n):
+            make_scene("t0_test", i % pool)
+        rates.append(n / (time.perf_counter() - t))
+    warm = float(np.median(rates))
     # one-time asset cost per object (mesh, hand grasp, convex decomposition), over the families
     asset = {}
     for oid in [*range(8), 10_000, 10_001]:
@@ -44,9 +47,17 @@ def bench_make_scene(n: int) -> dict:
         t_hand = time.perf_counter() - t
         t = time.perf_counter()
         convex_parts(mesh, object_spec(oid).convex)  # cached on disk after the first run
-        asset[fam] = {"mesh_ms": t_mesh * 1e3, "hand_grasp_ms": t_hand * 1e3,
-                      "collision_ms_cached": (time.perf_counter() - t) * 1e3}
-    return {"make_scene_per_s_warm": warm, "make_scene_ms_cold": cold_per_scene * 1e3, "object_assets": asset}
+        asset[fam] = {
+            "mesh_ms": t_mesh * 1e3,
+            "hand_grasp_ms": t_hand * 1e3,
+            "collision_ms_cached": (time.perf_counter() - t) * 1e3,
+        }
+    return {
+        "make_scene_per_s_warm": warm,
+        "make_scene_per_s_repeats": rates,
+        "make_scene_ms_cold": cold_per_scene * 1e3,
+        "object_assets": asset,
+    }
 
 
 def bench_env(camera: str, steps: int, scenes: list[int]) -> dict:
@@ -66,6 +77,7 @@ def bench_env(camera: str, steps: int, scenes: list[int]) -> dict:
             out = fn(*a, **k)
             timers[name] += time.perf_counter() - t0
             return out
+
         return wrapper
 
     resets, step_times = [], []
@@ -89,9 +101,14 @@ def bench_env(camera: str, steps: int, scenes: list[int]) -> dict:
     cam = sum(t["camera"] for _, t in step_times)
     n = steps * len(scenes)
     return {
-        "camera": camera, "make_s": make_s, "reset_s_median": float(np.median(resets)),
-        "steps_per_s": n / total, "ms_per_step": 1e3 * total / n,
-        "physics_ms": 1e3 * phys / n, "camera_ms": 1e3 * cam / n, "rest_ms": 1e3 * (total - phys - cam) / n,
+        "camera": camera,
+        "make_s": make_s,
+        "reset_s_median": float(np.median(resets)),
+        "steps_per_s": n / total,
+        "ms_per_step": 1e3 * total / n,
+        "physics_ms": 1e3 * phys / n,
+        "camera_ms": 1e3 * cam / n,
+        "rest_ms": 1e3 * (total - phys - cam) / n,
     }
 
 
@@ -111,22 +128,31 @@ def bench_raycast_capture(n: int = 200) -> dict:
     cam.set_mesh("lf", finger_mesh(), LABEL_NONE)
     cam.set_mesh("rf", finger_mesh(), LABEL_NONE)
     obj = make_pose(translation=[0.35, 0, 0])
-    poses = {"object": obj, "hand": obj @ spec.hand.T_obj_hand, "lf": make_pose(translation=[0.05, 0.03, -0.03]),
-             "rf": make_pose(translation=[0.05, -0.03, -0.03])}
+    poses = {
+        "object": obj,
+        "hand": obj @ spec.hand.T_obj_hand,
+        "lf": make_pose(translation=[0.05, 0.03, -0.03]),
+        "rf": make_pose(translation=[0.05, -0.03, -0.03]),
+    }
     times = []
     for _ in range(n):
         t = time.perf_counter()
         pts, _ = cam.capture(np.eye(4), poses)
         times.append(time.perf_counter() - t)
-    return {"raycast_ms_p50": 1e3 * float(np.median(times)), "raycast_ms_p90": 1e3 * float(np.percentile(times, 90)),
-            "points": int(len(pts))}
+    return {
+        "raycast_ms_p50": 1e3 * float(np.median(times)),
+        "raycast_ms_p90": 1e3 * float(np.percentile(times, 90)),
+        "points": int(len(pts)),
+    }
 
 
 def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--steps", type=int, default=60, help="control steps per scene")
     parser.add_argument("--scenes", type=int, default=3, help="scenes per camera")
     parser.add_argument("--make-scene-calls", type=int, default=20000)
@@ -142,21 +168,29 @@ def main() -> None:
     cams = ["raycast"] + (["sapien"] if has_render_device() else [])
     result["env"] = {c: bench_env(c, args.steps, scenes) for c in cams}
     if "sapien" in result["env"]:
-        result["raycast_speedup_over_sapien"] = (result["env"]["raycast"]["steps_per_s"]
-                                                 / result["env"]["sapien"]["steps_per_s"])
+        result["raycast_speedup_over_sapien"] = (
+            result["env"]["raycast"]["steps_per_s"] / result["env"]["sapien"]["steps_per_s"]
+        )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
 
     s = result["scenes"]
-    print(f"\nmake_scene: {s['make_scene_per_s_warm']:,.0f} scenes/s (objects' hand grasps cached), "
-          f"{s['make_scene_ms_cold']:.1f} ms/scene cold")
-    print(f"ray-cast capture 128x128: p50 {result['raycast']['raycast_ms_p50']:.2f} ms, "
-          f"p90 {result['raycast']['raycast_ms_p90']:.2f} ms")
-    print(f"\n| camera | make s | reset s | steps/s | ms/step | physics ms | camera ms | rest ms |")
+    print(
+        f"\nmake_scene: {s['make_scene_per_s_warm']:,.0f} scenes/s (objects' hand grasps cached), "
+        f"{s['make_scene_ms_cold']:.1f} ms/scene cold"
+    )
+    print(
+        f"ray-cast capture 128x128: p50 {result['raycast']['raycast_ms_p50']:.2f} ms, "
+        f"p90 {result['raycast']['raycast_ms_p90']:.2f} ms"
+    )
+    print("\n| camera | make s | reset s | steps/s | ms/step | physics ms | camera ms | rest ms |")
     print("|---|---|---|---|---|---|---|---|")
     for c, r in result["env"].items():
-        print(f"| {c} | {r['make_s']:.2f} | {r['reset_s_median']:.2f} | {r['steps_per_s']:.1f} | {r['ms_per_step']:.1f} | "
-              f"{r['physics_ms']:.1f} | {r['camera_ms']:.1f} | {r['rest_ms']:.1f} |")
+        print(
+            f"| {c} | {r['make_s']:.2f} | {r['reset_s_median']:.2f} | {r['steps_per_s']:.1f} | "
+            f"{r['ms_per_step']:.1f} | "
+            f"{r['physics_ms']:.1f} | {r['camera_ms']:.1f} | {r['rest_ms']:.1f} |"
+        )
     if "raycast_speedup_over_sapien" in result:
         print(f"\nray-cast / SAPIEN control steps/s: {result['raycast_speedup_over_sapien']:.1f}x")
     print("\nper-object asset cost (ms): family | mesh | hand grasp | collision (cached)")

@@ -48,8 +48,11 @@ fi
 STAMP=.venv/.genh2r-installed
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   log "installing the project and its dependencies into .venv (first time: ~2.5 GB download)"
-  .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q -e ".[dev]"
+  LOG=.venv/pip-install.log
+  if ! { .venv/bin/python -m pip install -q --upgrade pip && .venv/bin/python -m pip install -e ".[dev]"; } >"$LOG" 2>&1; then
+    tail -n 40 "$LOG"; log "pip install failed (full log: $LOG)"; exit 1
+  fi
+  .venv/bin/python -m pip check >>"$LOG" 2>&1 || { tail -n 20 "$LOG"; log "pip check failed"; exit 1; }
   touch "$STAMP"
 fi
 

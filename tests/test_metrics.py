@@ -11,8 +11,12 @@ from genh2r_plugin.sim.rules import GOAL_CENTER, HandoverRules, Outcome, Reading
 
 def test_spec_example():
     # SPEC section 2: 4 scenes, successes at 2.6 s and 6.5 s, one hand contact, one timeout.
-    results = [EpisodeResult("success", 2.6), EpisodeResult("success", 6.5),
-               EpisodeResult("hand_contact", 1.0), EpisodeResult("timeout", 13.0)]
+    results = [
+        EpisodeResult("success", 2.6),
+        EpisodeResult("success", 6.5),
+        EpisodeResult("hand_contact", 1.0),
+        EpisodeResult("timeout", 13.0),
+    ]
     m = compute_metrics(results)
     assert m.success_rate == pytest.approx(50.0)
     assert m.mean_success_time == pytest.approx(4.55)
@@ -24,8 +28,10 @@ def test_spec_example():
 
 def test_success_curve_integrates_to_as():
     rng = np.random.default_rng(0)
-    results = [EpisodeResult("success" if rng.random() < 0.6 else "drop", float(rng.uniform(1, 13)))
-               for _ in range(50)]
+    results = [
+        EpisodeResult("success" if rng.random() < 0.6 else "drop", float(rng.uniform(1, 13)))
+        for _ in range(50)
+    ]
     ts, curve = success_curve(results, num=20001)
     assert np.all(np.diff(curve) >= 0)
     assert np.trapezoid(curve, ts) * 100 == pytest.approx(compute_metrics(results).average_success, abs=0.05)
@@ -39,8 +45,14 @@ def test_metrics_reject_bad_input():
 
 
 def _reading(t, **kw):
-    base = dict(robot_hand_force=0.0, left_finger_contact=False, right_finger_contact=False,
-                object_table_contact=False, object_z=1.2, ee_position=np.array([0.6, 0.2, 1.2]))
+    base = dict(
+        robot_hand_force=0.0,
+        left_finger_contact=False,
+        right_finger_contact=False,
+        object_table_contact=False,
+        object_z=1.2,
+        ee_position=np.array([0.6, 0.2, 1.2]),
+    )
     base.update(kw)
     return Reading(t=t, **base)
 

@@ -11,7 +11,14 @@ import pytest
 
 from genh2r_plugin.scenes import SPLITS, make_scene
 from genh2r_plugin.scenes.objects.library import object_ids, object_split
-from genh2r_plugin.scenes.trajectories import ACTIVE_HIGH, ACTIVE_LOW, START_HIGH, START_LOW, T0_DURATION, object_pose_at
+from genh2r_plugin.scenes.trajectories import (
+    ACTIVE_HIGH,
+    ACTIVE_LOW,
+    START_HIGH,
+    START_LOW,
+    T0_DURATION,
+    object_pose_at,
+)
 
 PROBE = [("t0_train", 0), ("t0_train", 999_999), ("t0_test", 17), ("simple_test", 3), ("unseen_test", 5)]
 
@@ -28,8 +35,13 @@ def test_make_scene_is_deterministic_across_processes():
         f"print(json.dumps({{f'{{s}}:{{i}}': hashlib.sha256(make_scene(s, i).to_json().encode()).hexdigest() "
         f"for s, i in {PROBE!r}}}))"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={"PYTHONHASHSEED": "123", "PATH": ""})
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={"PYTHONHASHSEED": "123", "PATH": ""},
+    )
     import json
 
     assert json.loads(out.stdout.strip().splitlines()[-1]) == here

@@ -17,7 +17,9 @@ EASY_SCENE = 4  # simple_test scene 4: a 7 cm box the scripted reference grasps
 def _tip_distance(env) -> float:
     u = env.unwrapped
     tcp = u.tcp_world_pose(0)[:3, 3]
-    return float(np.linalg.norm(transform_points(u.object_world_pose(0), u._object_surface[0]) - tcp, axis=1).min())
+    return float(
+        np.linalg.norm(transform_points(u.object_world_pose(0), u._object_surface[0]) - tcp, axis=1).min()
+    )
 
 
 def _run_scripted(env, scene: int, until_phase: str | None = None, max_steps: int = MAX_EPISODE_STEPS):
@@ -75,9 +77,10 @@ def test_driving_into_the_hand_is_hand_contact(simple_env):
 def test_doing_nothing_times_out_at_13_s(t0_env):
     t0_env.reset(options={"scene_index": 0})
     info, steps = {}, 0
-    for steps in range(1, 200):
+    while True:
         _, _, term, trunc, info = t0_env.step(np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32))
-        if term or trunc:
+        steps += 1
+        if term or trunc or steps >= 200:
             break
     assert steps == MAX_EPISODE_STEPS and bool(trunc) and not bool(term)
     assert int(info["outcome"]) == Outcome.TIMEOUT and bool(info["timeout"])

@@ -28,10 +28,23 @@ MIN_GRASPS = 200
 def gripper_points(opening: float = MAX_OPENING) -> np.ndarray:
     """Points on the open Panda gripper (TCP frame): both fingers and the hand body behind them."""
     half = opening / 2
-    fingers = np.array([[x, s * y, z] for s in (-1, 1) for x in (-0.009, 0.0, 0.009)
-                        for y in (half + 0.002, half + 0.012) for z in np.linspace(-0.045, 0.0, 6)])
-    body = np.array([[x, y, z] for x in (-0.025, 0.0, 0.025) for y in np.linspace(-0.1, 0.1, 11)
-                     for z in (-0.065, -0.085, -0.105)])
+    fingers = np.array(
+        [
+            [x, s * y, z]
+            for s in (-1, 1)
+            for x in (-0.009, 0.0, 0.009)
+            for y in (half + 0.002, half + 0.012)
+            for z in np.linspace(-0.045, 0.0, 6)
+        ]
+    )
+    body = np.array(
+        [
+            [x, y, z]
+            for x in (-0.025, 0.0, 0.025)
+            for y in np.linspace(-0.1, 0.1, 11)
+            for z in (-0.065, -0.085, -0.105)
+        ]
+    )
     return np.concatenate([fingers, body])
 
 
@@ -50,14 +63,17 @@ def _frames(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray) -> np.nda
     return poses
 
 
-def sample_antipodal_grasps(mesh: trimesh.Trimesh, rng: np.random.Generator, num: int = 300,
-                            max_tries: int = 12) -> np.ndarray:
+def sample_antipodal_grasps(
+    mesh: trimesh.Trimesh, rng: np.random.Generator, num: int = 300, max_tries: int = 12
+) -> np.ndarray:
     """(N, 4, 4) collision-free antipodal grasps in the mesh frame (N >= ``num`` when the shape allows)."""
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)),
+    )
     sdf = SignedDistance(mesh)
     gpts = gripper_points()
     found = []
@@ -76,14 +92,17 @@ def sample_antipodal_grasps(mesh: trimesh.Trimesh, rng: np.random.Generator, num
         n2 = hit["primitive_normals"].numpy()[ok]
         axis = (p2 - p1) / t[:, None]
         # Antipodal: both contact normals inside the friction cone of the closing axis.
-        good = (np.einsum("ij,ij->i", -n1, axis) > np.cos(FRICTION_CONE)) & \
-               (np.einsum("ij,ij->i", n2, axis) > np.cos(FRICTION_CONE))
+        good = (np.einsum("ij,ij->i", -n1, axis) > np.cos(FRICTION_CONE)) & (
+            np.einsum("ij,ij->i", n2, axis) > np.cos(FRICTION_CONE)
+        )
         if not good.any():
             continue
         centers = ((p1 + p2) / 2)[good]
         axes = axis[good]
         k = 4  # approach directions around each closing axis
-        poses = _frames(np.repeat(centers, k, 0), np.repeat(axes, k, 0), rng.uniform(0, 2 * np.pi, len(centers) * k))
+        poses = _frames(
+            np.repeat(centers, k, 0), np.repeat(axes, k, 0), rng.uniform(0, 2 * np.pi, len(centers) * k)
+        )
         # The open gripper must not intersect the object.
         world = np.einsum("nij,pj->npi", poses[:, :3, :3], gpts) + poses[:, None, :3, 3]
         clear = sdf(world).min(axis=1) > 0.002

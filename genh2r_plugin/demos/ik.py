@@ -27,8 +27,12 @@ class ArmIK:
         T = self._base_inv @ target_world
         pose = sapien.Pose(T[:3, 3].astype(np.float32), matrix_to_quat(T[:3, :3]).astype(np.float32))
         q, ok, _ = self._pmodel.compute_inverse_kinematics(
-            self._link, pose, initial_qpos=np.asarray(q0, np.float64)[self._active], active_qmask=self._mask,
-            max_iterations=max_iterations)
+            self._link,
+            pose,
+            initial_qpos=np.asarray(q0, np.float64)[self._active],
+            active_qmask=self._mask,
+            max_iterations=max_iterations,
+        )
         return np.asarray(q) if ok else None
 
     def fk(self, q: np.ndarray) -> np.ndarray:
@@ -37,4 +41,6 @@ class ArmIK:
         full[: len(q)] = q
         self._pmodel.compute_forward_kinematics(full[self._active] if len(self._active) == 9 else full)
         p = self._pmodel.get_link_pose(self._link)
-        return invert_pose(self._base_inv) @ pose_from_pq(np.asarray(p.p, np.float64), np.asarray(p.q, np.float64))
+        return invert_pose(self._base_inv) @ pose_from_pq(
+            np.asarray(p.p, np.float64), np.asarray(p.q, np.float64)
+        )

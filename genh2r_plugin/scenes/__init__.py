@@ -67,7 +67,9 @@ def check_split(split: str, index: int | None = None) -> SplitInfo:
         raise ValueError(f"unknown split {split!r}; allowed: {sorted(SPLITS)}")
     info = SPLITS[split]
     if index is not None and not (isinstance(index, int | np.integer) and 0 <= index < info.size):
-        raise ValueError(f"scene index {index!r} out of range for split {split!r}; allowed: 0..{info.size - 1}")
+        raise ValueError(
+            f"scene index {index!r} out of range for split {split!r}; allowed: 0..{info.size - 1}"
+        )
     return info
 
 

@@ -95,13 +95,18 @@ def palm_points(scale: float) -> np.ndarray:
 
 
 def hand_primitives(grasp: HandGrasp) -> list[tuple[str, np.ndarray, np.ndarray]]:
-    """The hand as primitives in the hand frame: ('box', half_sizes, pose) and ('capsule', (r, half_len), pose).
+    """The hand as primitives in the hand frame: ('box', half_sizes, pose), ('capsule', (r, half_len), pose).
 
     Capsules follow SAPIEN's convention (axis along local x).
     """
     s = grasp.scale
-    prims = [("box", np.array([PALM_LENGTH / 2, PALM_WIDTH / 2, PALM_THICKNESS / 2]) * s,
-              make_pose(translation=[0, 0, -PALM_THICKNESS / 2 * s]))]
+    prims = [
+        (
+            "box",
+            np.array([PALM_LENGTH / 2, PALM_WIDTH / 2, PALM_THICKNESS / 2]) * s,
+            make_pose(translation=[0, 0, -PALM_THICKNESS / 2 * s]),
+        )
+    ]
     for a, b in finger_segments(grasp.side, s, np.array(grasp.curls)).reshape(-1, 2, 3):
         axis = b - a
         length = float(np.linalg.norm(axis))
@@ -136,7 +141,8 @@ class SignedDistance:
 
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(
-            o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32))
+            o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+            o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)),
         )
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
@@ -158,8 +164,9 @@ def _frame_from_normal(normal: np.ndarray, roll: float) -> np.ndarray:
     return np.stack([c * x + s * y, -s * x + c * y, z], axis=1)
 
 
-def solve_grasp(mesh: trimesh.Trimesh, rng: np.random.Generator, sdf: SignedDistance | None = None,
-                attempts: int = 24) -> HandGrasp:
+def solve_grasp(
+    mesh: trimesh.Trimesh, rng: np.random.Generator, sdf: SignedDistance | None = None, attempts: int = 24
+) -> HandGrasp:
     """Pose the hand on ``mesh``: try several approach directions, keep the best plausible grasp.
 
     Plausible = at least three fingers (thumb included) touch, nothing penetrates more than 3 mm, and
@@ -204,14 +211,18 @@ def solve_grasp(mesh: trimesh.Trimesh, rng: np.random.Generator, sdf: SignedDist
         if rejected:
             continue
         thumb_touch = d[int(np.round(curls[4] * (len(CURL_STEPS) - 1))), 4].min() <= CONTACT_TOL
-        grasp_pts = np.concatenate([palm, sample_segments(finger_segments(side, scale, curls)).reshape(-1, 3)])
+        grasp_pts = np.concatenate(
+            [palm, sample_segments(finger_segments(side, scale, curls)).reshape(-1, 3)]
+        )
         world_hand = transform_points(T, grasp_pts)
         near = np.linalg.norm(surface[:, None] - world_hand[None], axis=-1).min(axis=1) < 0.02
         covered = float(near.mean())
         score = touching + 2 * thumb_touch - 10 * max(0.0, covered - MAX_COVERAGE)
         if score > best_score:
             best_score = score
-            best = HandGrasp(side, scale, tuple(float(c) for c in curls), tuple(map(tuple, T)), touching, covered)
+            best = HandGrasp(
+                side, scale, tuple(float(c) for c in curls), tuple(map(tuple, T)), touching, covered
+            )
         if touching >= 3 and thumb_touch and covered <= MAX_COVERAGE:
             break
     if best is None:

@@ -18,6 +18,9 @@ TABLE_HEIGHT = 0.92
 START_LOW, START_HIGH = (0.3, 0.0, TABLE_HEIGHT + 0.1), (0.9, 0.2, TABLE_HEIGHT + 0.3)
 ACTIVE_LOW, ACTIVE_HIGH = (0.1, -0.3, TABLE_HEIGHT + 0.1), (1.1, 0.1, TABLE_HEIGHT + 0.7)
 T0_DURATION = 8.0
+_LO_S, _RANGE_S = np.array(START_LOW), np.subtract(START_HIGH, START_LOW)
+_LO_A, _HI_A = np.array(ACTIVE_LOW), np.array(ACTIVE_HIGH)
+_RANGE_A = _HI_A - _LO_A
 SIMPLE_DURATION = 3.0
 
 
@@ -63,7 +66,7 @@ _DBASIS = np.diff(_BASIS, axis=0)  # (n - 1, 3): chord vectors of the samples, a
 
 
 def bezier_arc(ctrl: np.ndarray) -> np.ndarray:
-    """Cumulative arc length at the samples ``_U_ARC`` of quadratic Bezier curves, ctrl (S, 3, 3) -> (S, n)."""
+    """Cumulative arc length at the samples ``_U_ARC`` of quadratic Bezier curves: (S, 3, 3) -> (S, n)."""
     chords = _DBASIS @ ctrl
     arc = np.zeros((len(ctrl), _N_ARC))
     np.cumsum(np.sqrt((chords * chords).sum(-1)), axis=1, out=arc[:, 1:])
@@ -105,7 +108,9 @@ def object_poses_at(traj: Trajectory, ts: np.ndarray) -> tuple[np.ndarray, np.nd
         u_tab, s_tab = _arc_table(seg)
         u = np.interp(frac, s_tab, u_tab)  # constant speed: invert the arc-length table
         pos[m] = bezier(np.array(seg.p0), np.array(seg.p1), np.array(seg.p2), u)
-        quat[m] = quat_multiply(axis_angle_to_quat(seg.rot_axis, seg.omega * (ts[m] - seg.t_start)), q_start[k])
+        quat[m] = quat_multiply(
+            axis_angle_to_quat(seg.rot_axis, seg.omega * (ts[m] - seg.t_start)), q_start[k]
+        )
     return pos, quat
 
 
@@ -119,27 +124,40 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / max(np.linalg.norm(v), 1e-12)
 
 
-def sample_t0_trajectory(u: np.ndarray, normal: np.ndarray, start_quat: np.ndarray, max_segments: int = 6) -> Trajectory:
+def sample_t0_trajectory(
+    u: np.ndarray, normal: np.ndarray, start_quat: np.ndarray, max_segments: int = 6
+) -> Trajectory:
     """The t0 trajectory from pre-drawn uniforms ``u`` (3 + 5 per segment) and normals (6 per segment)."""
-    lo_s, hi_s = np.array(START_LOW), np.array(START_HIGH)
-    lo_a, hi_a = np.array(ACTIVE_LOW), np.array(ACTIVE_HIGH)
-    start = lo_s + u[:3] * (hi_s - lo_s)
     per_seg = u[3 : 3 + 5 * max_segments].reshape(max_segments, 5)
-    ends = lo_a + per_seg[:, :3] * (hi_a - lo_a)
-    starts = np.concatenate([start[None], ends[:-1]])
-    controls = np.minimum(np.maximum((starts + ends) / 2 + 0.2 * normal[: 3 * max_segments].reshape(-1, 3), lo_a), hi_a)
+    ctrl = np.empty((max_segments, 3, 3))  # (segment, start/control/end, xyz)
+    ctrl[:, 2] = _LO_A + per_seg[:, :3] * _RANGE_A
+    ctrl[0, 0] = _LO_S + u[:3] * _RANGE_S
+    ctrl[1:, 0] = ctrl[:-1, 2]
+    mid = (ctrl[:, 0] + ctrl[:, 2]) * 0.5 + 0.2 * normal[: 3 * max_segments].reshape(-1, 3)
+    ctrl[:, 1] = np.minimum(np.maximum(mid, _LO_A), _HI_A)
+    starts, controls, ends = ctrl[:, 0], ctrl[:, 1], ctrl[:, 2]
     speeds = 0.1 + 0.1 * per_seg[:, 3]
     omegas = 0.5 + 0.5 * per_seg[:, 4]
     axes = normal[3 * max_segments : 6 * max_segments].reshape(-1, 3)
-    axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
-    ctrl = np.stack([starts, controls, ends], axis=1)
+    axes = axes / np.sqrt((axes * axes).sum(axis=1, keepdims=True))
     arc = bezier_arc(ctrl)
-    t_end = np.cumsum(arc[:, -1] / speeds)
+    durations = arc[:, -1] / speeds
+    t_end = durations.cumsum()
     n = min(int(np.searchsorted(t_end, T0_DURATION)) + 1, max_segments)
-    t_start = np.concatenate([[0.0], t_end[:-1]])
-    cols = (starts[:n].tolist(), controls[:n].tolist(), ends[:n].tolist(), t_start[:n].tolist(),
-            t_end[:n].tolist(), axes[:n].tolist(), omegas[:n].tolist())
-    segments = [Segment(tuple(a), tuple(b), tuple(c), t0, t1, tuple(ax), om) for a, b, c, t0, t1, ax, om in zip(*cols)]
+    t_start = t_end - durations
+    t_start[0] = 0.0
+    cols = (
+        starts[:n].tolist(),
+        controls[:n].tolist(),
+        ends[:n].tolist(),
+        t_start[:n].tolist(),
+        t_end[:n].tolist(),
+        axes[:n].tolist(),
+        omegas[:n].tolist(),
+    )
+    segments = [
+        Segment(tuple(a), tuple(b), tuple(c), t0, t1, tuple(ax), om) for a, b, c, t0, t1, ax, om in zip(*cols)
+    ]
     # Cut the last curve at 8 s: the trajectory ends where the person is at the duration.
     if segments[-1].t_end > T0_DURATION:
         last = segments[-1]
@@ -154,7 +172,9 @@ def _split_segment(seg: Segment, ctrl: np.ndarray, u: float, t_cut: float) -> Se
     p0, p1, p2 = ctrl
     q1 = (1 - u) * p0 + u * p1
     end = (1 - u) * q1 + u * ((1 - u) * p1 + u * p2)
-    return Segment(seg.p0, tuple(q1.tolist()), tuple(end.tolist()), seg.t_start, t_cut, seg.rot_axis, seg.omega)
+    return Segment(
+        seg.p0, tuple(q1.tolist()), tuple(end.tolist()), seg.t_start, t_cut, seg.rot_axis, seg.omega
+    )
 
 
 def facing_person_quat(hand_dir_obj: np.ndarray, roll: float) -> np.ndarray:
@@ -165,8 +185,11 @@ def facing_person_quat(hand_dir_obj: np.ndarray, roll: float) -> np.ndarray:
     b = np.array([0.0, 1.0, 0.0])
     axis = np.cross(a, b)
     angle = np.arctan2(np.linalg.norm(axis), np.dot(a, b))
-    align = axis_angle_to_matrix(_unit(axis) * angle) if np.linalg.norm(axis) > 1e-9 else (
-        np.eye(3) if angle < 1 else axis_angle_to_matrix(np.array([0, 0, np.pi])))
+    align = (
+        axis_angle_to_matrix(_unit(axis) * angle)
+        if np.linalg.norm(axis) > 1e-9
+        else (np.eye(3) if angle < 1 else axis_angle_to_matrix(np.array([0, 0, np.pi])))
+    )
     return matrix_to_quat(axis_angle_to_matrix(b * roll) @ align)
 
 
@@ -181,6 +204,13 @@ def sample_simple_trajectory(u: np.ndarray, start_quat: np.ndarray) -> Trajector
     p2 = handover_lo + u[3:6] * (handover_hi - handover_lo)
     duration = SIMPLE_DURATION * (0.8 + 0.4 * u[6])
     axis = _unit(np.array([u[7], u[8], u[9]]) - 0.5)
-    seg = Segment(tuple(p0.tolist()), tuple(((p0 + p2) / 2).tolist()), tuple(p2.tolist()), 0.0, float(duration),
-                  tuple(axis.tolist()), float(0.2 * u[10]))
+    seg = Segment(
+        tuple(p0.tolist()),
+        tuple(((p0 + p2) / 2).tolist()),
+        tuple(p2.tolist()),
+        0.0,
+        float(duration),
+        tuple(axis.tolist()),
+        float(0.2 * u[10]),
+    )
     return Trajectory(tuple(float(x) for x in start_quat), (seg,))

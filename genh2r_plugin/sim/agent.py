@@ -16,7 +16,11 @@ from mani_skill.agents.controllers import PDJointPosMimicControllerConfig
 from mani_skill.agents.controllers.pd_ee_pose import PDEEPoseController, PDEEPoseControllerConfig
 from mani_skill.agents.registration import register_agent
 from mani_skill.agents.robots.panda.panda_wristcam import PandaWristCam
-from mani_skill.utils.geometry.rotation_conversions import axis_angle_to_quaternion, quaternion_apply, quaternion_multiply
+from mani_skill.utils.geometry.rotation_conversions import (
+    axis_angle_to_quaternion,
+    quaternion_apply,
+    quaternion_multiply,
+)
 from mani_skill.utils.structs import Pose
 
 from ..geometry import MAX_DELTA_POS, MAX_DELTA_ROT
@@ -30,7 +34,7 @@ class EgocentricEEPoseController(PDEEPoseController):
     config: EgocentricEEPoseControllerConfig
 
     def _preprocess_action(self, action: torch.Tensor) -> torch.Tensor:
-        """Clip, whatever ``normalize_action`` says: translation per axis to +-6 cm, rotation by norm to pi/6."""
+        """Always clip: translation per axis to +-6 cm, rotation by its norm to pi/6."""
         return self._clip_and_scale_action(super()._preprocess_action(action))
 
     def _clip_and_scale_action(self, action: torch.Tensor) -> torch.Tensor:
@@ -54,7 +58,7 @@ class EgocentricEEPoseControllerConfig(PDEEPoseControllerConfig):
 
 @register_agent()
 class GenH2RPanda(PandaWristCam):
-    """The wrist-camera Panda with the egocentric controller added as control mode ``pd_ee_ego_delta_pose``."""
+    """The wrist-camera Panda, plus the egocentric controller as control mode ``pd_ee_ego_delta_pose``."""
 
     uid = "genh2r_panda"
     wrist_camera_enabled = True

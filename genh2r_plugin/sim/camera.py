@@ -29,7 +29,9 @@ class CameraIntrinsics:
         """(H*W, 3) unit rays through pixel centres, in SAPIEN's camera frame (x forward, y left, z up)."""
         f = (self.height / 2) / np.tan(self.fovy / 2)
         u, v = np.meshgrid(np.arange(self.width) + 0.5, np.arange(self.height) + 0.5)
-        d = np.stack([np.full(u.size, f), -(u.ravel() - self.width / 2), -(v.ravel() - self.height / 2)], axis=1)
+        d = np.stack(
+            [np.full(u.size, f), -(u.ravel() - self.width / 2), -(v.ravel() - self.height / 2)], axis=1
+        )
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
@@ -49,14 +51,17 @@ class RaycastCamera:
         o3d = self._o3d
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(
-            o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32))
+            o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+            o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)),
         )
         center = np.asarray(mesh.bounds, np.float64).mean(axis=0)
         radius = float(np.linalg.norm(np.asarray(mesh.vertices) - center, axis=1).max()) + 1e-4
         self._meshes[name] = (scene, label, center, radius)
 
-    def capture(self, cam_pose: np.ndarray, mesh_poses: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """World points (N, 3) and labels (N,) of object/hand hits for a camera at ``cam_pose`` (world 4x4)."""
+    def capture(
+        self, cam_pose: np.ndarray, mesh_poses: dict[str, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """World points (N, 3) and labels (N,) of object/hand hits, camera at ``cam_pose`` (world 4x4)."""
         origin = cam_pose[:3, 3]
         dirs_world = self._dirs @ cam_pose[:3, :3].T.astype(np.float32)
         best_t = np.full(len(dirs_world), np.inf, np.float32)
@@ -74,7 +79,9 @@ class RaycastCamera:
             o_local = (inv[:3, :3] @ origin + inv[:3, 3]).astype(np.float32)
             d_local = dirs_world[idx] @ inv[:3, :3].T.astype(np.float32)
             rays = np.concatenate([np.broadcast_to(o_local, d_local.shape), d_local], axis=1)
-            t = scene.cast_rays(self._o3d.core.Tensor(np.ascontiguousarray(rays)), nthreads=1)["t_hit"].numpy()
+            t = scene.cast_rays(self._o3d.core.Tensor(np.ascontiguousarray(rays)), nthreads=1)[
+                "t_hit"
+            ].numpy()
             closer = t < best_t[idx]
             best_t[idx[closer]] = t[closer]
             best_label[idx[closer]] = label
@@ -83,8 +90,9 @@ class RaycastCamera:
         return points.astype(np.float64), best_label[keep]
 
 
-def sapien_camera_points(position_mm: np.ndarray, segmentation: np.ndarray, cam2world_gl: np.ndarray,
-                         id_to_label: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
+def sapien_camera_points(
+    position_mm: np.ndarray, segmentation: np.ndarray, cam2world_gl: np.ndarray, id_to_label: dict[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
     """World points and labels from a rendered SAPIEN camera (ManiSkill's position in mm, GL camera frame)."""
     seg = segmentation.reshape(-1)
     labels = np.zeros_like(seg, dtype=np.int64)
@@ -96,8 +104,9 @@ def sapien_camera_points(position_mm: np.ndarray, segmentation: np.ndarray, cam2
     return world, labels[keep]
 
 
-def sample_fixed(points: np.ndarray, labels: np.ndarray, num_points: int, rng: np.random.Generator
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def sample_fixed(
+    points: np.ndarray, labels: np.ndarray, num_points: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """Exactly ``num_points`` points: a random subset, or all points plus random repeats when fewer.
 
     With nothing visible the result is all zeros with label 0, which a policy can recognise.

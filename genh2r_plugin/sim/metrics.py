@@ -40,10 +40,13 @@ class HandoverMetrics:
     def summary(self) -> str:
         """HandoverSim's one-line report."""
         n, c = self.num_episodes, self.counts
-        return (f"{self.success_rate:.2f} ({c['success']}/{n}) | exec {self.mean_success_time:.3f} s | "
-                f"plan {self.mean_planning_time:.3f} s | AS {self.average_success:.2f} | "
-                f"hand contact {self.hand_contact_rate:.2f} ({c['hand_contact']}/{n}) | "
-                f"drop {self.drop_rate:.2f} ({c['drop']}/{n}) | timeout {self.timeout_rate:.2f} ({c['timeout']}/{n})")
+        return (
+            f"{self.success_rate:.2f} ({c['success']}/{n}) | exec {self.mean_success_time:.3f} s | "
+            f"plan {self.mean_planning_time:.3f} s | AS {self.average_success:.2f} | "
+            f"hand contact {self.hand_contact_rate:.2f} ({c['hand_contact']}/{n}) | "
+            f"drop {self.drop_rate:.2f} ({c['drop']}/{n}) | "
+            f"timeout {self.timeout_rate:.2f} ({c['timeout']}/{n})"
+        )
 
 
 OUTCOMES = tuple(o.label for o in Outcome if o != Outcome.RUNNING)
@@ -72,8 +75,9 @@ def compute_metrics(results: Sequence[EpisodeResult], t_max: float = T_MAX) -> H
     )
 
 
-def success_curve(results: Sequence[EpisodeResult], t_max: float = T_MAX, num: int = 101
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def success_curve(
+    results: Sequence[EpisodeResult], t_max: float = T_MAX, num: int = 101
+) -> tuple[np.ndarray, np.ndarray]:
     """(t / T_max, Success(t)): the share of episodes that succeeded within t * T_max; its integral is AS."""
     ts = np.linspace(0, 1, num)
     times = np.array([r.time for r in results if r.outcome == "success"])

@@ -13,8 +13,17 @@ import numpy as np
 from ..geometry import MAX_DELTA_POS, MAX_DELTA_ROT, egocentric_delta, make_pose
 from .rules import GOAL_CENTER
 
-def choose_grasp(obj_pose: np.ndarray, object_id: int, hand_grasp, tcp_pose: np.ndarray, robot_base: np.ndarray,
-                 ik, q0: np.ndarray, standoff: float = 0.12) -> np.ndarray | None:
+
+def choose_grasp(
+    obj_pose: np.ndarray,
+    object_id: int,
+    hand_grasp,
+    tcp_pose: np.ndarray,
+    robot_base: np.ndarray,
+    ik,
+    q0: np.ndarray,
+    standoff: float = 0.12,
+) -> np.ndarray | None:
     """The sampled grasp (world 4x4) nearest the current gripper pose that approaches from the robot's
     side and whose grasp and pre-grasp poses both have IK solutions (SPEC section 3's sequential rule)."""
     from ..demos.grasps import scene_grasps
@@ -38,8 +47,9 @@ def choose_grasp(obj_pose: np.ndarray, object_id: int, hand_grasp, tcp_pose: np.
     return None
 
 
-def servo_action(tcp_pose: np.ndarray, target: np.ndarray, gripper: float, max_pos: float = MAX_DELTA_POS
-                 ) -> np.ndarray:
+def servo_action(
+    tcp_pose: np.ndarray, target: np.ndarray, gripper: float, max_pos: float = MAX_DELTA_POS
+) -> np.ndarray:
     """One bounded egocentric action towards ``target`` (world 4x4); translation slows while the
     orientation is still far off, so the fingers do not sweep through the surroundings."""
     delta = egocentric_delta(tcp_pose, target)
@@ -51,8 +61,15 @@ def servo_action(tcp_pose: np.ndarray, target: np.ndarray, gripper: float, max_p
     return np.concatenate([delta, [gripper]]).astype(np.float32)
 
 
-def joint_servo_action(ik, q_now: np.ndarray, tcp_pose: np.ndarray, target: np.ndarray, gripper: float,
-                       max_joint_step: float = 0.2, max_pos: float = MAX_DELTA_POS) -> np.ndarray:
+def joint_servo_action(
+    ik,
+    q_now: np.ndarray,
+    tcp_pose: np.ndarray,
+    target: np.ndarray,
+    gripper: float,
+    max_joint_step: float = 0.2,
+    max_pos: float = MAX_DELTA_POS,
+) -> np.ndarray:
     """Move towards ``target`` along a straight line in joint space (IK seeded with the current joints),
     expressed as the egocentric action to the next waypoint's TCP pose. Unlike Cartesian servoing it
     does not drift into joint limits."""
@@ -82,14 +99,20 @@ class ScriptedHandover:
         if self.grasp_in_object is None:
             # Privileged: choose the grasp where the person will stop (the trajectory's end), keep it in
             # the object frame, and follow the object there.
-            from ..scenes.trajectories import object_pose_at
-
             from ..demos.ik import ArmIK
+            from ..scenes.trajectories import object_pose_at
 
             final = object_pose_at(spec.trajectory, spec.trajectory.duration)
             self.ik = ArmIK(env)
-            grasp = choose_grasp(final, spec.object_id, spec.hand, tcp, env.agent.robot.pose.p[0].numpy(),
-                                 self.ik, env.agent.robot.get_qpos()[0].cpu().numpy())
+            grasp = choose_grasp(
+                final,
+                spec.object_id,
+                spec.hand,
+                tcp,
+                env.agent.robot.pose.p[0].numpy(),
+                self.ik,
+                env.agent.robot.get_qpos()[0].cpu().numpy(),
+            )
             if grasp is None:
                 return np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)
             self.grasp_in_object = np.linalg.inv(final) @ grasp

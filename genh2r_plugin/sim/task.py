@@ -26,7 +26,7 @@ from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import sapien_utils
 from mani_skill.utils.registration import register_env
-from mani_skill.utils.structs import Actor, Pose
+from mani_skill.utils.structs import Actor
 from mani_skill.utils.structs.types import SimConfig
 
 from ..geometry import matrix_to_quat, pose_from_pq, quat_multiply, quat_rotate, transform_points
@@ -72,21 +72,37 @@ class HandoverEnv(BaseEnv):
     """
 
     SUPPORTED_ROBOTS = ["genh2r_panda"]
-    SUPPORTED_OBS_MODES = ("state_dict", "none")  # the point cloud is (N, 5): it does not flatten into "state"
+    SUPPORTED_OBS_MODES = (
+        "state_dict",
+        "none",
+    )  # the point cloud is (N, 5): it does not flatten into "state"
     agent: Any
 
-    def __init__(self, *args, split: str = "t0_test", scene_indices: list[int] | None = None,
-                 camera: str = "raycast", num_points: int = 1024, camera_size: int = 128,
-                 robot_uids: str = "genh2r_panda", control_mode: str = CONTROL_MODE, **kwargs):
+    def __init__(
+        self,
+        *args,
+        split: str = "t0_test",
+        scene_indices: list[int] | None = None,
+        camera: str = "raycast",
+        num_points: int = 1024,
+        camera_size: int = 128,
+        robot_uids: str = "genh2r_panda",
+        control_mode: str = CONTROL_MODE,
+        **kwargs,
+    ):
         info = check_split(split)
         if camera not in cam.CAMERA_BACKENDS:
-            raise ValueError(f"camera={camera!r} is not a camera backend; allowed: {list(cam.CAMERA_BACKENDS)}")
+            raise ValueError(
+                f"camera={camera!r} is not a camera backend; allowed: {list(cam.CAMERA_BACKENDS)}"
+            )
         if not (isinstance(num_points, int) and 1 <= num_points <= 65536):
             raise ValueError(f"num_points={num_points!r} out of range; allowed: 1..65536")
         if not (isinstance(camera_size, int) and 16 <= camera_size <= 1024):
             raise ValueError(f"camera_size={camera_size!r} out of range; allowed: 16..1024")
         self.split = split
-        self.scene_indices = list(range(info.size)) if scene_indices is None else [int(i) for i in scene_indices]
+        self.scene_indices = (
+            list(range(info.size)) if scene_indices is None else [int(i) for i in scene_indices]
+        )
         for i in self.scene_indices:
             check_split(split, i)
         self.camera_backend = camera
@@ -96,8 +112,10 @@ class HandoverEnv(BaseEnv):
         self.scene_specs: list[SceneSpec] = []
         self._loaded_keys: tuple | None = None
         if kwargs.get("sim_backend", "auto") not in ("auto", "cpu", "physx_cpu"):
-            raise ValueError("GenH2R-Handover-v0 needs sim_backend='cpu': releasing the object into physics "
-                             "switches a body from kinematic to dynamic, which PhysX supports on the CPU only")
+            raise ValueError(
+                "GenH2R-Handover-v0 needs sim_backend='cpu': releasing the object into physics "
+                "switches a body from kinematic to dynamic, which PhysX supports on the CPU only"
+            )
         kwargs["sim_backend"] = "cpu"
         super().__init__(*args, robot_uids=robot_uids, control_mode=control_mode, **kwargs)
         # HandoverSim's 0.13 s control step is not a whole number of Hz: set the step count directly.
@@ -132,8 +150,10 @@ class HandoverEnv(BaseEnv):
             arr = action.detach().cpu().numpy() if isinstance(action, torch.Tensor) else np.asarray(action)
             expected = {(7,), (self.num_envs, 7)}
             if arr.shape not in expected:
-                raise ValueError(f"action has shape {arr.shape}; expected one of {sorted(expected)} "
-                                 "([dx, dy, dz, rx, ry, rz, gripper] in the end-effector frame)")
+                raise ValueError(
+                    f"action has shape {arr.shape}; expected one of {sorted(expected)} "
+                    "([dx, dy, dz, rx, ry, rz, gripper] in the end-effector frame)"
+                )
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"action must be finite (no NaN or inf); got {arr.tolist()}")
         return super().step(action)
@@ -147,7 +167,9 @@ class HandoverEnv(BaseEnv):
             base = int(np.atleast_1d(seed)[0])
             idx = [self.scene_indices[(base + i) % len(self.scene_indices)] for i in range(self.num_envs)]
         else:
-            idx = [self.scene_indices[(self._cursor + i) % len(self.scene_indices)] for i in range(self.num_envs)]
+            idx = [
+                self.scene_indices[(self._cursor + i) % len(self.scene_indices)] for i in range(self.num_envs)
+            ]
             self._cursor += self.num_envs
         for i in idx:
             check_split(self.split, i)
@@ -165,16 +187,22 @@ class HandoverEnv(BaseEnv):
     def _load_scene(self, options: dict):
         builder = self.scene.create_actor_builder()
         builder.add_box_collision(half_size=TABLE_HALF_SIZE)
-        builder.add_box_visual(half_size=TABLE_HALF_SIZE, material=sapien.render.RenderMaterial(base_color=[0.55, 0.42, 0.3, 1]))
+        builder.add_box_visual(
+            half_size=TABLE_HALF_SIZE, material=sapien.render.RenderMaterial(base_color=[0.55, 0.42, 0.3, 1])
+        )
         builder.initial_pose = sapien.Pose(p=[*TABLE_CENTER, TABLE_HEIGHT - TABLE_HALF_SIZE[2]])
         self.table = builder.build_static(name="table")
         floor = self.scene.create_actor_builder()
-        floor.add_box_visual(half_size=(3, 3, 0.01), material=sapien.render.RenderMaterial(base_color=[0.8, 0.8, 0.78, 1]))
+        floor.add_box_visual(
+            half_size=(3, 3, 0.01), material=sapien.render.RenderMaterial(base_color=[0.8, 0.8, 0.78, 1])
+        )
         floor.initial_pose = sapien.Pose(p=[0.6, 0, -0.01])
         self.floor = floor.build_static(name="floor")  # visual only: nothing rests on the floor
         stand = self.scene.create_actor_builder()
-        stand.add_box_visual(half_size=(0.12, 0.12, ROBOT_BASE_POSITION[2] / 2),
-                             material=sapien.render.RenderMaterial(base_color=[0.35, 0.35, 0.38, 1]))
+        stand.add_box_visual(
+            half_size=(0.12, 0.12, ROBOT_BASE_POSITION[2] / 2),
+            material=sapien.render.RenderMaterial(base_color=[0.35, 0.35, 0.38, 1]),
+        )
         stand.initial_pose = sapien.Pose(p=[*ROBOT_BASE_POSITION[:2], ROBOT_BASE_POSITION[2] / 2])
         self.robot_stand = stand.build_static(name="robot_stand")
 
@@ -190,7 +218,9 @@ class HandoverEnv(BaseEnv):
             b = self.scene.create_actor_builder()
             for part in parts:
                 b.add_convex_collision_from_file(part, material=material, density=obj.density)
-            b.add_visual_from_file(visual, material=sapien.render.RenderMaterial(base_color=[0.2, 0.5, 0.9, 1]))
+            b.add_visual_from_file(
+                visual, material=sapien.render.RenderMaterial(base_color=[0.2, 0.5, 0.9, 1])
+            )
             b.set_scene_idxs([i])
             b.initial_pose = _pose_to_sapien(object_pose_at(spec.trajectory, 0.0))
             objects.append(b.build_kinematic(name=f"object-{i}"))
@@ -232,9 +262,12 @@ class HandoverEnv(BaseEnv):
         self._tcp = links["panda_hand_tcp"]
         self._fingers = (links["panda_leftfinger"], links["panda_rightfinger"])
         self._camera_link = links["camera_link"]
-        self._robot_entities = [set(l._objs[i].entity for l in self.agent.robot.links) for i in range(self.num_envs)]
-        self._finger_entities = [(self._fingers[0]._objs[i].entity, self._fingers[1]._objs[i].entity)
-                                 for i in range(self.num_envs)]
+        self._robot_entities = [
+            set(link._objs[i].entity for link in self.agent.robot.links) for i in range(self.num_envs)
+        ]
+        self._finger_entities = [
+            (self._fingers[0]._objs[i].entity, self._fingers[1]._objs[i].entity) for i in range(self.num_envs)
+        ]
 
     # ------------------------------------------------------------------ episode
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
@@ -258,7 +291,9 @@ class HandoverEnv(BaseEnv):
             body.kinematic = True
             obj_pose = object_pose_at(self.scene_specs[i].trajectory, 0.0)
             body.entity.set_pose(_pose_to_sapien(obj_pose))
-            self.hand._bodies[i].entity.set_pose(_pose_to_sapien(obj_pose @ self.scene_specs[i].hand.T_obj_hand))
+            self.hand._bodies[i].entity.set_pose(
+                _pose_to_sapien(obj_pose @ self.scene_specs[i].hand.T_obj_hand)
+            )
             spec = self.scene_specs[i]
             self._pc_rng[i] = np.random.default_rng([spec.index, 7919])
 
@@ -335,9 +370,15 @@ class HandoverEnv(BaseEnv):
                 lf |= other is left
                 rf |= other is right
                 tab |= other is table
-        return Reading(t=float(self._sim_t[i]), robot_hand_force=force, left_finger_contact=lf,
-                       right_finger_contact=rf, object_table_contact=tab, object_z=float(obj_pose[2, 3]),
-                       ee_position=tcp)
+        return Reading(
+            t=float(self._sim_t[i]),
+            robot_hand_force=force,
+            left_finger_contact=lf,
+            right_finger_contact=rf,
+            object_table_contact=tab,
+            object_z=float(obj_pose[2, 3]),
+            ee_position=tcp,
+        )
 
     # ------------------------------------------------------------------ outputs
     def evaluate(self) -> dict:
@@ -348,8 +389,13 @@ class HandoverEnv(BaseEnv):
             fail=(outcome == Outcome.HAND_CONTACT) | (outcome == Outcome.DROP),
             hand_contact=outcome == Outcome.HAND_CONTACT,
             drop=outcome == Outcome.DROP,
-            timeout=torch.tensor([self._sim_t[i] >= MAX_EPISODE_STEPS * CONTROL_DT - 1e-6 and
-                                  self._rules[i].outcome in (Outcome.RUNNING, Outcome.TIMEOUT) for i in range(n)]),
+            timeout=torch.tensor(
+                [
+                    self._sim_t[i] >= MAX_EPISODE_STEPS * CONTROL_DT - 1e-6
+                    and self._rules[i].outcome in (Outcome.RUNNING, Outcome.TIMEOUT)
+                    for i in range(n)
+                ]
+            ),
             outcome=outcome,
             outcome_time=torch.tensor([r.outcome_time for r in self._rules], dtype=torch.float32),
             released=torch.tensor([r.released for r in self._rules]),
@@ -357,7 +403,9 @@ class HandoverEnv(BaseEnv):
             elapsed_time=torch.tensor(self._sim_t.copy(), dtype=torch.float32),
         )
         # Privileged state for the experts (never part of the policy's observation).
-        info["object_pose"] = torch.stack([torch.from_numpy(self.object_world_pose(i)) for i in range(n)]).float()
+        info["object_pose"] = torch.stack(
+            [torch.from_numpy(self.object_world_pose(i)) for i in range(n)]
+        ).float()
         info["hand_pose"] = torch.stack([torch.from_numpy(self.hand_world_pose(i)) for i in range(n)]).float()
         info["human_time"] = torch.tensor(self._human_t.copy(), dtype=torch.float32)
         future = []
@@ -379,19 +427,28 @@ class HandoverEnv(BaseEnv):
         """All object/hand points the wrist camera sees (world frame) and their labels."""
         cam_pose = _sapien_to_matrix(self._camera_link._objs[i].entity_pose)
         if self.camera_backend == "raycast":
-            poses = {"object": self.object_world_pose(i), "hand": self.hand_world_pose(i),
-                     "left_finger": _sapien_to_matrix(self._fingers[0]._objs[i].entity_pose),
-                     "right_finger": _sapien_to_matrix(self._fingers[1]._objs[i].entity_pose)}
+            poses = {
+                "object": self.object_world_pose(i),
+                "hand": self.hand_world_pose(i),
+                "left_finger": _sapien_to_matrix(self._fingers[0]._objs[i].entity_pose),
+                "right_finger": _sapien_to_matrix(self._fingers[1]._objs[i].entity_pose),
+            }
             return self._raycams[i].capture(cam_pose, poses)
         sensor = self._sensors["hand_camera"]
         self.scene.update_render()
         sensor.capture()
         obs = sensor.get_obs(rgb=False, depth=False, position=True, segmentation=True)
         params = sensor.get_params()
-        ids = {int(self.object._objs[i].per_scene_id): cam.LABEL_OBJECT,
-               int(self.hand._objs[i].per_scene_id): cam.LABEL_HAND}
-        return cam.sapien_camera_points(obs["position"][i].cpu().numpy(), obs["segmentation"][i].cpu().numpy(),
-                                        params["cam2world_gl"][i].cpu().numpy(), ids)
+        ids = {
+            int(self.object._objs[i].per_scene_id): cam.LABEL_OBJECT,
+            int(self.hand._objs[i].per_scene_id): cam.LABEL_HAND,
+        }
+        return cam.sapien_camera_points(
+            obs["position"][i].cpu().numpy(),
+            obs["segmentation"][i].cpu().numpy(),
+            params["cam2world_gl"][i].cpu().numpy(),
+            ids,
+        )
 
     def point_cloud(self, i: int) -> np.ndarray:
         """The policy's observation: (num_points, 5) in the end-effector frame with one-hot labels."""

@@ -38,17 +38,19 @@ def convex_parts(mesh: trimesh.Trimesh, convex: bool, threshold: float = 0.05) -
     path = cache_dir() / "coacd" / f"{mesh_hash(mesh)}_{threshold:g}.npz"
     if path.exists():
         data = np.load(path)
-        return [
-            trimesh.Trimesh(data[f"v{i}"], data[f"f{i}"], process=False) for i in range(int(data["n"]))
-        ]
+        return [trimesh.Trimesh(data[f"v{i}"], data[f"f{i}"], process=False) for i in range(int(data["n"]))]
     import coacd
 
     coacd.set_log_level("error")
-    parts = coacd.run_coacd(coacd.Mesh(mesh.vertices, mesh.faces), threshold=threshold, max_convex_hull=16, seed=0)
+    parts = coacd.run_coacd(
+        coacd.Mesh(mesh.vertices, mesh.faces), threshold=threshold, max_convex_hull=16, seed=0
+    )
     meshes = [trimesh.Trimesh(v, f).convex_hull for v, f in parts]
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
-    arrays = {f"v{i}": m.vertices for i, m in enumerate(meshes)} | {f"f{i}": m.faces for i, m in enumerate(meshes)}
+    arrays = {f"v{i}": m.vertices for i, m in enumerate(meshes)} | {
+        f"f{i}": m.faces for i, m in enumerate(meshes)
+    }
     np.savez(tmp, n=len(meshes), **arrays)
     os.replace(tmp, path)  # atomic: a crash never leaves a half-written cache entry
     log.info("coacd: %d convex parts -> %s", len(meshes), path)

@@ -14,7 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from .procedural import HELD_OUT_FAMILIES, MAX_SIZE, MIN_SIZE, NON_CONVEX_FAMILIES, SEEN_FAMILIES, build_family_mesh
+from .procedural import (
+    HELD_OUT_FAMILIES,
+    MAX_SIZE,
+    MIN_SIZE,
+    NON_CONVEX_FAMILIES,
+    SEEN_FAMILIES,
+    build_family_mesh,
+)
 
 NUM_SEEN_OBJECTS = 10_000
 NUM_HELD_OUT_OBJECTS = 2_000

@@ -88,7 +88,7 @@ def _ellipsoid(rng: np.random.Generator) -> trimesh.Trimesh:
 
 
 def _superquadric(rng: np.random.Generator) -> trimesh.Trimesh:
-    """Superellipsoid |x/a|^(2/e2)+|y/b|^(2/e2))^(e2/e1)+|z/c|^(2/e1)=1, star-shaped, so a radial map works."""
+    """Superellipsoid (|x/a|^(2/e2)+|y/b|^(2/e2))^(e2/e1)+|z/c|^(2/e1)=1: star-shaped, so mapped radially."""
     mesh = _sphere_dirs(4)
     axes = rng.uniform(0.35, 1.0, size=3)
     e1, e2 = rng.uniform(0.3, 1.0, size=2)
@@ -104,11 +104,17 @@ def _tool(rng: np.random.Generator) -> trimesh.Trimesh:
     handle = trimesh.creation.cylinder(radius=handle_r, height=handle_len, sections=24)
     kind = rng.integers(3)
     if kind == 0:  # hammer: a cross box
-        head = trimesh.creation.box(extents=[rng.uniform(0.35, 0.6), rng.uniform(0.12, 0.2), rng.uniform(0.12, 0.2)])
+        head = trimesh.creation.box(
+            extents=[rng.uniform(0.35, 0.6), rng.uniform(0.12, 0.2), rng.uniform(0.12, 0.2)]
+        )
     elif kind == 1:  # spatula: a flat plate
-        head = trimesh.creation.box(extents=[rng.uniform(0.2, 0.35), rng.uniform(0.03, 0.06), rng.uniform(0.25, 0.4)])
+        head = trimesh.creation.box(
+            extents=[rng.uniform(0.2, 0.35), rng.uniform(0.03, 0.06), rng.uniform(0.25, 0.4)]
+        )
     else:  # mallet: a fat cylinder across
-        head = trimesh.creation.cylinder(radius=rng.uniform(0.1, 0.18), height=rng.uniform(0.3, 0.5), sections=24)
+        head = trimesh.creation.cylinder(
+            radius=rng.uniform(0.1, 0.18), height=rng.uniform(0.3, 0.5), sections=24
+        )
         head.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
     head.apply_translation([0, 0, handle_len / 2])
     return trimesh.boolean.union([handle, head], engine="manifold")
@@ -122,7 +128,9 @@ def _convex_blob(rng: np.random.Generator) -> trimesh.Trimesh:
 def _torus(rng: np.random.Generator) -> trimesh.Trimesh:
     major = 1.0
     minor = rng.uniform(0.12, 0.35)
-    mesh = trimesh.creation.torus(major_radius=major, minor_radius=minor, major_sections=48, minor_sections=16)
+    mesh = trimesh.creation.torus(
+        major_radius=major, minor_radius=minor, major_sections=48, minor_sections=16
+    )
     mesh.apply_scale([1.0, rng.uniform(0.6, 1.0), 1.0])
     return mesh
 
