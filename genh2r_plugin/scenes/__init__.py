@@ -17,6 +17,7 @@ import numpy as np
 from ..geometry import random_quaternion
 from .hand import HandGrasp, object_hand_grasp
 from .objects.library import object_ids, object_spec
+from .objects.user_meshes import load_mesh_folder
 from .trajectories import Trajectory, facing_person_quat, sample_simple_trajectory, sample_t0_trajectory
 
 HAND_GRASPS_PER_OBJECT = 8
@@ -50,6 +51,7 @@ class SceneSpec:
 
     split: str
     index: int
+    object_source: str | None  # None: the procedural library; else the user's mesh folder
     object_id: int
     object_family: str
     object_size: float
@@ -83,12 +85,19 @@ def scene_rng(split: str, index: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(_split_key(split) << 32 | int(index)))
 
 
-def make_scene(split: str, index: int) -> SceneSpec:
-    """Scene ``index`` of ``split``: the same description on every call and every machine."""
+def make_scene(split: str, index: int, object_source: str | None = None) -> SceneSpec:
+    """Scene ``index`` of ``split``: the same description on every call and every machine.
+
+    With ``object_source`` (a folder of OBJ/GLB/STL/PLY meshes), objects come from that folder instead of
+    the procedural library; the trajectories and hands are drawn exactly as for the library.
+    """
     info = check_split(split, index)
     rng = scene_rng(split, index)
     u = rng.random(8 + 5 * MAX_SEGMENTS)
-    ids = object_ids(info.object_split)
+    if object_source is None:
+        ids = object_ids(info.object_split)
+    else:
+        ids = [m.object_id for m in load_mesh_folder(str(object_source))[0]]
     object_id = int(ids[int(u[0] * len(ids))])
     grasp_index = int(u[1] * HAND_GRASPS_PER_OBJECT)
     hand = object_hand_grasp(object_id, grasp_index)
@@ -102,6 +111,7 @@ def make_scene(split: str, index: int) -> SceneSpec:
     return SceneSpec(
         split=split,
         index=int(index),
+        object_source=None if object_source is None else str(object_source),
         object_id=object_id,
         object_family=obj.family,
         object_size=obj.size,

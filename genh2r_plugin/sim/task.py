@@ -33,6 +33,7 @@ from ..geometry import matrix_to_quat, pose_from_pq, quat_multiply, quat_rotate,
 from ..scenes import SceneSpec, check_split, make_scene
 from ..scenes.hand import hand_mesh, hand_primitives
 from ..scenes.objects.library import object_mesh, object_spec
+from ..scenes.objects.user_meshes import load_mesh_folder
 from ..scenes.trajectories import TABLE_HEIGHT, object_pose_at, object_poses_at
 from . import camera as cam
 from .agent import CONTROL_MODE, READY_QPOS, ROBOT_BASE_POSITION, ROBOT_BASE_QUAT
@@ -69,6 +70,8 @@ class HandoverEnv(BaseEnv):
         camera: ``"raycast"`` (Open3D, no GPU) or ``"sapien"`` (rendered wrist camera).
         num_points: points in the observed cloud.
         camera_size: wrist camera width = height, pixels.
+        object_source: a folder of the user's meshes (OBJ/GLB/STL/PLY) to use instead of the
+            procedural objects; unusable files are skipped with a logged reason.
     """
 
     SUPPORTED_ROBOTS = ["genh2r_panda"]
@@ -86,6 +89,7 @@ class HandoverEnv(BaseEnv):
         camera: str = "raycast",
         num_points: int = 1024,
         camera_size: int = 128,
+        object_source: str | None = None,
         robot_uids: str = "genh2r_panda",
         control_mode: str = CONTROL_MODE,
         **kwargs,
@@ -105,6 +109,9 @@ class HandoverEnv(BaseEnv):
         )
         for i in self.scene_indices:
             check_split(split, i)
+        self.object_source = None if object_source is None else str(object_source)
+        if self.object_source is not None:
+            load_mesh_folder(self.object_source)  # fails here, before any simulation, if nothing loads
         self.camera_backend = camera
         self.num_points = num_points
         self.camera_size = camera_size
@@ -178,7 +185,7 @@ class HandoverEnv(BaseEnv):
     def reset(self, seed=None, options=None):
         options = dict(options or {})
         indices = self._choose_scenes(seed, options)
-        self.scene_specs = [make_scene(self.split, i) for i in indices]
+        self.scene_specs = [make_scene(self.split, i, self.object_source) for i in indices]
         keys = tuple((s.object_id, s.hand) for s in self.scene_specs)
         if keys != self._loaded_keys:
             options["reconfigure"] = True

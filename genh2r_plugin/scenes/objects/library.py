@@ -22,6 +22,7 @@ from .procedural import (
     SEEN_FAMILIES,
     build_family_mesh,
 )
+from .user_meshes import USER_ID_BASE, user_mesh
 
 NUM_SEEN_OBJECTS = 10_000
 NUM_HELD_OUT_OBJECTS = 2_000
@@ -55,6 +56,14 @@ class ObjectSpec:
 
     @property
     def convex(self) -> bool:
+        if self.family == "user":  # a user's mesh is decomposed unless it is its own hull
+            return bool(
+                np.isclose(
+                    object_mesh(self.object_id).convex_hull.volume,
+                    object_mesh(self.object_id).volume,
+                    rtol=1e-3,
+                )
+            )
         return self.family not in NON_CONVEX_FAMILIES
 
 
@@ -64,6 +73,8 @@ def object_rng(object_id: int, purpose: str) -> np.random.Generator:
 
 
 def family_of(object_id: int) -> str:
+    if object_id >= USER_ID_BASE:
+        return "user"
     if not 0 <= object_id < NUM_OBJECTS:
         raise ValueError(f"object_id={object_id} out of range; allowed: 0..{NUM_OBJECTS - 1}")
     if object_id < NUM_SEEN_OBJECTS:
@@ -104,6 +115,8 @@ def object_mesh(object_id: int) -> trimesh.Trimesh:
     The family's shape is scaled to the sampled largest extent, then shrunk where needed so that its
     thinnest dimension fits the gripper (as the paper keeps only objects with ACRONYM grasps).
     """
+    if object_id >= USER_ID_BASE:
+        return user_mesh(object_id).mesh
     family = family_of(object_id)
     mesh = build_family_mesh(family, object_rng(object_id, "object-shape"), _sampled_size(object_id))
     thinnest = float(mesh.extents.min())
