@@ -174,3 +174,19 @@ def test_bad_options_fail_before_any_work():
         gym.make("GenH2R-Handover-v0", camera="lidar")
     with pytest.raises(ValueError, match="out of range"):
         gym.make("GenH2R-Handover-v0", split="simple_test", scene_indices=[144])
+
+
+def test_the_same_scene_and_actions_give_the_same_episode(simple_env):
+    rng = np.random.default_rng(3)
+    actions = [np.concatenate([rng.uniform(-0.03, 0.03, 6), [1.0]]).astype(np.float32) for _ in range(8)]
+    runs = []
+    for _ in range(2):
+        obs, _ = simple_env.reset(options={"scene_index": EASY_SCENE})
+        clouds, qpos = [obs["extra"]["pointcloud"].numpy()], []
+        for a in actions:
+            obs, *_ = simple_env.step(a)
+            clouds.append(obs["extra"]["pointcloud"].numpy())
+            qpos.append(obs["agent"]["qpos"].numpy())
+        runs.append((np.stack(clouds), np.stack(qpos)))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
