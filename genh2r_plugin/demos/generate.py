@@ -1,0 +1,300 @@
+"""genh2r-generate: run an expert on many scenes and write the episodes as one LeRobotDataset.
+
+Workers (local processes, or Ray tasks with ``--ray-address``) simulate episodes; the main process is
+the only writer, so the dataset's episode order follows the scene order whatever the worker count.
+The run is resumable: the scenes already in the dataset (its ``scene_index`` column) and the failed
+attempts listed in ``<root>.genh2r/generation_state.json`` (beside the dataset, which stays LeRobot's
+own folder) are skipped on restart, and the dataset is finalized
+every ``--checkpoint-every`` episodes, so an interruption loses at most the episodes since then.
+
+    genh2r-generate --split simple_train --planner scripted --num-scenes 20 --workers 2 \\
+        --root data/simple_scripted --repo-id local/genh2r_simple_scripted
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import multiprocessing as mp
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("genh2r.generate")
+
+# Experts by name. The trajectory-optimising destination / dense / landmark planners are registered
+# here as they land; "scripted" is the privileged reference of genh2r_plugin.sim.scripted.
+EXPERTS = ("scripted",)
+STATE_FILE = "generation_state.json"
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    split: str
+    planner: str
+    num_scenes: int
+    root: Path
+    repo_id: str
+    start: int = 0
+    workers: int = 1
+    camera: str = "raycast"
+    num_points: int = 1024
+    keep_failures: bool = False
+    checkpoint_every: int = 20
+    ray_address: str | None = None
+
+    def validate(self) -> None:
+        """Every option is checked before any work starts."""
+        from ..scenes import check_split
+        from ..sim.camera import CAMERA_BACKENDS
+
+        info = check_split(self.split)
+        if self.planner not in EXPERTS:
+            raise ValueError(f"unknown planner {self.planner!r}; allowed: {list(EXPERTS)}")
+        if self.num_scenes < 1:
+            raise ValueError(f"--num-scenes must be >= 1, got {self.num_scenes}")
+        if self.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        if self.checkpoint_every < 1:
+            raise ValueError(f"--checkpoint-every must be >= 1, got {self.checkpoint_every}")
+        if not 0 <= self.start or self.start + self.num_scenes > info.size:
+            raise ValueError(
+                f"scenes {self.start}..{self.start + self.num_scenes - 1} out of range for split "
+                f"{self.split!r}; allowed: 0..{info.size - 1}"
+            )
+        if self.camera not in CAMERA_BACKENDS:
+            raise ValueError(f"unknown camera {self.camera!r}; allowed: {list(CAMERA_BACKENDS)}")
+        if self.camera == "sapien":
+            from ..sim.render_check import has_render_device
+
+            if not has_render_device():
+                raise ValueError(
+                    "camera 'sapien' needs a Vulkan render device and this machine has none; "
+                    "use camera 'raycast' or run scripts/setup.sh"
+                )
+
+
+@dataclass
+class EpisodeRecord:
+    scene_index: int
+    outcome: str
+    time: float
+    steps: int
+    wall_s: float
+    frames: list = field(default_factory=list)
+
+
+_WORKER_ENV = {}
+
+
+def run_episode(split: str, index: int, planner: str, camera: str, num_points: int) -> EpisodeRecord:
+    """Simulate one expert episode (in a worker) and return its frames and outcome."""
+    import gymnasium as gym
+    import torch
+
+    import genh2r_plugin  # noqa: F401
+
+    from ..sim.rules import Outcome
+    from ..sim.scripted import ScriptedHandover
+    from .writer import frame_from_step
+
+    torch.set_num_threads(1)
+    key = (split, camera, num_points)
+    if key not in _WORKER_ENV:
+        _WORKER_ENV.clear()
+        _WORKER_ENV[key] = gym.make("GenH2R-Handover-v0", split=split, camera=camera, num_points=num_points)
+    env = _WORKER_ENV[key]
+    t0 = time.perf_counter()
+    obs, info = env.reset(options={"scene_index": index})
+    expert = ScriptedHandover(env)
+    frames, steps = [], 0
+    while True:
+        action = expert.act()
+        frames.append(frame_from_step(env, obs, info, action))
+        obs, _, term, trunc, info = env.step(action)
+        steps += 1
+        if term or trunc:
+            break
+    outcome = Outcome(int(info["outcome"])).label
+    return EpisodeRecord(index, outcome, float(info["outcome_time"]), steps, time.perf_counter() - t0, frames)
+
+
+def _run_episode_args(args: tuple) -> EpisodeRecord:
+    return run_episode(*args)
+
+
+def sidecar(root: Path) -> Path:
+    """The folder beside the dataset with the generation state, report and log."""
+    return root.with_name(root.name + ".genh2r")
+
+
+def _done_scenes(root: Path) -> tuple[set[int], dict]:
+    state_path = sidecar(root) / STATE_FILE
+    state = json.loads(state_path.read_text()) if state_path.exists() else {"attempts": {}}
+    done = {int(k) for k in state["attempts"]}
+    if (root / "meta" / "info.json").exists():
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        ds = LeRobotDataset(root.name, root=root)
+        done |= {int(x) for x in np.unique(np.asarray(ds.hf_dataset["scene_index"]).reshape(-1))}
+    return done, state
+
+
+def _write_state(root: Path, state: dict) -> None:
+    tmp = sidecar(root) / f"{STATE_FILE}.tmp"
+    tmp.write_text(json.dumps(state, indent=1, sort_keys=True))
+    os.replace(tmp, sidecar(root) / STATE_FILE)  # atomic: never a half-written state
+
+
+def _episode_results(cfg: GenerateConfig, todo: list[int]):
+    args = [(cfg.split, i, cfg.planner, cfg.camera, cfg.num_points) for i in todo]
+    if cfg.ray_address:
+        import ray
+
+        ray.init(
+            address=None if cfg.ray_address == "local" else cfg.ray_address,
+            include_dashboard=False,
+            num_cpus=cfg.workers if cfg.ray_address == "local" else None,
+            log_to_driver=False,
+        )
+        remote = ray.remote(num_cpus=1)(run_episode)
+        refs = [remote.remote(*a) for a in args]
+        try:
+            for ref in refs:  # in scene order
+                yield ray.get(ref)
+        finally:
+            ray.shutdown()
+    elif cfg.workers == 1:
+        for a in args:
+            yield run_episode(*a)
+    else:
+        with mp.get_context("spawn").Pool(cfg.workers) as pool:
+            yield from pool.imap(_run_episode_args, args)
+
+
+def generate(cfg: GenerateConfig) -> dict:
+    """Generate (or resume) the dataset; returns the report, also written as ``generation_report.json``."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm import tqdm
+
+    from .writer import FPS, dataset_features
+
+    cfg.validate()
+    cfg.root.parent.mkdir(parents=True, exist_ok=True)
+    sidecar(cfg.root).mkdir(exist_ok=True)
+    done, state = _done_scenes(cfg.root)
+    state.setdefault("config", {k: str(v) for k, v in asdict(cfg).items()})
+    todo = [i for i in range(cfg.start, cfg.start + cfg.num_scenes) if i not in done]
+    log.info("%d of %d scenes already done; %d to run", cfg.num_scenes - len(todo), cfg.num_scenes, len(todo))
+
+    def open_dataset():
+        if (cfg.root / "meta" / "info.json").exists():
+            return LeRobotDataset.resume(cfg.repo_id, root=cfg.root)
+        return LeRobotDataset.create(
+            cfg.repo_id,
+            fps=FPS,
+            features=dataset_features(cfg.num_points),
+            root=cfg.root,
+            use_videos=False,
+            robot_type="panda",
+        )
+
+    ds, since_checkpoint, t0 = None, 0, time.perf_counter()
+    bar = tqdm(total=len(todo), desc=f"{cfg.planner} on {cfg.split}", unit="scene")
+    try:
+        for rec in _episode_results(cfg, todo):
+            if rec.outcome == "success" or cfg.keep_failures:
+                ds = ds or open_dataset()
+                for frame in rec.frames:
+                    ds.add_frame(frame)
+                ds.save_episode()
+                since_checkpoint += 1
+            state["attempts"][str(rec.scene_index)] = {
+                "outcome": rec.outcome,
+                "time": rec.time,
+                "steps": rec.steps,
+                "wall_s": rec.wall_s,
+            }
+            if since_checkpoint >= cfg.checkpoint_every:
+                ds.finalize()
+                ds, since_checkpoint = None, 0
+            _write_state(cfg.root, state)
+            bar.update(1)
+            bar.set_postfix(outcome=rec.outcome)
+    finally:
+        bar.close()
+        if ds is not None:
+            ds.finalize()
+        _write_state(cfg.root, state)
+    return _report(cfg, state, time.perf_counter() - t0)
+
+
+def _report(cfg: GenerateConfig, state: dict, wall: float) -> dict:
+    from ..sim.metrics import EpisodeResult, compute_metrics
+
+    attempts = {
+        int(k): v for k, v in state["attempts"].items() if cfg.start <= int(k) < cfg.start + cfg.num_scenes
+    }
+    results = [EpisodeResult(v["outcome"], v["time"]) for _, v in sorted(attempts.items())]
+    metrics = compute_metrics(results) if results else None
+    report = {
+        "split": cfg.split,
+        "planner": cfg.planner,
+        "scenes": len(attempts),
+        "wall_s_this_run": wall,
+        "kept_episodes": sum(v["outcome"] == "success" or cfg.keep_failures for v in attempts.values()),
+        "metrics": metrics.to_dict() if metrics else None,
+        "summary": metrics.summary() if metrics else "",
+    }
+    (sidecar(cfg.root) / "generation_report.json").write_text(json.dumps(report, indent=2))
+    log.info("%s", report["summary"])
+    return report
+
+
+def main(argv: list[str] | None = None) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    p = argparse.ArgumentParser(
+        prog="genh2r-generate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--split", required=True)
+    p.add_argument("--planner", required=True, help=f"one of {list(EXPERTS)}")
+    p.add_argument("--num-scenes", type=int, required=True)
+    p.add_argument("--start", type=int, default=0)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--root", type=Path, required=True)
+    p.add_argument("--repo-id", required=True)
+    p.add_argument("--camera", default="raycast")
+    p.add_argument("--num-points", type=int, default=1024)
+    p.add_argument("--keep-failures", action="store_true")
+    p.add_argument("--checkpoint-every", type=int, default=20)
+    p.add_argument(
+        "--ray-address", default=None, help="'local' for a local Ray cluster, or a cluster address"
+    )
+    a = p.parse_args(argv)
+    cfg = GenerateConfig(
+        split=a.split,
+        planner=a.planner,
+        num_scenes=a.num_scenes,
+        root=a.root,
+        repo_id=a.repo_id,
+        start=a.start,
+        workers=a.workers,
+        camera=a.camera,
+        num_points=a.num_points,
+        keep_failures=a.keep_failures,
+        checkpoint_every=a.checkpoint_every,
+        ray_address=a.ray_address,
+    )
+    try:
+        cfg.validate()
+    except ValueError as exc:
+        p.error(str(exc))
+    print(json.dumps(generate(cfg), indent=2))
+
+
+if __name__ == "__main__":
+    main()
