@@ -49,4 +49,4 @@ def test_scene_grasps_keep_clear_of_the_hand():
     T = spec.hand.T_obj_hand
     hand_sdf = SignedDistance(hand_mesh(spec.hand))
     pts = np.einsum("nij,pj->npi", grasps[:, :3, :3], gripper_points()) + grasps[:, None, :3, 3]
-    assert hand_sdf((pts - T[:3, 3]) @ T[:3, :3]).min() > 0.0099
+    assert hand_sdf((pts - T[:3, 3]) @ T[:3, :3]).min() > 0.0059

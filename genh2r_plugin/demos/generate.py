@@ -26,9 +26,9 @@ import numpy as np
 
 log = logging.getLogger("genh2r.generate")
 
-# Experts by name. The trajectory-optimising destination / dense / landmark planners are registered
-# here as they land; "scripted" is the privileged reference of genh2r_plugin.sim.scripted.
-EXPERTS = ("scripted",)
+# Experts by name: the three planners of demos/planners.py, and "scripted", the privileged reference
+# of genh2r_plugin.sim.scripted (no planning; for smoke runs).
+EXPERTS = ("destination", "dense", "landmark", "scripted")
 STATE_FILE = "generation_state.json"
 
 
@@ -100,6 +100,7 @@ def run_episode(split: str, index: int, planner: str, camera: str, num_points: i
 
     from ..sim.rules import Outcome
     from ..sim.scripted import ScriptedHandover
+    from .planners import HandoverPlanner, PlannerConfig
     from .writer import frame_from_step
 
     torch.set_num_threads(1)
@@ -110,7 +111,7 @@ def run_episode(split: str, index: int, planner: str, camera: str, num_points: i
     env = _WORKER_ENV[key]
     t0 = time.perf_counter()
     obs, info = env.reset(options={"scene_index": index})
-    expert = ScriptedHandover(env)
+    expert = ScriptedHandover(env) if planner == "scripted" else HandoverPlanner(env, PlannerConfig(planner))
     frames, steps = [], 0
     while True:
         action = expert.act()

@@ -23,6 +23,7 @@ log = logging.getLogger(__name__)
 MAX_OPENING = 0.08
 FRICTION_CONE = np.arctan(0.5)  # half-angle of the friction cone for mu = 0.5
 MIN_GRASPS = 200
+NUM_SAMPLED = 600  # candidates kept per object before the per-scene hand filter
 
 
 def gripper_points(opening: float = MAX_OPENING) -> np.ndarray:
@@ -48,11 +49,18 @@ def gripper_points(opening: float = MAX_OPENING) -> np.ndarray:
     return np.concatenate([fingers, body])
 
 
-def _frames(centers: np.ndarray, axes: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """TCP poses with closing axis ``axes`` (y) and the approach rotated by ``angles`` about it."""
+def _frames(
+    centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, inward: np.ndarray | None = None
+) -> np.ndarray:
+    """TCP poses with closing axis ``axes`` (y) and the approach (z) rotated by ``angles`` about it from
+    ``inward`` (projected perpendicular to y), or from an arbitrary perpendicular when not given."""
     y = axes / np.linalg.norm(axes, axis=1, keepdims=True)
     helper = np.where(np.abs(y[:, 2:3]) < 0.9, [[0.0, 0, 1]], [[1.0, 0, 0]])
     z0 = np.cross(helper, y)
+    if inward is not None:
+        proj = inward - np.einsum("ij,ij->i", inward, y)[:, None] * y
+        ok = np.linalg.norm(proj, axis=1) > 1e-3
+        z0[ok] = proj[ok]
     z0 /= np.linalg.norm(z0, axis=1, keepdims=True)
     x0 = np.cross(y, z0)
     c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
@@ -119,10 +127,10 @@ def object_grasps(object_id: int) -> np.ndarray:
     from ..scenes.objects.library import object_mesh, object_rng
 
     mesh = object_mesh(object_id)
-    path = cache_dir() / "grasps" / f"{mesh_hash(mesh)}.npy"
+    path = cache_dir() / "grasps" / f"{mesh_hash(mesh)}_v2_{NUM_SAMPLED}.npy"
     if path.exists():
         return np.load(path)
-    grasps = sample_antipodal_grasps(mesh, object_rng(object_id, "gripper-grasps"))
+    grasps = sample_antipodal_grasps(mesh, object_rng(object_id, "gripper-grasps"), num=NUM_SAMPLED)
     if len(grasps) < MIN_GRASPS:
         log.warning("object %d: only %d collision-free antipodal grasps", object_id, len(grasps))
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -132,13 +140,26 @@ def object_grasps(object_id: int) -> np.ndarray:
     return grasps
 
 
-def filter_against_hand(grasps: np.ndarray, hand_grasp, clearance: float = 0.01) -> np.ndarray:
-    """Grasps whose open gripper keeps ``clearance`` from the person's hand (both in the object frame)."""
+def closing_region_points() -> np.ndarray:
+    """Points the fingers sweep through while closing (TCP frame): the person's hand must not be there."""
+    return np.array(
+        [
+            [x, y, z]
+            for x in (-0.009, 0.0, 0.009)
+            for y in np.linspace(-0.04, 0.04, 9)
+            for z in np.linspace(-0.045, 0.0, 4)
+        ]
+    )
+
+
+def filter_against_hand(grasps: np.ndarray, hand_grasp, clearance: float = 0.006) -> np.ndarray:
+    """Grasps whose open gripper, and the region its fingers sweep when closing, keep ``clearance``
+    from the person's hand (grasps and hand both in the object frame)."""
     if len(grasps) == 0:
         return grasps
     hand_sdf = SignedDistance(hand_mesh(hand_grasp))
     T = hand_grasp.T_obj_hand
-    gpts = gripper_points()
+    gpts = np.concatenate([gripper_points(), closing_region_points()])
     world = np.einsum("nij,pj->npi", grasps[:, :3, :3], gpts) + grasps[:, None, :3, 3]
     local = (world - T[:3, 3]) @ T[:3, :3]  # into the hand frame
     return grasps[hand_sdf(local).min(axis=1) > clearance]

@@ -19,6 +19,9 @@ class ArmIK:
         self._link = kin.end_link_idx
         self._mask = kin.qmask.cpu().numpy().astype(int).tolist()
         self._active = kin.pmodel_active_joint_indices.cpu().numpy()
+        self._link_names = [
+            link.name for link in u.agent.robot.links if link.name in kin._kinematic_chain_link_names
+        ]
         base = u.agent.robot.pose
         self._base_inv = invert_pose(pose_from_pq(base.p[0].cpu().numpy(), base.q[0].cpu().numpy()))
 
@@ -44,3 +47,35 @@ class ArmIK:
         return invert_pose(self._base_inv) @ pose_from_pq(
             np.asarray(p.p, np.float64), np.asarray(p.q, np.float64)
         )
+
+    @property
+    def base_position(self) -> np.ndarray:
+        return invert_pose(self._base_inv)[:3, 3]
+
+    @property
+    def link_names(self) -> list[str]:
+        return list(self._link_names)
+
+    def link_poses(self, q: np.ndarray, links) -> dict[int, np.ndarray]:
+        """World poses of Pinocchio links ``links`` at arm joints ``q`` (7)."""
+        full = np.zeros(9)
+        full[:7] = q[:7]
+        self._pmodel.compute_forward_kinematics(full)
+        base = invert_pose(self._base_inv)
+        out = {}
+        for k in links:
+            p = self._pmodel.get_link_pose(int(k))
+            out[int(k)] = base @ pose_from_pq(np.asarray(p.p, np.float64), np.asarray(p.q, np.float64))
+        return out
+
+    def link_jacobians(self, q: np.ndarray, links) -> dict[int, np.ndarray]:
+        """World-frame spatial Jacobians (6, 9) of the links at ``q`` (rotated from the base frame)."""
+        full = np.zeros(9)
+        full[:7] = q[:7]
+        self._pmodel.compute_full_jacobian(full)
+        R = invert_pose(self._base_inv)[:3, :3]
+        out = {}
+        for k in links:
+            J = np.asarray(self._pmodel.get_link_jacobian(int(k), local=False))
+            out[int(k)] = np.concatenate([R @ J[:3], R @ J[3:]])
+        return out

@@ -1,0 +1,157 @@
+"""Joint-space trajectory optimisation in the spirit of CHOMP / OMG-Planner.
+
+The robot is a cloud of points on its links' collision meshes; obstacles are signed-distance
+functions (the table as a box, the person's hand and the object as meshes). The cost of a path
+q_0..q_T (ends fixed) is smoothness (squared joint accelerations) plus a hinge on each point's
+clearance below ``margin``; the update is CHOMP's covariant gradient step, preconditioned by the
+smoothness metric, with joint limits enforced by clipping.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from ..scenes.hand import SignedDistance
+
+
+@dataclass
+class Obstacle:
+    """A signed distance in a moving frame: world point p -> sdf(inv(pose) p)."""
+
+    sdf: SignedDistance | None
+    pose: np.ndarray
+    box_half: np.ndarray | None = None  # analytic box instead of a mesh
+
+    def distance(self, pts: np.ndarray) -> np.ndarray:
+        local = (pts - self.pose[:3, 3]) @ self.pose[:3, :3]
+        if self.box_half is not None:
+            q = np.abs(local) - self.box_half
+            outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+            return outside + np.minimum(q.max(axis=-1), 0.0)
+        return self.sdf(local)
+
+
+def mesh_obstacle(mesh: trimesh.Trimesh, pose: np.ndarray) -> Obstacle:
+    return Obstacle(SignedDistance(mesh), pose)
+
+
+class RobotPoints:
+    """Points on the Panda's collision meshes, each attached to a link of the Pinocchio model."""
+
+    def __init__(self, env, ik, per_link: int = 24, seed: int = 0):
+        from mani_skill.utils.geometry.trimesh_utils import get_component_mesh
+
+        u = env.unwrapped
+        self.ik = ik
+        names = ik.link_names
+        rng = np.random.default_rng(seed)
+        hand = u.agent.robot.links_map["panda_hand"]
+        hand_pose = hand._objs[0].entity_pose.to_transformation_matrix()
+        link_idx, local = [], []
+        for link in u.agent.robot.links:
+            mesh = get_component_mesh(link._objs[0], to_world_frame=False)
+            if mesh is None or link.name in ("panda_link0",):
+                continue  # the base never moves
+            pts = mesh.sample(per_link, seed=int(rng.integers(2**31)))
+            if link.name in names:
+                link_idx.append(np.full(len(pts), names.index(link.name)))
+                local.append(pts)
+            else:  # the fingers: fixed to the hand while they are open
+                T = np.linalg.inv(hand_pose) @ link._objs[0].entity_pose.to_transformation_matrix()
+                link_idx.append(np.full(len(pts), names.index("panda_hand")))
+                local.append(pts @ T[:3, :3].T + T[:3, 3])
+        self.link_idx = np.concatenate(link_idx)
+        self.local = np.concatenate(local)
+        self.links = np.unique(self.link_idx)
+
+    def world(self, q: np.ndarray, jacobian: bool = False):
+        """World points (P, 3), and with ``jacobian`` their (P, 3, 7) derivatives w.r.t. the arm joints."""
+        poses = self.ik.link_poses(q, self.links)
+        pts = np.empty_like(self.local)
+        for k in self.links:
+            m = self.link_idx == k
+            T = poses[k]
+            pts[m] = self.local[m] @ T[:3, :3].T + T[:3, 3]
+        if not jacobian:
+            return pts
+        jac = np.empty((len(pts), 3, 7))
+        base = self.ik.base_position
+        for k, J in self.ik.link_jacobians(q, self.links).items():
+            m = self.link_idx == k
+            p = pts[m] - base  # the Jacobian's linear part is the velocity at the base origin
+            # velocity of a point p on the link: v + w x p (world-frame spatial Jacobian)
+            jv, jw = J[:3, :7], J[3:, :7]
+            jac[m] = jv[None] - np.cross(p[:, :, None], jw[None], axisa=1, axisb=1, axisc=1)
+        return pts, jac
+
+
+def _sdf_gradient(
+    obstacles: list[Obstacle], pts: np.ndarray, eps: float = 1e-3
+) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum distance over obstacles and its gradient by central differences (P,), (P, 3)."""
+    offsets = np.concatenate([np.zeros((1, 3)), np.eye(3) * eps, -np.eye(3) * eps])
+    probe = pts[:, None, :] + offsets[None]  # (P, 7, 3)
+    d = np.min([o.distance(probe) for o in obstacles], axis=0)
+    grad = (d[:, 1:4] - d[:, 4:7]) / (2 * eps)
+    return d[:, 0], grad
+
+
+def optimize_path(
+    points: RobotPoints,
+    q_start: np.ndarray,
+    q_goal: np.ndarray,
+    obstacles: list[Obstacle],
+    lower: np.ndarray,
+    upper: np.ndarray,
+    num_waypoints: int = 10,
+    iterations: int = 25,
+    margin: float = 0.03,
+    step: float = 0.5,
+    collision_weight: float = 20.0,
+) -> tuple[np.ndarray, float]:
+    """A smooth collision-avoiding joint path from ``q_start`` to ``q_goal`` (7 arm joints each).
+
+    Returns the path (num_waypoints + 2, 7) and its smallest clearance to any obstacle.
+    """
+    n = num_waypoints
+    alphas = np.linspace(0, 1, n + 2)[1:-1, None]
+    xi = (1 - alphas) * q_start + alphas * q_goal
+    # finite-difference acceleration operator over interior points (ends fixed): A = K^T K
+    K = np.zeros((n + 1, n))
+    for i in range(n):
+        K[i, i], K[i + 1, i] = 1.0, -1.0
+    A = K.T @ K
+    A_inv = np.linalg.inv(A)
+    e = np.zeros((n + 1, 7))
+    e[0], e[-1] = -q_start, q_goal
+    min_clear = np.inf
+    for _ in range(iterations):
+        g_smooth = A @ xi + K.T @ e
+        g_coll = np.zeros_like(xi)
+        min_clear = np.inf
+        for t in range(n):
+            pts, jac = points.world(xi[t], jacobian=True)
+            d, grad = _sdf_gradient(obstacles, pts)
+            min_clear = min(min_clear, float(d.min()))
+            active = d < margin
+            if active.any():
+                w = (margin - d[active])[:, None] * -grad[active]  # push along the outward normal
+                g_coll[t] = -np.einsum("pi,pij->j", w, jac[active])
+        xi = np.clip(xi - step * A_inv @ (0.05 * g_smooth + collision_weight * g_coll) / n, lower, upper)
+        if min_clear > margin:
+            break
+    path = np.concatenate([q_start[None], xi, q_goal[None]])
+    return path, min_clear
+
+
+def resample_path(path: np.ndarray, step: float) -> np.ndarray:
+    """Resample a joint path to waypoints a constant joint-space distance ``step`` apart (supp. eq. 2)."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] < 1e-9:
+        return path[-1:]
+    targets = np.append(np.arange(step, s[-1], step), s[-1])
+    return np.stack([np.interp(targets, s, path[:, j]) for j in range(path.shape[1])], axis=1)

@@ -1,0 +1,194 @@
+"""The privileged experts: destination, dense and landmark planning (paper section 3.3, supp. A.2).
+
+All three share one sequential step (SPEC section 3): take the object pose to plan for, sort the
+scene's candidate grasps by pose distance to the current end effector, try IK from the nearest
+(seeded with the current arm configuration) until one reaches both the grasp and its stand-off, and
+optimise a joint path there (``optimizer.py``) only for that grasp. They differ in which pose they plan
+for and how often:
+
+- destination: once, for the pose where the trajectory ends;
+- dense: every control step, for the current pose;
+- landmark: every ``period`` steps, for the pose at min(t + period, next endpoint).
+
+The path is resampled to a constant joint-space step and executed as egocentric end-effector actions;
+once at the grasp the gripper closes (0.52 s), backs out 9 cm along its approach axis and carries the
+object to the goal in 3 cm steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import MAX_DELTA_POS, MAX_DELTA_ROT, egocentric_delta, make_pose
+from ..scenes.hand import hand_mesh
+from ..scenes.objects.library import object_mesh
+from ..scenes.trajectories import object_pose_at
+from ..sim.rules import GOAL_CENTER
+from .grasps import scene_grasps
+from .ik import ArmIK
+from .optimizer import Obstacle, RobotPoints, mesh_obstacle, optimize_path, resample_path
+
+PLANNERS = ("destination", "dense", "landmark")
+CONTROL_DT = 0.13
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    kind: str = "landmark"
+    period: int = 5  # control steps between replans (0.65 s), landmark only
+    standoff: float = 0.1  # pre-grasp distance behind the grasp along the approach axis, metres
+    resample_step: float = 0.08  # joint-space distance between executed waypoints (supp. eq. 2)
+    close_steps: int = 4  # 0.52 s
+    retreat_steps: int = 3  # 9 cm back along the approach axis before carrying
+    carry_step: float = 0.03
+
+    def __post_init__(self):
+        if self.kind not in PLANNERS:
+            raise ValueError(f"unknown planner {self.kind!r}; allowed: {list(PLANNERS)}")
+
+
+def select_grasp(
+    obj_pose: np.ndarray,
+    object_id: int,
+    hand_grasp,
+    tcp_pose: np.ndarray,
+    ik: ArmIK,
+    q0: np.ndarray,
+    standoff: float,
+    max_tries: int = 40,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """(grasp pose, IK solution) of the nearest reachable candidate grasp for the object at ``obj_pose``."""
+    grasps = scene_grasps(object_id, hand_grasp)
+    if len(grasps) == 0:
+        return None
+    flip = make_pose(np.diag([-1.0, -1.0, 1.0]))  # a parallel gripper is symmetric under a half turn
+    world = np.concatenate([obj_pose @ grasps, obj_pose @ grasps @ flip])
+    toward = world[:, :3, 3] - ik.base_position
+    toward /= np.linalg.norm(toward, axis=1, keepdims=True)
+    world = world[np.einsum("ij,ij->i", world[:, :3, 2], toward) > 0.2]  # approach from the robot's side
+    if len(world) == 0:
+        return None
+    rot = np.arccos(np.clip((np.einsum("nij,ij->n", world[:, :3, :3], tcp_pose[:3, :3]) - 1) / 2, -1, 1))
+    dist = np.linalg.norm(world[:, :3, 3] - tcp_pose[:3, 3], axis=1) + 0.1 * rot
+    for k in np.argsort(dist)[:max_tries]:
+        q_pre = ik.solve(world[k] @ make_pose(translation=[0, 0, -standoff]), q0)
+        if q_pre is not None and ik.solve(world[k], q_pre) is not None:
+            return world[k], q_pre
+    return None
+
+
+def bounded_action(
+    tcp_pose: np.ndarray, target: np.ndarray, gripper: float, max_pos: float = MAX_DELTA_POS
+) -> np.ndarray:
+    delta = egocentric_delta(tcp_pose, target)
+    norm = np.linalg.norm(delta[:3])
+    if norm > max_pos:
+        delta[:3] *= max_pos / norm
+    angle = np.linalg.norm(delta[3:])
+    if angle > MAX_DELTA_ROT:
+        delta[3:] *= MAX_DELTA_ROT / angle
+    return np.concatenate([delta, [gripper]]).astype(np.float32)
+
+
+class HandoverPlanner:
+    """A privileged expert over ``GenH2R-Handover-v0`` (num_envs = 1): ``reset()``, then ``act()`` each step."""
+
+    def __init__(self, env, config: PlannerConfig):
+        self.env, self.cfg = env.unwrapped, config
+        self.ik = ArmIK(env)
+        self.points = RobotPoints(env, self.ik)
+        robot = self.env.agent.robot
+        limits = robot.get_qlimits()[0].cpu().numpy()
+        self.lower, self.upper = limits[:7, 0], limits[:7, 1]
+        self.reset()
+
+    def reset(self) -> None:
+        self.phase, self.step, self.waypoints, self.grasp_in_object = "reach", 0, [], None
+        self.plan_count, self.counter = 0, 0
+
+    # -- what to plan for
+    def _target_time(self) -> float:
+        env, spec = self.env, self.env.scene_specs[0]
+        t = float(env._human_t[0])
+        if env._stopped[0]:
+            return t  # the person waits: plan for where the object is
+        if self.cfg.kind == "destination":
+            return spec.trajectory.duration
+        if self.cfg.kind == "dense":
+            return t
+        ends = [e for e in spec.trajectory.endpoint_times if e > t + 1e-6]
+        horizon = t + self.cfg.period * CONTROL_DT
+        return min(horizon, ends[0]) if ends else horizon
+
+    def _due(self) -> bool:
+        if self.grasp_in_object is None:
+            return True  # nothing reachable yet: try again as the person moves
+        if self.cfg.kind == "destination":
+            return False
+        period = 1 if self.cfg.kind == "dense" else self.cfg.period
+        return self.step % period == 0
+
+    def _plan(self) -> None:
+        env, spec = self.env, self.env.scene_specs[0]
+        obj_pose = object_pose_at(spec.trajectory, self._target_time())
+        q_now = env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+        tcp = env.tcp_world_pose(0)
+        choice = None
+        if self.grasp_in_object is not None:  # keep the current grasp while it stays reachable
+            grasp = obj_pose @ self.grasp_in_object
+            q_pre = self.ik.solve(grasp @ make_pose(translation=[0, 0, -self.cfg.standoff]), q_now)
+            choice = (grasp, q_pre) if q_pre is not None else None
+        if choice is None:
+            choice = select_grasp(obj_pose, spec.object_id, spec.hand, tcp, self.ik, q_now, self.cfg.standoff)
+        self.plan_count += 1
+        if choice is None:
+            return  # keep the previous plan (or wait) when no candidate is reachable
+        grasp, q_pre = choice
+        self.grasp_in_object = np.linalg.inv(obj_pose) @ grasp
+        obstacles = [
+            Obstacle(None, make_pose(translation=[0.61, 0.28, 0.9]), box_half=np.array([0.6, 0.45, 0.02])),
+            mesh_obstacle(hand_mesh(spec.hand), obj_pose @ spec.hand.T_obj_hand),
+            mesh_obstacle(object_mesh(spec.object_id), obj_pose),
+        ]
+        path, _ = optimize_path(self.points, q_now[:7], q_pre[:7], obstacles, self.lower, self.upper)
+        self.waypoints = list(resample_path(path, self.cfg.resample_step))
+
+    # -- the action
+    def act(self) -> np.ndarray:
+        env = self.env
+        tcp = env.tcp_world_pose(0)
+        self.step += 1
+        if self.phase == "reach":
+            if self._due():
+                self._plan()
+            if self.grasp_in_object is None:
+                return np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)
+            grasp = env.object_world_pose(0) @ self.grasp_in_object
+            pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
+            near = np.linalg.norm(tcp[:3, 3] - pre[:3, 3]) < 0.02
+            if near or (env._stopped[0] and not self.waypoints):
+                self.phase, self.counter = "insert", 0
+            elif self.waypoints:
+                return bounded_action(tcp, self.ik.fk(self.waypoints.pop(0)), 1.0)
+            else:
+                return bounded_action(tcp, pre, 1.0)
+        if self.phase == "insert":
+            grasp = env.object_world_pose(0) @ self.grasp_in_object
+            self.counter += 1
+            if np.linalg.norm(tcp[:3, 3] - grasp[:3, 3]) < 0.01 or self.counter > 8:
+                self.phase, self.counter = "close", 0
+            else:
+                return bounded_action(tcp, grasp, 1.0, max_pos=0.03)
+        if self.phase == "close":
+            self.counter += 1
+            if self.counter >= self.cfg.close_steps:
+                self.phase, self.counter = "retreat", 0
+            return np.array([0, 0, 0, 0, 0, 0, -1.0], np.float32)
+        if self.phase == "retreat":  # back out along the approach axis, away from the person's hand
+            self.counter += 1
+            if self.counter >= self.cfg.retreat_steps:
+                self.phase = "carry"
+            return np.array([0, 0, -self.cfg.carry_step, 0, 0, 0, -1.0], np.float32)
+        return bounded_action(tcp, make_pose(tcp[:3, :3], GOAL_CENTER), -1.0, max_pos=self.cfg.carry_step)

@@ -1,0 +1,60 @@
+"""The privileged planners: trajectory optimisation clears obstacles, paths are resampled evenly, and
+the landmark and destination experts take an object from the hand on an easy scene."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from genh2r_plugin.demos.ik import ArmIK
+from genh2r_plugin.demos.optimizer import Obstacle, RobotPoints, optimize_path, resample_path
+from genh2r_plugin.demos.planners import HandoverPlanner, PlannerConfig
+from genh2r_plugin.geometry import make_pose
+from genh2r_plugin.sim.rules import Outcome
+
+
+def test_resample_path_has_constant_steps():
+    path = np.array([[0.0] * 7, [0.2] * 7, [1.0] * 7])  # uneven segments along one line, length sqrt(7)
+    out = resample_path(path, 0.3)
+    steps = np.linalg.norm(np.diff(np.concatenate([path[:1], out]), axis=0), axis=1)
+    np.testing.assert_allclose(steps[:-1], 0.3, atol=1e-9)
+    assert 0 < steps[-1] <= 0.3
+    np.testing.assert_allclose(out[-1], path[-1])
+
+
+def test_optimizer_moves_the_arm_around_an_obstacle(simple_env):
+    simple_env.reset(options={"scene_index": 4})
+    ik = ArmIK(simple_env)
+    points = RobotPoints(simple_env, ik)
+    q0 = simple_env.unwrapped.agent.robot.get_qpos()[0].numpy().astype(np.float64)[:7]
+    q1 = q0.copy()
+    q1[0] += 0.8  # swing the arm sideways
+    mid = points.world((q0 + q1) / 2)
+    hand_mid = mid[points.link_idx == ik.link_names.index("panda_hand")].mean(axis=0)
+    box = Obstacle(None, make_pose(translation=hand_mid), box_half=np.array([0.05, 0.05, 0.05]))
+    lower, upper = np.full(7, -2.9), np.full(7, 2.9)
+    straight = np.linspace(q0, q1, 12)
+    before = min(box.distance(points.world(q)).min() for q in straight)
+    path, clearance = optimize_path(points, q0, q1, [box], lower, upper, iterations=60)
+    assert before < 0.0  # the straight path goes through the box
+    assert clearance > before + 0.02  # the optimised one clears it by much more
+    np.testing.assert_allclose(path[0], q0)
+    np.testing.assert_allclose(path[-1], q1)
+
+
+@pytest.mark.parametrize("kind", ["landmark", "destination"])
+def test_planner_takes_the_object_on_an_easy_scene(simple_env, kind):
+    simple_env.reset(options={"scene_index": 4})
+    planner = HandoverPlanner(simple_env, PlannerConfig(kind))
+    for _ in range(100):
+        _, _, term, trunc, info = simple_env.step(planner.act())
+        if term or trunc:
+            break
+    assert int(info["outcome"]) == Outcome.SUCCESS
+    if kind == "destination":
+        assert planner.plan_count == 1
+
+
+def test_unknown_planner_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown planner 'oracle'.*allowed"):
+        PlannerConfig("oracle")
