@@ -93,7 +93,7 @@ def bounded_action(
 
 
 class HandoverPlanner:
-    """A privileged expert over ``GenH2R-Handover-v0`` (num_envs = 1): ``reset()``, then ``act()`` each step."""
+    """A privileged expert over ``GenH2R-Handover-v0`` (num_envs = 1): ``reset()``, then ``act()`` a step."""
 
     def __init__(self, env, config: PlannerConfig):
         self.env, self.cfg = env.unwrapped, config
