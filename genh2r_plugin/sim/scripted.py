@@ -14,39 +14,6 @@ from ..geometry import MAX_DELTA_POS, MAX_DELTA_ROT, egocentric_delta, make_pose
 from .rules import GOAL_CENTER
 
 
-def choose_grasp(
-    obj_pose: np.ndarray,
-    object_id: int,
-    hand_grasp,
-    tcp_pose: np.ndarray,
-    robot_base: np.ndarray,
-    ik,
-    q0: np.ndarray,
-    standoff: float = 0.12,
-) -> np.ndarray | None:
-    """The sampled grasp (world 4x4) nearest the current gripper pose that approaches from the robot's
-    side and whose grasp and pre-grasp poses both have IK solutions (SPEC section 3's sequential rule)."""
-    from ..demos.grasps import scene_grasps
-
-    grasps = scene_grasps(object_id, hand_grasp)
-    if len(grasps) == 0:
-        return None
-    flip = make_pose(np.diag([-1.0, -1.0, 1.0]))  # the gripper is symmetric under a half turn about z
-    world = np.concatenate([obj_pose @ grasps, obj_pose @ grasps @ flip])
-    toward = world[:, :3, 3] - robot_base
-    toward /= np.linalg.norm(toward, axis=1, keepdims=True)
-    world = world[np.einsum("ij,ij->i", world[:, :3, 2], toward) > 0.3]
-    if len(world) == 0:
-        return None
-    rot = np.arccos(np.clip((np.einsum("nij,ij->n", world[:, :3, :3], tcp_pose[:3, :3]) - 1) / 2, -1, 1))
-    dist = np.linalg.norm(world[:, :3, 3] - tcp_pose[:3, 3], axis=1) + 0.1 * rot
-    for k in np.argsort(dist)[:40]:
-        q = ik.solve(world[k], q0)
-        if q is not None and ik.solve(world[k] @ make_pose(translation=[0, 0, -standoff]), q) is not None:
-            return world[k]
-    return None
-
-
 def servo_action(
     tcp_pose: np.ndarray, target: np.ndarray, gripper: float, max_pos: float = MAX_DELTA_POS
 ) -> np.ndarray:
@@ -100,22 +67,16 @@ class ScriptedHandover:
             # Privileged: choose the grasp where the person will stop (the trajectory's end), keep it in
             # the object frame, and follow the object there.
             from ..demos.ik import ArmIK
+            from ..demos.planners import select_grasp
             from ..scenes.trajectories import object_pose_at
 
             final = object_pose_at(spec.trajectory, spec.trajectory.duration)
             self.ik = ArmIK(env)
-            grasp = choose_grasp(
-                final,
-                spec.object_id,
-                spec.hand,
-                tcp,
-                env.agent.robot.pose.p[0].numpy(),
-                self.ik,
-                env.agent.robot.get_qpos()[0].cpu().numpy(),
-            )
-            if grasp is None:
+            q0 = env.agent.robot.get_qpos()[0].cpu().numpy()
+            choice = select_grasp(final, spec.object_id, spec.hand, tcp, self.ik, q0, standoff=0.12)
+            if choice is None:
                 return np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)
-            self.grasp_in_object = np.linalg.inv(final) @ grasp
+            self.grasp_in_object = np.linalg.inv(final) @ choice[0]
         if self.phase in ("approach", "insert"):
             self.grasp = obj_pose @ self.grasp_in_object
         self.counter += 1
