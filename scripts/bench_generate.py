@@ -1,0 +1,168 @@
+"""Benchmark demonstration generation: successful demos per core-hour per planner, the time split
+(physics, camera, IK, optimisation, dataset writing), bytes per frame on disk, and 1 -> 2 worker scaling.
+
+    .venv/bin/python scripts/bench_generate.py [--split simple_test] [--scenes 8]
+
+Prints a table and writes JSON. Numbers from one run on a shared machine: compare ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+
+class Timers:
+    def __init__(self):
+        self.t = {}
+
+    def wrap(self, name, fn):
+        def inner(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                self.t[name] = self.t.get(name, 0.0) + time.perf_counter() - t0
+
+        return inner
+
+
+def time_split(split: str, planner: str, scenes: list[int]) -> dict:
+    """Run the expert in-process with timers around each stage, writing a real dataset."""
+    import gymnasium as gym
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    import genh2r_plugin  # noqa: F401
+    from genh2r_plugin.demos import ik as ik_mod
+    from genh2r_plugin.demos import planners as planners_mod
+    from genh2r_plugin.demos.writer import FPS, dataset_features, frame_from_step
+    from genh2r_plugin.sim.scripted import ScriptedHandover
+
+    torch.set_num_threads(1)
+    timers = Timers()
+    ik_mod.ArmIK.solve = timers.wrap("ik", ik_mod.ArmIK.solve)
+    planners_mod.optimize_path = timers.wrap("optimisation", planners_mod.optimize_path)
+    env = gym.make("GenH2R-Handover-v0", split=split)
+    u = env.unwrapped
+    root = Path(tempfile.mkdtemp()) / "ds"
+    ds = LeRobotDataset.create(
+        "local/bench", fps=FPS, features=dataset_features(), root=root, use_videos=False
+    )
+    frames_kept, successes, t_start = 0, 0, time.perf_counter()
+    for idx in scenes:
+        env.reset(options={"scene_index": idx})
+        u.scene.step = timers.wrap("physics", u.scene.step)
+        u.point_cloud = timers.wrap("camera", type(u).point_cloud.__get__(u))
+        expert = (
+            ScriptedHandover(env)
+            if planner == "scripted"
+            else planners_mod.HandoverPlanner(env, planners_mod.PlannerConfig(planner))
+        )
+        obs, info = u.get_obs(), u.get_info()
+        frames = []
+        while True:
+            action = expert.act()
+            frames.append(frame_from_step(env, obs, info, action))
+            obs, _, term, trunc, info = env.step(action)
+            if term or trunc:
+                break
+        if bool(info["success"]):
+            t0 = time.perf_counter()
+            for f in frames:
+                ds.add_frame(f)
+            ds.save_episode()
+            timers.t["writing"] = timers.t.get("writing", 0.0) + time.perf_counter() - t0
+            successes += 1
+            frames_kept += len(frames)
+    t0 = time.perf_counter()
+    ds.finalize()
+    timers.t["writing"] = timers.t.get("writing", 0.0) + time.perf_counter() - t0
+    wall = time.perf_counter() - t_start
+    env.close()
+    data_bytes = sum(f.stat().st_size for f in (root / "data").rglob("*.parquet")) if successes else 0
+    shutil.rmtree(root.parent, ignore_errors=True)
+    split_s = {k: v for k, v in timers.t.items()}
+    split_s["rest"] = wall - sum(split_s.values())
+    return {
+        "planner": planner,
+        "scenes": len(scenes),
+        "successes": successes,
+        "wall_s": wall,
+        "demos_per_core_hour": successes / wall * 3600,
+        "bytes_per_frame": data_bytes / max(frames_kept, 1),
+        "time_split_s": split_s,
+    }
+
+
+def scaling(split: str, planner: str, scenes: int) -> dict:
+    """Wall time of genh2r-generate with 1 and with 2 worker processes on the same scenes."""
+    from genh2r_plugin.demos.generate import GenerateConfig, generate
+
+    out = {}
+    for workers in (1, 2):
+        root = Path(tempfile.mkdtemp()) / "ds"
+        t0 = time.perf_counter()
+        generate(
+            GenerateConfig(
+                split,
+                planner,
+                num_scenes=scenes,
+                workers=workers,
+                root=root,
+                repo_id="local/bench",
+                checkpoint_every=1000,
+            )
+        )
+        out[workers] = time.perf_counter() - t0
+        shutil.rmtree(root.parent, ignore_errors=True)
+    return {"wall_s_1_worker": out[1], "wall_s_2_workers": out[2], "speedup": out[1] / out[2]}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--split", default="simple_test")
+    p.add_argument("--scenes", type=int, default=8)
+    p.add_argument("--planners", nargs="+", default=["destination", "landmark", "dense"])
+    p.add_argument("--scaling-scenes", type=int, default=8)
+    p.add_argument("--out", type=Path, default=Path("outputs/bench_generate.json"))
+    a = p.parse_args()
+    results = {
+        "split": a.split,
+        "planners": [time_split(a.split, pl, list(range(a.scenes))) for pl in a.planners],
+    }
+    results["scaling_landmark"] = scaling(a.split, "landmark", a.scaling_scenes)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(results, indent=2))
+    print(f"\n{a.split}, {a.scenes} scenes per planner, 1 thread")
+    print(
+        "| planner | successes | wall s | demos/core-hour | bytes/frame "
+        "| physics | camera | IK | optimisation | "
+        "writing | rest |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in results["planners"]:
+        t = r["time_split_s"]
+        print(
+            f"| {r['planner']} | {r['successes']}/{r['scenes']} | {r['wall_s']:.1f} | "
+            f"{r['demos_per_core_hour']:.0f} | "
+            f"{r['bytes_per_frame']:.0f} | "
+            + " | ".join(
+                f"{t.get(k, 0.0):.1f}" for k in ("physics", "camera", "ik", "optimisation", "writing", "rest")
+            )
+            + " |"
+        )
+    s = results["scaling_landmark"]
+    print(
+        f"\nlandmark, {a.scaling_scenes} scenes: 1 worker {s['wall_s_1_worker']:.1f} s, 2 workers "
+        f"{s['wall_s_2_workers']:.1f} s, speed-up {s['speedup']:.2f}x"
+    )
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
