@@ -38,7 +38,7 @@ from ..scenes.trajectories import TABLE_HEIGHT, object_pose_at, object_poses_at
 from . import camera as cam
 from .agent import CONTROL_MODE, READY_QPOS, ROBOT_BASE_POSITION, ROBOT_BASE_QUAT
 from .assets import finger_mesh, mesh_files
-from .rules import GOAL_CENTER, GOAL_RADIUS, HandoverRules, Outcome, Reading
+from .rules import GOAL_CENTER, HandoverRules, Outcome, Reading
 
 CONTROL_DT = 0.13
 SIM_FREQ = 200
@@ -286,9 +286,8 @@ class HandoverEnv(BaseEnv):
             self._human_t = np.zeros(n)
             self._sim_t = np.zeros(n)
             self._stopped = np.zeros(n, bool)
-            self._substep = 0
             self._rules = [HandoverRules(TABLE_HEIGHT) for _ in range(n)]
-        self._pc_rng = [None] * n
+            self._pc_rng = [None] * n
         self._substep = 0
         for i in env_idx.tolist():
             self._human_t[i] = self._sim_t[i] = 0.0
@@ -479,7 +478,3 @@ class HandoverEnv(BaseEnv):
 
     def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
         return self.compute_dense_reward(obs, action, info) / 5.0
-
-    @property
-    def goal_radius(self) -> float:
-        return GOAL_RADIUS
