@@ -196,21 +196,19 @@ def solve_grasp(
         segs = np.stack([finger_segments(side, scale, np.full(5, c)) for c in CURL_STEPS])  # (C,5,3,2,3)
         d = sdf(transform_points(T, sample_segments(segs).reshape(-1, 3)).reshape(len(CURL_STEPS), 5, -1, 3))
         d = d - FINGER_RADIUS * scale
-        curls, touching, rejected = np.zeros(5), 0, False
+        curls, touches, rejected = np.zeros(5), np.zeros(5, bool), False
         for f in range(5):
-            ok = np.nonzero(d[:, f].min(axis=1) >= -PENETRATION_TOL)[0]
-            first_bad = np.nonzero(d[:, f].min(axis=1) < -PENETRATION_TOL)[0]
-            limit = first_bad[0] if len(first_bad) else len(CURL_STEPS)
-            ok = ok[ok < limit]
-            if len(ok) == 0:
+            # curl as far as possible before the first curl that sinks in deeper than the tolerance
+            bad = d[:, f].min(axis=1) < -PENETRATION_TOL
+            limit = int(np.argmax(bad)) if bad.any() else len(CURL_STEPS)
+            if limit == 0:
                 rejected = True  # this finger penetrates even when straight: reject the approach
                 break
-            c_idx = ok[-1]
-            curls[f] = CURL_STEPS[c_idx]
-            touching += int(d[c_idx, f].min() <= CONTACT_TOL)
+            curls[f] = CURL_STEPS[limit - 1]
+            touches[f] = d[limit - 1, f].min() <= CONTACT_TOL
         if rejected:
             continue
-        thumb_touch = d[int(np.round(curls[4] * (len(CURL_STEPS) - 1))), 4].min() <= CONTACT_TOL
+        touching, thumb_touch = int(touches.sum()), bool(touches[FINGER_NAMES.index("thumb")])
         grasp_pts = np.concatenate(
             [palm, sample_segments(finger_segments(side, scale, curls)).reshape(-1, 3)]
         )

@@ -16,7 +16,7 @@ FINGER_MESH = Path(PACKAGE_ASSET_DIR) / "robots/panda/franka_description/meshes/
 
 
 @functools.lru_cache(maxsize=256)
-def mesh_files(mesh_key: str, mesh: trimesh.Trimesh, convex: bool) -> tuple[str, tuple[str, ...]]:
+def mesh_files(mesh: trimesh.Trimesh, convex: bool) -> tuple[str, tuple[str, ...]]:
     """(visual .obj, collision part .obj files) for a mesh, written once into the cache by content hash."""
     root = cache_dir() / "meshes"
     root.mkdir(parents=True, exist_ok=True)

@@ -220,7 +220,7 @@ class HandoverEnv(BaseEnv):
         for i, spec in enumerate(self.scene_specs):
             obj = object_spec(spec.object_id)
             mesh = object_mesh(spec.object_id)
-            visual, parts = mesh_files(f"object-{spec.object_id}", mesh, obj.convex)
+            visual, parts = mesh_files(mesh, obj.convex)
             material = sapien.pysapien.physx.PhysxMaterial(obj.static_friction, obj.dynamic_friction, 0.0)
             b = self.scene.create_actor_builder()
             for part in parts:

@@ -57,13 +57,8 @@ class ObjectSpec:
     @property
     def convex(self) -> bool:
         if self.family == "user":  # a user's mesh is decomposed unless it is its own hull
-            return bool(
-                np.isclose(
-                    object_mesh(self.object_id).convex_hull.volume,
-                    object_mesh(self.object_id).volume,
-                    rtol=1e-3,
-                )
-            )
+            mesh = object_mesh(self.object_id)
+            return bool(np.isclose(mesh.convex_hull.volume, mesh.volume, rtol=1e-3))
         return self.family not in NON_CONVEX_FAMILIES
 
 
