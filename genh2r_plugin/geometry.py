@@ -163,3 +163,17 @@ def egocentric_delta(ee_pose: np.ndarray, target_pose: np.ndarray) -> np.ndarray
 def apply_egocentric_delta(ee_pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
     """World pose reached by applying a 6D egocentric delta to ``ee_pose``."""
     return ee_pose @ make_pose(axis_angle_to_matrix(delta[3:6]), delta[:3])
+
+
+def bounded_action(
+    tcp_pose: np.ndarray, target: np.ndarray, gripper: float, max_pos: float = MAX_DELTA_POS
+) -> np.ndarray:
+    """The 7D action toward ``target``, shortened to at most ``max_pos`` metres and ``MAX_DELTA_ROT``."""
+    delta = egocentric_delta(tcp_pose, target)
+    norm = np.linalg.norm(delta[:3])
+    if norm > max_pos:
+        delta[:3] *= max_pos / norm
+    angle = np.linalg.norm(delta[3:])
+    if angle > MAX_DELTA_ROT:
+        delta[3:] *= MAX_DELTA_ROT / angle
+    return np.concatenate([delta, [gripper]]).astype(np.float32)

@@ -43,6 +43,37 @@ def point_cloud_image(pc: np.ndarray, size: int = 512, title: str = "") -> np.nd
     return img
 
 
+def plot_success_curves(curves: dict[str, list], out: Path, title: str = "") -> Path:
+    """Success(t) against t / T_max for each method (``{label: [EpisodeResult, ...]}``); AS is the area."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .sim.metrics import compute_metrics, success_curve
+
+    fig, ax = plt.subplots(figsize=(5, 3.6), dpi=120)
+    for label, results in curves.items():
+        ts, ys = success_curve(results)
+        m = compute_metrics(results)
+        ax.step(
+            ts, 100 * ys, where="post", label=f"{label} (S {m.success_rate:.1f}, AS {m.average_success:.1f})"
+        )
+    ax.set_xlabel("t / T_max  (T_max = 13 s)")
+    ax.set_ylabel("success within t (%)")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    ax.set_title(title or "success vs. time (area = AS)", fontsize=9)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
 def _make_env(split: str, camera: str):
     import gymnasium as gym
     import torch

@@ -6,13 +6,8 @@ import numpy as np
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from genh2r_plugin.demos.writer import (
-    FPS,
-    dataset_features,
-    decode_pointcloud,
-    encode_pointcloud,
-    frame_from_step,
-)
+from genh2r_plugin.demos.writer import FPS, dataset_features, frame_from_step
+from genh2r_plugin.observation import decode_pointcloud, encode_pointcloud
 from genh2r_plugin.sim.scripted import ScriptedHandover
 
 

@@ -11,8 +11,8 @@ for and how often:
 - landmark: every ``period`` steps, for the pose at min(t + period, next endpoint).
 
 The path is resampled to a constant joint-space step and executed as egocentric end-effector actions;
-once at the grasp the gripper closes (0.52 s), backs out 9 cm along its approach axis and carries the
-object to the goal in 3 cm steps.
+once at the grasp the shared ``post_grasp.PostGrasp`` script closes the gripper (0.52 s), backs out 9 cm
+along the approach axis and carries the object to the goal in 3 cm steps.
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import MAX_DELTA_POS, MAX_DELTA_ROT, egocentric_delta, make_pose
+from ..geometry import bounded_action, make_pose
+from ..post_grasp import PostGrasp
 from ..scenes.hand import hand_mesh
 from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
@@ -40,9 +41,9 @@ class PlannerConfig:
     period: int = 5  # control steps between replans (0.65 s), landmark only
     standoff: float = 0.1  # pre-grasp distance behind the grasp along the approach axis, metres
     resample_step: float = 0.08  # joint-space distance between executed waypoints (supp. eq. 2)
-    close_steps: int = 4  # 0.52 s
-    retreat_steps: int = 3  # 9 cm back along the approach axis before carrying
-    carry_step: float = 0.03
+    post_grasp: PostGrasp = PostGrasp(
+        goal=tuple(map(float, GOAL_CENTER))
+    )  # close, back out, carry to the goal
 
     def __post_init__(self):
         if self.kind not in PLANNERS:
@@ -77,19 +78,6 @@ def select_grasp(
         if q_pre is not None and ik.solve(world[k], q_pre) is not None:
             return world[k], q_pre
     return None
-
-
-def bounded_action(
-    tcp_pose: np.ndarray, target: np.ndarray, gripper: float, max_pos: float = MAX_DELTA_POS
-) -> np.ndarray:
-    delta = egocentric_delta(tcp_pose, target)
-    norm = np.linalg.norm(delta[:3])
-    if norm > max_pos:
-        delta[:3] *= max_pos / norm
-    angle = np.linalg.norm(delta[3:])
-    if angle > MAX_DELTA_ROT:
-        delta[3:] *= MAX_DELTA_ROT / angle
-    return np.concatenate([delta, [gripper]]).astype(np.float32)
 
 
 class HandoverPlanner:
@@ -178,17 +166,8 @@ class HandoverPlanner:
             grasp = env.object_world_pose(0) @ self.grasp_in_object
             self.counter += 1
             if np.linalg.norm(tcp[:3, 3] - grasp[:3, 3]) < 0.01 or self.counter > 8:
-                self.phase, self.counter = "close", 0
+                self.phase, self.counter = "post_grasp", 0
             else:
                 return bounded_action(tcp, grasp, 1.0, max_pos=0.03)
-        if self.phase == "close":
-            self.counter += 1
-            if self.counter >= self.cfg.close_steps:
-                self.phase, self.counter = "retreat", 0
-            return np.array([0, 0, 0, 0, 0, 0, -1.0], np.float32)
-        if self.phase == "retreat":  # back out along the approach axis, away from the person's hand
-            self.counter += 1
-            if self.counter >= self.cfg.retreat_steps:
-                self.phase = "carry"
-            return np.array([0, 0, -self.cfg.carry_step, 0, 0, 0, -1.0], np.float32)
-        return bounded_action(tcp, make_pose(tcp[:3, :3], GOAL_CENTER), -1.0, max_pos=self.cfg.carry_step)
+        self.counter += 1
+        return self.cfg.post_grasp.action(tcp, self.counter - 1)

@@ -456,6 +456,16 @@ class HandoverEnv(BaseEnv):
             ids,
         )
 
+    def wrist_rgb(self, i: int) -> np.ndarray:
+        """(H, W, 3) uint8 from the wrist camera (camera backend "sapien" only), for image policies."""
+        if self.camera_backend != "sapien":
+            raise ValueError("wrist_rgb needs camera='sapien' (the ray-cast camera has no colours)")
+        sensor = self._sensors["hand_camera"]
+        self.scene.update_render()
+        sensor.capture()
+        rgb = sensor.get_obs(rgb=True, depth=False, position=False, segmentation=False)["rgb"]
+        return rgb[i].cpu().numpy().astype(np.uint8)
+
     def point_cloud(self, i: int) -> np.ndarray:
         """The policy's observation: (num_points, 5) in the end-effector frame with one-hot labels."""
         pts, labels = self.world_point_cloud(i)

@@ -1,0 +1,1 @@
+"""LeRobot policies of this plugin, one folder each in LeRobot's own layout."""

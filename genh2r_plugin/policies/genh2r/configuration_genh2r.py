@@ -1,0 +1,127 @@
+"""Configuration of the GenH2R policy: the network of the official code, its losses and the grasp rule."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.optim.optimizers import AdamConfig
+
+OBS_POINTCLOUD = "observation.pointcloud"
+
+
+@PreTrainedConfig.register_subclass("genh2r")
+@dataclass
+class GenH2RConfig(PreTrainedConfig):
+    """Inputs: ``observation.pointcloud`` (N, 4: xyz mm in the end-effector frame + label) and
+    ``observation.state`` (its last 7 values: the TCP world pose, for the 4D flow and the grasp rule).
+
+    The ablations of the paper's Table 2 are flags: ``use_flow=False`` (w/o flow),
+    ``use_prediction=False`` (w/o prediction), both (w/o both), and ``frame_stacking=True`` (the past
+    clouds stacked as extra points instead of the flow).
+    """
+
+    n_obs_steps: int = 1
+    num_points: int = 1024
+    history: int = 3  # n past frames for the flow (or the stack)
+    use_flow: bool = True
+    use_prediction: bool = True
+    frame_stacking: bool = False
+    num_future: int = 3  # future object poses the prediction head forecasts
+    prediction_weight: float = 0.1  # lambda in L = L_action + lambda * L_pred
+    train_on_post_grasp: bool = False  # frames after the gripper closes are the grasp rule's, not learned
+
+    # PointNet++ (as the official network): (centres, radius, samples, MLP) per set abstraction
+    sa1: tuple[int, float, int, tuple[int, ...]] = (32, 0.02, 64, (64, 64, 128))
+    sa2: tuple[int, float, int, tuple[int, ...]] = (32, 0.04, 128, (128, 128, 256))
+    sa3_mlp: tuple[int, ...] = (256, 256, 512)
+    fc_dims: tuple[int, ...] = (1024, 512)
+    head_dim: int = 256
+
+    # ICP between the current and past object clouds (world frame)
+    icp_iterations: int = 10
+    icp_points: int = 256
+    icp_max_correspondence: float = 0.05  # metres
+    min_object_points: int = 16  # fewer: the object is occluded; keep the last cloud that saw it
+
+    # The action: tanh scaled to the controller's bounds
+    max_delta_pos: float = 0.06
+    max_delta_rot: float = math.pi / 6
+
+    # The grasp rule (GA-DDPG heuristic): points in the closing region -> close, retreat, carry to goal
+    grasp_min_points: int = 50
+    closing_region_z: tuple[float, float] = (0.06, 0.11)
+    closing_region_half_y: float = 0.05
+    closing_region_half_x: float = 0.02
+    close_steps: int = 4
+    retreat_steps: int = 3
+    carry_step: float = 0.03
+    goal_position: tuple[float, float, float] = (0.61, -0.2, 1.25)  # the task's goal centre
+
+    # Training preset (paper: Adam, lr 1e-3, weight decay 1e-4, batch 256)
+    optimizer_lr: float = 1e-3
+    optimizer_weight_decay: float = 1e-4
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.IDENTITY,
+            "ENV": NormalizationMode.IDENTITY,
+            "ACTION": NormalizationMode.IDENTITY,
+        }
+    )
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.history < 1:
+            raise ValueError(f"policy.history must be >= 1, got {self.history}")
+        if self.use_flow and self.frame_stacking:
+            raise ValueError("policy.use_flow and policy.frame_stacking are alternatives; set one of them")
+        if self.prediction_weight < 0:
+            raise ValueError(f"policy.prediction_weight must be >= 0, got {self.prediction_weight}")
+
+    @property
+    def uses_history(self) -> bool:
+        return self.use_flow or self.frame_stacking
+
+    @property
+    def point_feature_dim(self) -> int:
+        """Per-point input: xyz, one-hot (object, hand), and 3 per past frame (flow) or a frame index."""
+        if self.use_flow:
+            return 5 + 3 * self.history
+        if self.frame_stacking:
+            return 5 + self.history + 1
+        return 5
+
+    def get_optimizer_preset(self) -> AdamConfig:
+        return AdamConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    def validate_features(self) -> None:
+        if OBS_POINTCLOUD not in self.input_features:
+            raise ValueError(
+                f"the genh2r policy needs the input feature {OBS_POINTCLOUD!r} (a GenH2R dataset or "
+                f"--env.type=genh2r); got {sorted(self.input_features)}"
+            )
+        state = self.input_features.get("observation.state")
+        if state is None or state.shape[-1] < 7:
+            raise ValueError(
+                "the genh2r policy needs 'observation.state' ending with the TCP pose (xyz, wxyz)"
+            )
+        if self.output_features.get("action") is None or self.output_features["action"].shape[-1] != 7:
+            raise ValueError("the genh2r policy outputs a 7D action [dx, dy, dz, rx, ry, rz, gripper]")
+
+    @property
+    def observation_delta_indices(self) -> list[int] | None:
+        return list(range(-self.history, 1)) if self.uses_history else None
+
+    @property
+    def action_delta_indices(self) -> None:
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None

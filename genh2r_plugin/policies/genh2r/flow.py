@@ -1,0 +1,167 @@
+"""The 4D input of the policy: each current point's coordinates in the past frames, from ICP.
+
+Between the current and each past object cloud (both in the world frame, so the robot's own motion
+cancels) a batched point-to-point ICP finds the rigid motion of the object; applying its inverse to
+every current point and mapping back to the current end-effector frame gives where that point was.
+Plain torch, batched over the batch and the past frames, on CPU or CUDA.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def quat_to_matrix(q: Tensor) -> Tensor:
+    """(..., 4) wxyz -> (..., 3, 3)."""
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).reshape(*q.shape[:-1], 3, 3)  # fmt: skip
+
+
+def pose_to_matrix(pq: Tensor) -> Tensor:
+    """(..., 7) xyz + wxyz -> (..., 4, 4)."""
+    out = torch.zeros(*pq.shape[:-1], 4, 4, dtype=pq.dtype, device=pq.device)
+    out[..., :3, :3] = quat_to_matrix(pq[..., 3:7])
+    out[..., :3, 3] = pq[..., :3]
+    out[..., 3, 3] = 1
+    return out
+
+
+def axis_angle_to_matrix(rotvec: Tensor) -> Tensor:
+    """(..., 3) -> (..., 3, 3), Rodrigues; differentiable, exact near zero."""
+    theta2 = (rotvec * rotvec).sum(-1, keepdim=True)
+    theta = theta2.clamp_min(1e-12).sqrt()
+    small = theta2 < 1e-8
+    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2.clamp_min(1e-12))
+    x, y, z = rotvec.unbind(-1)
+    zero = torch.zeros_like(x)
+    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(*rotvec.shape[:-1], 3, 3)
+    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device).expand_as(k)
+    return eye + a[..., None] * k + b[..., None] * (k @ k)
+
+
+def transform(pose: Tensor, points: Tensor) -> Tensor:
+    """(..., 4, 4) applied to (..., N, 3)."""
+    return points @ pose[..., :3, :3].transpose(-1, -2) + pose[..., None, :3, 3]
+
+
+def invert(pose: Tensor) -> Tensor:
+    out = torch.zeros_like(pose)
+    rt = pose[..., :3, :3].transpose(-1, -2)
+    out[..., :3, :3] = rt
+    out[..., :3, 3] = -(rt @ pose[..., :3, 3:4])[..., 0]
+    out[..., 3, 3] = 1
+    return out
+
+
+def _subsample(points: Tensor, mask: Tensor, m: int) -> tuple[Tensor, Tensor]:
+    """The first ``m`` masked points of each cloud (points are already in random order), deterministic."""
+    order = torch.argsort((~mask).to(torch.int8), dim=-1, stable=True)[..., :m]
+    return torch.gather(points, -2, order[..., None].expand(*order.shape, 3)), torch.gather(mask, -1, order)
+
+
+def _kabsch(src: Tensor, dst: Tensor, w: Tensor) -> Tensor:
+    """Weighted rigid transform (..., 4, 4) that best maps ``src`` onto ``dst`` (both (..., M, 3))."""
+    wsum = w.sum(-1, keepdim=True).clamp_min(1e-9)
+    cs = (w[..., None] * src).sum(-2) / wsum
+    cd = (w[..., None] * dst).sum(-2) / wsum
+    h = ((src - cs[..., None, :]) * w[..., None]).transpose(-1, -2) @ (dst - cd[..., None, :])
+    u, _, vt = torch.linalg.svd(h)
+    d = torch.sign(torch.linalg.det(vt.transpose(-1, -2) @ u.transpose(-1, -2)))
+    fix = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
+    r = vt.transpose(-1, -2) @ fix @ u.transpose(-1, -2)
+    out = torch.zeros(*src.shape[:-2], 4, 4, dtype=src.dtype, device=src.device)
+    out[..., :3, :3] = r
+    out[..., :3, 3] = cd - (r @ cs[..., None])[..., 0]
+    out[..., 3, 3] = 1
+    return out
+
+
+def icp(
+    src: Tensor,
+    src_mask: Tensor,
+    dst: Tensor,
+    dst_mask: Tensor,
+    iterations: int = 10,
+    num_points: int = 256,
+    max_correspondence: float = 0.05,
+    min_points: int = 16,
+    init: Tensor | None = None,
+    tolerance: float = 1e-6,
+) -> Tensor:
+    """Rigid (..., 4, 4) taking cloud ``src`` onto ``dst`` ((..., N, 3) with masks); identity where either
+    cloud has fewer than ``min_points`` valid points.
+
+    Starts from ``init`` or the centroid offset; ``num_points`` source points are matched against the
+    whole destination cloud; stops early once no transform changes by more than ``tolerance``.
+    """
+    s, sm = _subsample(src, src_mask, num_points)
+    d, dm = dst, dst_mask
+    ok = (sm.sum(-1) >= min_points) & (dm.sum(-1) >= min_points)
+    smf, dmf = sm.to(src.dtype), dm.to(src.dtype)
+    if init is None:
+        pose = torch.eye(4, dtype=src.dtype, device=src.device).expand(*src.shape[:-2], 4, 4).clone()
+        pose[..., :3, 3] = (d * dmf[..., None]).sum(-2) / dmf.sum(-1, keepdim=True).clamp_min(1) - (
+            s * smf[..., None]
+        ).sum(-2) / smf.sum(-1, keepdim=True).clamp_min(1)
+    else:
+        pose = init.to(src.dtype).clone()
+    far = torch.finfo(src.dtype).max / 4
+    blocked = (~dm[..., None, :]).to(src.dtype) * far
+    for _ in range(iterations):
+        moved = transform(pose, s)
+        nn_dist, nn = (torch.cdist(moved, d) + blocked).min(-1)
+        matched = torch.gather(d, -2, nn[..., None].expand(*nn.shape, 3))
+        w = smf * (nn_dist < max_correspondence).to(src.dtype)
+        w = torch.where(w.sum(-1, keepdim=True) >= 3, w, smf)  # nothing close yet: use every point
+        new = _kabsch(s, matched, w)
+        change = (new - pose).abs().max()
+        pose = new
+        if change < tolerance:
+            break
+    eye = torch.eye(4, dtype=src.dtype, device=src.device).expand_as(pose)
+    return torch.where(ok[..., None, None], pose, eye)
+
+
+def object_motion(
+    points: Tensor,
+    object_mask: Tensor,
+    tcp: Tensor,
+    past_points: Tensor,
+    past_object_mask: Tensor,
+    past_tcp: Tensor,
+    **icp_kwargs,
+) -> Tensor:
+    """The object's rigid motion from each past frame to now, in the world frame: (B, n, 4, 4).
+
+    points (B, N, 3) ego, object_mask (B, N), tcp (B, 4, 4) world; past_* with a frame axis after B:
+    (B, n, N, 3), (B, n, N), (B, n, 4, 4).
+    """  # fmt: skip
+    n = past_points.shape[1]
+    world = transform(tcp, points)
+    past_world = transform(past_tcp, past_points)
+    return icp(
+        past_world,
+        past_object_mask,
+        world[:, None].expand_as(past_world),
+        object_mask[:, None].expand(-1, n, -1),
+        **icp_kwargs,
+    )
+
+
+def coordinates_in_past(points: Tensor, tcp: Tensor, motion: Tensor) -> Tensor:
+    """Where each current point (B, N, 3, ego) was before each motion (B, n, 4, 4, past -> now, world),
+    in the current end-effector frame: (B, N, 3 n), the frames in the order given."""
+    n = motion.shape[1]
+    ego_back = invert(tcp)[:, None] @ invert(motion) @ tcp[:, None]
+    past = transform(ego_back, points[:, None].expand(-1, n, -1, -1))  # (B, n, N, 3)
+    return past.permute(0, 2, 1, 3).reshape(points.shape[0], points.shape[1], 3 * n)

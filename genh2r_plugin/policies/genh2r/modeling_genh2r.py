@@ -1,0 +1,290 @@
+"""The forecast-aided 4D imitation policy of GenH2R (paper section 3.4, supplementary A.3).
+
+A PointNet++ encoder reads the segmented wrist cloud, each point carrying its coordinates in the past
+frames (the 4D flow from ICP, ``flow.py``); one head outputs the 6D egocentric action, another the
+object's motion over the next frames. Training minimises L_action + lambda * L_pred, both as L1
+distances between gripper control points moved by the predicted and the true transforms (DeepIM's
+point-matching loss). At run time the grasp rule takes over once enough object points lie in the
+gripper's closing region: close, back out and carry the object to the goal open-loop.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import torch
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+from torch import Tensor, nn
+
+from ...post_grasp import GRIPPER_OPEN, PostGrasp
+from .configuration_genh2r import OBS_POINTCLOUD, GenH2RConfig
+from .flow import (
+    axis_angle_to_matrix,
+    coordinates_in_past,
+    icp,
+    invert,
+    object_motion,
+    pose_to_matrix,
+    transform,
+)
+from .pointnet2 import PointNet2Encoder
+from .processor_genh2r import FUTURE_OBJECT_POSES
+
+# Control points of the Panda gripper in its TCP frame (z approach, y finger axis): wrist, palm centre,
+# the two finger bases and the two fingertips.
+GRIPPER_POINTS = [
+    [0, 0, -0.10],
+    [0, 0, -0.05],
+    [0, 0.04, -0.05],
+    [0, -0.04, -0.05],
+    [0, 0.04, 0],
+    [0, -0.04, 0],
+]
+
+
+def _delta_to_matrix(delta: Tensor) -> Tensor:
+    """(..., 6) translation + rotation vector -> (..., 4, 4)."""
+    out = torch.zeros(*delta.shape[:-1], 4, 4, dtype=delta.dtype, device=delta.device)
+    out[..., :3, :3] = axis_angle_to_matrix(delta[..., 3:6])
+    out[..., :3, 3] = delta[..., :3]
+    out[..., 3, 3] = 1
+    return out
+
+
+def _mlp(dims: list[int], batch_norm: bool) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for a, b in zip(dims[:-1], dims[1:], strict=True):
+        layers += [nn.Linear(a, b)] + ([nn.BatchNorm1d(b)] if batch_norm else []) + [nn.ReLU(inplace=True)]
+    return nn.Sequential(*layers)
+
+
+class GenH2RPolicy(PreTrainedPolicy):
+    config_class = GenH2RConfig
+    name = "genh2r"
+
+    def __init__(self, config: GenH2RConfig, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.encoder = PointNet2Encoder(config.point_feature_dim, config.sa1, config.sa2, config.sa3_mlp)
+        self.fc = _mlp([self.encoder.out_dim, *config.fc_dims], batch_norm=True)
+        width = config.fc_dims[-1]
+        self.action_head = nn.Sequential(
+            _mlp([width, config.head_dim, config.head_dim], False), nn.Linear(config.head_dim, 6)
+        )
+        self.prediction_head = (
+            nn.Sequential(
+                _mlp([width, config.head_dim, config.head_dim], False),
+                nn.Linear(config.head_dim, 6 * config.num_future),
+            )
+            if config.use_prediction
+            else None
+        )
+        scale = [config.max_delta_pos] * 3 + [config.max_delta_rot] * 3
+        self.register_buffer("action_scale", torch.tensor(scale, dtype=torch.float32), persistent=False)
+        self.register_buffer(
+            "gripper_points", torch.tensor(GRIPPER_POINTS, dtype=torch.float32), persistent=False
+        )
+        self.post_grasp = PostGrasp(
+            config.close_steps, config.retreat_steps, config.carry_step, config.goal_position
+        )
+        self.reset()
+
+    # ------------------------------------------------------------------ LeRobot's interface
+    def get_optim_params(self) -> dict:
+        return self.parameters()
+
+    def reset(self):
+        """Called at every episode start: forget the past frames, the last seen object, the grasp."""
+        self._history: deque[tuple[Tensor, Tensor]] = deque(maxlen=self.config.history)
+        self._last_seen: tuple[Tensor, Tensor] | None = None
+        self._grasp_step: np.ndarray | None = None
+        self._steps: deque[Tensor] = deque(maxlen=self.config.history)  # frame-to-frame object motions
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        """L = L_action + lambda * L_pred on a batch of dataset frames (with their past frames)."""
+        cfg = self.config
+        pc, state = batch[OBS_POINTCLOUD], batch[OBS_STATE]
+        if cfg.uses_history:
+            pad = batch.get(f"{OBS_POINTCLOUD}_is_pad")
+            pad = torch.zeros(pc.shape[:2], dtype=torch.bool, device=pc.device) if pad is None else pad.bool()
+            cur, cur_tcp = pc[:, -1], pose_to_matrix(state[:, -1, -7:])
+            past, past_tcp = pc[:, :-1], pose_to_matrix(state[:, :-1, -7:])
+            pad = pad[:, :-1, None, None]
+            past = torch.where(pad, cur[:, None], past)  # no past frame yet: the current one (no motion)
+            past_tcp = torch.where(pad, cur_tcp[:, None], past_tcp)
+            env_state = batch[OBS_ENV_STATE][:, -1] if cfg.use_prediction else None
+            flow = None
+            if cfg.use_flow:
+                flow = object_motion(
+                    cur[..., :3],
+                    cur[..., 3] > 0,
+                    cur_tcp,
+                    past[..., :3],
+                    past[..., 3] > 0,
+                    past_tcp,
+                    **self._icp_kwargs,
+                )
+        else:
+            cur, cur_tcp, past, past_tcp, flow = pc, pose_to_matrix(state[..., -7:]), None, None, None
+            env_state = batch[OBS_ENV_STATE] if cfg.use_prediction else None
+        delta, motion = self._network(cur, cur_tcp, past, past_tcp, flow)
+
+        expert = batch[ACTION].reshape(len(cur), -1)
+        mask = (
+            torch.ones(len(cur), device=cur.device) if cfg.train_on_post_grasp else (expert[:, 6] > 0).float()
+        )
+        denom = mask.sum().clamp_min(1.0)
+        loss_action = (
+            self._point_distance(_delta_to_matrix(delta), _delta_to_matrix(expert[:, :6])) * mask
+        ).sum()
+        loss_action = loss_action / denom
+        loss, logs = loss_action, {"loss_action": loss_action.item()}
+        if motion is not None:
+            # the object's motion from now to each future frame, in the current end-effector frame
+            obj_now = invert(cur_tcp) @ pose_to_matrix(env_state[:, :7])
+            future = pose_to_matrix(batch[FUTURE_OBJECT_POSES].to(cur.device))
+            target = future @ invert(obj_now)[:, None]
+            dist = self._point_distance(_delta_to_matrix(motion), target).mean(-1)
+            loss_pred = (dist * mask).sum() / denom
+            loss = loss + cfg.prediction_weight * loss_pred
+            logs["loss_prediction"] = loss_pred.item()
+        return loss, logs
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        return self.select_action(batch)[:, None]
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """One 7D action per env from the current frame; the past frames live in the policy."""
+        self.eval()
+        cfg = self.config
+        pc = batch[OBS_POINTCLOUD]
+        tcp = pose_to_matrix(batch[OBS_STATE][..., -7:].float())
+        b = len(pc)
+        if self._grasp_step is None or len(self._grasp_step) != b:
+            self._grasp_step = np.full(b, -1)
+        in_region = self._closing_region_count(pc) >= cfg.grasp_min_points
+        self._grasp_step[(self._grasp_step < 0) & in_region.cpu().numpy()] = 0
+
+        seen = self._with_last_seen(pc, tcp)
+        past = past_tcp = flow = None
+        if cfg.uses_history:
+            frames = list(self._history)
+            frames = [(seen, tcp)] * (cfg.history - len(frames)) + frames  # pad with the current frame
+            past = torch.stack([f[0] for f in frames], 1)
+            past_tcp = torch.stack([f[1] for f in frames], 1)
+            if cfg.use_flow:
+                flow = self._chained_motion(seen, tcp)
+            self._history.append((seen, tcp))
+        delta, _ = self._network(seen, tcp, past, past_tcp, flow)
+
+        action = torch.cat([delta, torch.full_like(delta[:, :1], GRIPPER_OPEN)], -1)
+        tcp_np = tcp.cpu().numpy().astype(np.float64)
+        for i in np.flatnonzero(self._grasp_step >= 0):  # the grasp rule: close, retreat, carry (open loop)
+            action[i] = torch.from_numpy(self.post_grasp.action(tcp_np[i], int(self._grasp_step[i])))
+            self._grasp_step[i] += 1
+        return action
+
+    # ------------------------------------------------------------------ the network
+    @property
+    def _icp_kwargs(self) -> dict:
+        cfg = self.config
+        return dict(
+            iterations=cfg.icp_iterations,
+            num_points=cfg.icp_points,
+            max_correspondence=cfg.icp_max_correspondence,
+            min_points=cfg.min_object_points,
+        )
+
+    def _chained_motion(self, pc: Tensor, tcp: Tensor) -> Tensor:
+        """Past -> now object motions (B, n, 4, 4), oldest first, from one ICP per step: the newest
+        frame-to-frame motion composed with the ones kept from earlier steps (same motions as matching
+        each past frame directly, for a fraction of the time)."""
+        n, b = self.config.history, len(pc)
+        eye = torch.eye(4, dtype=pc.dtype, device=pc.device).expand(b, 4, 4)
+        if self._history:
+            prev, prev_tcp = self._history[-1]
+            init = self._steps[-1] if self._steps else None  # constant-velocity start
+            prev_world, now_world = transform(prev_tcp, prev[..., :3]), transform(tcp, pc[..., :3])
+            step = icp(prev_world, prev[..., 3] > 0, now_world, pc[..., 3] > 0, init=init, **self._icp_kwargs)
+            self._steps.append(step)
+        chained, out = eye, []
+        for step in reversed(list(self._steps)[-n:]):  # newest first: T(t-k -> t) = m_t ... m_(t-k+1)
+            chained = chained @ step
+            out.append(chained)
+        out += [out[-1] if out else eye] * (n - len(out))  # frames before the episode: as the oldest one
+        return torch.stack(out[::-1], 1)
+
+    def _network(
+        self, pc: Tensor, tcp: Tensor, past: Tensor | None, past_tcp: Tensor | None, motion: Tensor | None
+    ) -> tuple[Tensor, Tensor | None]:
+        """pc (B, N, 5) ego, tcp (B, 4, 4); past (B, n, N, 5), past_tcp (B, n, 4, 4), oldest first;
+        motion (B, n, 4, 4) the object's world motion from each past frame to now (with the flow)."""
+        cfg = self.config
+        xyz = pc[..., :3]
+        if cfg.use_flow:
+            features = torch.cat([pc, coordinates_in_past(xyz, tcp, motion)], -1)
+        elif cfg.frame_stacking:
+            n = past.shape[1]
+            to_now = invert(tcp)[:, None] @ past_tcp  # each past ego frame -> the current one
+            clouds = torch.cat(
+                [torch.cat([transform(to_now, past[..., :3]), past[..., 3:5]], -1), pc[:, None]], 1
+            )
+            stamp = torch.eye(n + 1, dtype=pc.dtype, device=pc.device)[None, :, None].expand(
+                len(pc), -1, pc.shape[1], -1
+            )
+            features = torch.cat([clouds, stamp], -1).flatten(1, 2)
+            xyz = features[..., :3]
+        else:
+            features = pc
+        h = self.fc(self.encoder(xyz, features))
+        delta = torch.tanh(self.action_head(h)) * self.action_scale
+        motion = None
+        if self.prediction_head is not None:
+            motion = self.prediction_head(h).reshape(len(pc), cfg.num_future, 6)
+        return delta, motion
+
+    # ------------------------------------------------------------------ helpers
+    def _point_distance(self, a: Tensor, b: Tensor) -> Tensor:
+        """Mean L1 distance between the gripper points moved by transforms ``a`` and ``b`` (..., 4, 4)."""
+        pts = self.gripper_points.to(a.dtype)
+        return (
+            (
+                transform(a, pts.expand(*a.shape[:-2], -1, -1))
+                - transform(b, pts.expand(*b.shape[:-2], -1, -1))
+            )
+            .abs()
+            .sum(-1)
+            .mean(-1)
+        )
+
+    def _closing_region_count(self, pc: Tensor) -> Tensor:
+        cfg = self.config
+        x, y, z = pc[..., 0], pc[..., 1], pc[..., 2]
+        inside = (
+            (pc[..., 3] > 0)
+            & (z > cfg.closing_region_z[0])
+            & (z < cfg.closing_region_z[1])
+            & (y.abs() < cfg.closing_region_half_y)
+            & (x.abs() < cfg.closing_region_half_x)
+        )
+        return inside.sum(-1)
+
+    def _with_last_seen(self, pc: Tensor, tcp: Tensor) -> Tensor:
+        """The current cloud, or the last one that saw the object (moved into the current frame) when the
+        object is occluded now."""
+        visible = (pc[..., 3] > 0).sum(-1) >= self.config.min_object_points
+        if self._last_seen is not None and len(self._last_seen[0]) == len(pc):
+            old_pc, old_tcp = self._last_seen
+            moved = torch.cat([transform(invert(tcp) @ old_tcp, old_pc[..., :3]), old_pc[..., 3:]], -1)
+            pc = torch.where(visible[:, None, None], pc, moved)
+            old_tcp = torch.where(visible[:, None, None], tcp, old_tcp)
+            keep_pc = torch.where(visible[:, None, None], pc, old_pc)
+            self._last_seen = (keep_pc, old_tcp)
+        else:
+            self._last_seen = (pc, tcp)
+        return pc

@@ -1,0 +1,96 @@
+"""Pre/post-processing of the GenH2R policy, built from LeRobot's default steps plus one of its own.
+
+``GenH2RPointCloudProcessorStep`` turns the stored cloud (N, 4: xyz in mm + label, int from the dataset,
+float from the env) into the network's layout (N, 5: xyz in metres + one-hot object/hand). Everything
+else is LeRobot's: rename, batch, device, (identity) normalisation. The training pipeline also carries
+the dataset's ``future_object_poses`` (not an observation: it is the forecasting loss's target).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from lerobot.configs import PipelineFeatureType, PolicyFeature
+from lerobot.processor import (
+    ObservationProcessorStep,
+    PolicyAction,
+    PolicyProcessorPipeline,
+    ProcessorStepRegistry,
+)
+from lerobot.processor.converters import batch_to_transition
+from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
+from lerobot.processor.pipeline import TransitionKey
+
+from .configuration_genh2r import OBS_POINTCLOUD, GenH2RConfig
+
+FUTURE_OBJECT_POSES = "future_object_poses"
+
+
+@ProcessorStepRegistry.register(name="genh2r_pointcloud_processor")
+@dataclass
+class GenH2RPointCloudProcessorStep(ObservationProcessorStep):
+    """(..., N, 4) mm + label -> (..., N, 5) float32 metres + one-hot (object, hand)."""
+
+    key: str = OBS_POINTCLOUD
+
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        pc = observation.get(self.key)
+        if pc is None or pc.shape[-1] == 5:
+            return observation
+        if pc.shape[-1] != 4:
+            raise ValueError(
+                f"{self.key} must have 4 channels (x, y, z in mm, label); got shape {tuple(pc.shape)}"
+            )
+        pc = torch.as_tensor(pc)
+        label = pc[..., 3]
+        observation[self.key] = torch.cat(
+            [pc[..., :3].float() / 1000.0, (label == 1).float()[..., None], (label == 2).float()[..., None]],
+            -1,
+        )
+        return observation
+
+    def get_config(self) -> dict[str, Any]:
+        return {"key": self.key}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        obs = features.get(PipelineFeatureType.OBSERVATION, {})
+        if self.key in obs:
+            ft = obs[self.key]
+            obs[self.key] = PolicyFeature(type=ft.type, shape=(*ft.shape[:-1], 5))
+        return features
+
+
+def _batch_to_transition_with_targets(batch: dict[str, Any]):
+    """LeRobot's converter, keeping the forecasting target that it would otherwise drop."""
+    transition = batch_to_transition(batch)
+    if FUTURE_OBJECT_POSES in batch:
+        extra = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
+        extra[FUTURE_OBJECT_POSES] = batch[FUTURE_OBJECT_POSES]
+        transition[TransitionKey.COMPLEMENTARY_DATA] = extra
+    return transition
+
+
+def make_genh2r_pre_post_processors(
+    config: GenH2RConfig,
+    dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    s = make_default_policy_processor_steps(config, dataset_stats)
+    pre, post = make_policy_processor_pipelines(
+        input_steps=[
+            s.rename_observations,
+            s.add_batch_dim,
+            s.to_device,
+            GenH2RPointCloudProcessorStep(),
+            s.normalize,
+        ],
+        output_steps=[s.unnormalize, s.to_cpu],
+    )
+    pre.to_transition = _batch_to_transition_with_targets
+    return pre, post
