@@ -1,0 +1,83 @@
+"""End to end with the real LeRobot processes: genh2r-generate -> lerobot-train -> lerobot-eval.
+
+A tiny dataset (the scripted reference on 7 simple scenes, its successes kept), a few training steps of
+the genh2r policy and of ACT (LeRobot's own, from the privileged environment state), then 2 evaluation
+episodes of each on the benchmark env, as a user would run them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BIN = Path(sys.executable).parent  # the console scripts of the environment running the tests
+
+
+def _run(args: list[str], log: Path, timeout: int = 600) -> None:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+    with log.open("w") as f:
+        proc = subprocess.run(args, stdout=f, stderr=subprocess.STDOUT, env=env, timeout=timeout)
+    assert proc.returncode == 0, f"{args[0]} failed:\n{log.read_text()[-4000:]}"
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("e2e") / "data"
+    _run(
+        [str(BIN / "genh2r-generate"), "--split", "simple_test", "--planner", "scripted", "--start", "4",
+         "--num-scenes", "7", "--workers", "2", "--root", str(root), "--repo-id", "local/genh2r_tiny"],
+        root.parent / "generate.log",
+    )  # fmt: skip
+    return root
+
+
+def _train(dataset: Path, out: Path, policy_args: list[str]) -> Path:
+    _run(
+        [str(BIN / "lerobot-train"), "--dataset.repo_id=local/genh2r_tiny", f"--dataset.root={dataset}",
+         *policy_args, "--policy.device=cpu", "--policy.push_to_hub=false", "--steps=3", "--batch_size=4",
+         f"--output_dir={out}", "--save_freq=3", "--log_freq=1", "--num_workers=0", "--wandb.enable=false"],
+        out.parent / f"{out.name}_train.log",
+    )  # fmt: skip
+    model = out / "checkpoints" / "last" / "pretrained_model"
+    assert (model / "model.safetensors").exists() and (model / "config.json").exists()
+    return model
+
+
+def _evaluate(model: Path, out: Path, batch_size: int) -> dict:
+    _run(
+        [str(BIN / "lerobot-eval"), f"--policy.path={model}", "--policy.device=cpu", "--env.type=genh2r",
+         "--env.split=simple_test", "--env.scene_start=4", "--env.num_scenes=2", "--eval.n_episodes=2",
+         f"--eval.batch_size={batch_size}", f"--output_dir={out}"],
+        out.parent / f"{out.name}_eval.log",
+    )  # fmt: skip
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 2
+    metrics = json.loads((out / "genh2r_metrics.json").read_text())
+    assert metrics["num_episodes"] == 2
+    assert sorted(e["scene_index"] for e in metrics["episodes"]) == [4, 5]
+    assert sum(metrics["counts"].values()) == 2
+    # LeRobot's success count and ours agree
+    assert metrics["counts"]["success"] == round(info["overall"]["pc_success"] / 50)
+    assert (out / "genh2r_success_curve.png").exists()
+    assert list((out / "videos").rglob("*.mp4"))
+    return metrics
+
+
+def test_genh2r_policy_trains_and_evaluates_with_lerobot_commands(tiny_dataset, tmp_path):
+    model = _train(tiny_dataset, tmp_path / "genh2r", ["--policy.type=genh2r"])
+    assert json.loads((model / "config.json").read_text())["type"] == "genh2r"
+    _evaluate(model, tmp_path / "genh2r_eval", batch_size=1)
+
+
+def test_act_trains_on_the_same_dataset_and_evaluates_on_the_same_env(tiny_dataset, tmp_path):
+    model = _train(
+        tiny_dataset,
+        tmp_path / "act",
+        ["--policy.type=act", "--policy.chunk_size=10", "--policy.n_action_steps=10"],
+    )
+    _evaluate(model, tmp_path / "act_eval", batch_size=2)  # two async envs

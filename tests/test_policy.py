@@ -1,0 +1,216 @@
+"""The genh2r policy: shapes, gradients, the ablation flags, the ICP flow, the grasp rule, its processor."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+
+from genh2r_plugin.policies.genh2r import flow
+from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
+from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
+from genh2r_plugin.policies.genh2r.processor_genh2r import GenH2RPointCloudProcessorStep
+from genh2r_plugin.scenes.objects.library import object_mesh
+
+N = 256
+FEATURES = {
+    "observation.pointcloud": PolicyFeature(FeatureType.STATE, (N, 4)),
+    "observation.state": PolicyFeature(FeatureType.STATE, (16,)),
+    "observation.environment_state": PolicyFeature(FeatureType.ENV, (14,)),
+}
+ACTION = {"action": PolicyFeature(FeatureType.ACTION, (7,))}
+
+
+def _config(**kw) -> GenH2RConfig:
+    return GenH2RConfig(input_features=FEATURES, output_features=ACTION, device="cpu", num_points=N, **kw)
+
+
+def _object_cloud(n: int = N, seed: int = 0) -> torch.Tensor:
+    """Surface points of a real procedural object (an asymmetric blob), 30 cm in front of the gripper."""
+    pts = object_mesh(7).sample(n, seed=seed) + np.array([0.0, 0.0, 0.3])
+    return torch.from_numpy(np.asarray(pts, np.float32))
+
+
+def _rigid(rotvec, translation) -> torch.Tensor:
+    pose = torch.eye(4)
+    pose[:3, :3] = flow.axis_angle_to_matrix(torch.tensor(rotvec, dtype=torch.float32))
+    pose[:3, 3] = torch.tensor(translation, dtype=torch.float32)
+    return pose
+
+
+def _batch(b: int = 4, frames: int = 4) -> dict:
+    g = torch.Generator().manual_seed(0)
+    pc = torch.zeros(b, frames, N, 5)
+    pc[..., :3] = _object_cloud()[None, None] + 0.01 * torch.randn(b, frames, N, 3, generator=g)
+    pc[..., 3] = 1
+    state = torch.zeros(b, frames, 16)
+    state[..., 9:12] = torch.tensor([0.5, 0.0, 1.0])
+    state[..., 12] = 1
+    env_state = torch.zeros(b, frames, 14)
+    env_state[..., :3] = torch.tensor([0.5, 0.0, 1.3])
+    env_state[..., 3] = env_state[..., 10] = 1
+    action = torch.zeros(b, 7)
+    action[:, :3] = 0.02
+    action[:, 6] = 1
+    future = torch.zeros(b, 3, 7)
+    future[..., 2] = 0.3
+    future[..., 3] = 1
+    return {
+        "observation.pointcloud": pc,
+        "observation.state": state,
+        "observation.environment_state": env_state,
+        "action": action,
+        "future_object_poses": future,
+        "observation.pointcloud_is_pad": torch.tensor([[True, False, False, False]] * b),
+    }
+
+
+def _single_frame(batch: dict) -> dict:
+    return {k: v[:, -1] for k, v in batch.items() if k in ("observation.pointcloud", "observation.state")}
+
+
+@pytest.mark.parametrize(
+    "flags, feature_dim",
+    [
+        ({}, 5 + 9),
+        ({"use_flow": False}, 5),
+        ({"use_prediction": False}, 5 + 9),
+        ({"use_flow": False, "use_prediction": False}, 5),
+        ({"use_flow": False, "frame_stacking": True}, 5 + 4),
+    ],
+    ids=["full", "no_flow", "no_prediction", "neither", "frame_stacking"],
+)
+def test_every_ablation_trains_and_acts(flags, feature_dim):
+    torch.manual_seed(0)
+    cfg = _config(**flags)
+    assert cfg.point_feature_dim == feature_dim
+    assert (cfg.observation_delta_indices is not None) == (cfg.use_flow or cfg.frame_stacking)
+    policy = GenH2RPolicy(cfg)
+    assert (policy.prediction_head is None) == (not cfg.use_prediction)
+    batch = _batch()
+    if not cfg.uses_history:
+        batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in batch.items()}
+    policy.train()
+    loss, logs = policy.forward(batch)
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    assert ("loss_prediction" in logs) == cfg.use_prediction
+    loss.backward()
+    grads = [p.grad for p in policy.parameters() if p.requires_grad]
+    assert all(g is not None and torch.isfinite(g).all() for g in grads)
+    assert sum(float(g.abs().sum()) for g in grads) > 0
+    policy.reset()
+    frame = _single_frame(_batch())
+    for _ in range(3):  # history fills up
+        action = policy.select_action(frame)
+    assert action.shape == (4, 7)
+    assert (action[:, :3].abs() <= cfg.max_delta_pos + 1e-6).all()
+    assert (action[:, 3:6].abs() <= cfg.max_delta_rot + 1e-6).all()
+    assert (action[:, 6] == 1).all()  # nothing in the closing region: the gripper stays open
+
+
+def test_flags_that_exclude_each_other_are_refused():
+    with pytest.raises(ValueError, match="use_flow and policy.frame_stacking"):
+        _config(frame_stacking=True)
+    with pytest.raises(ValueError, match="observation.pointcloud"):
+        GenH2RPolicy(GenH2RConfig(input_features={}, output_features=ACTION, device="cpu"))
+
+
+def test_icp_recovers_a_known_rigid_motion_between_different_samples():
+    motion = _rigid([0.1, -0.15, 0.2], [0.03, -0.02, 0.04])
+    src = _object_cloud(1024, seed=1)[None]
+    dst = flow.transform(motion, _object_cloud(1024, seed=2))[None]  # other points of the same surface
+    mask = torch.ones(1, 1024, dtype=torch.bool)
+    est = flow.icp(src, mask, dst, mask, iterations=30)[0]
+    angle = torch.arccos((((est[:3, :3].T @ motion[:3, :3]).trace() - 1) / 2).clamp(-1, 1))
+    assert float(angle) < np.deg2rad(2)
+    assert float((flow.transform(est, src[0]) - flow.transform(motion, src[0])).norm(dim=-1).max()) < 0.004
+    # too few object points in either cloud: no motion is claimed
+    few = torch.zeros_like(mask)
+    few[:, :5] = True
+    assert torch.allclose(flow.icp(src, few, dst, mask), torch.eye(4))
+
+
+def test_flow_gives_each_point_its_past_position_in_the_current_frame():
+    """The object moved by ``motion`` (world) while the gripper moved too; each current point's past
+    coordinates must land on where that surface point was, expressed in the current EE frame."""
+    motion = _rigid([0.0, 0.1, -0.1], [0.02, 0.01, -0.03])
+    tcp_past, tcp_now = _rigid([0, 0, 0], [0.5, 0, 1.0]), _rigid([0.05, 0, 0], [0.52, 0.01, 1.02])
+    obj_past_world = flow.transform(tcp_past, _object_cloud(512, seed=4))
+    obj_now_world = flow.transform(motion, obj_past_world)
+    now_ego = flow.transform(torch.linalg.inv(tcp_now), obj_now_world)[None]
+    past_ego = flow.transform(torch.linalg.inv(tcp_past), obj_past_world)[None, None]
+    mask = torch.ones(1, 512, dtype=torch.bool)
+    est = flow.object_motion(now_ego, mask, tcp_now[None], past_ego, mask[:, None], tcp_past[None, None])
+    back = flow.coordinates_in_past(now_ego, tcp_now[None], est)[0]
+    truth = flow.transform(torch.linalg.inv(tcp_now), obj_past_world)
+    assert float((back - truth).norm(dim=-1).max()) < 1e-3
+
+
+def test_grasp_rule_closes_then_retreats_and_carries():
+    cfg = _config()
+    policy = GenH2RPolicy(cfg)
+    frame = _single_frame(_batch(b=2))
+    pc = frame["observation.pointcloud"].clone()
+    pc[1, :60, :3] = torch.tensor([0.0, 0.0, 0.085])  # 60 object points between the fingers of env 1
+    frame["observation.pointcloud"] = pc
+    steps = [policy.select_action(frame) for _ in range(cfg.close_steps + cfg.retreat_steps + 1)]
+    assert all(a[0, 6] == 1 for a in steps)  # env 0 keeps reaching with an open gripper
+    assert all(a[1, 6] == -1 for a in steps)  # env 1 closes and keeps the gripper closed
+    assert all(torch.allclose(a[1, :6], torch.zeros(6)) for a in steps[: cfg.close_steps])
+    assert torch.allclose(steps[cfg.close_steps][1, :3], torch.tensor([0, 0, -cfg.carry_step]))
+    # then toward the goal (the TCP sits at (0.5, 0, 1.0), the goal at (0.61, -0.2, 1.25))
+    carry = steps[-1][1, :3]
+    assert float(carry.norm()) == pytest.approx(cfg.carry_step, abs=1e-5)
+    assert float(carry @ torch.tensor([0.11, -0.2, 0.25])) > 0
+    policy.reset()
+    assert policy.select_action(_single_frame(_batch(b=2)))[1, 6] == 1  # reset forgets the grasp
+
+
+def test_occluded_object_keeps_the_last_cloud_that_saw_it():
+    policy = GenH2RPolicy(_config())
+    frame = _single_frame(_batch(b=1))
+    policy.select_action(frame)
+    blind = {k: v.clone() for k, v in frame.items()}
+    blind["observation.pointcloud"][..., 3] = 0  # nothing of the object visible now
+    blind["observation.state"][..., 9] += 0.01  # and the gripper moved 1 cm along world x
+    seen = policy._with_last_seen(
+        blind["observation.pointcloud"], flow.pose_to_matrix(blind["observation.state"][..., -7:])
+    )
+    assert int((seen[..., 3] > 0).sum()) == N
+    shift = (seen[0, :, :3] - frame["observation.pointcloud"][0, :, :3]).mean(0)
+    assert torch.allclose(shift, torch.tensor([-0.01, 0, 0]), atol=1e-5)
+
+
+def test_chained_motion_matches_direct_icp():
+    cfg = _config()
+    policy = GenH2RPolicy(cfg)
+    tcp = _rigid([0, 0, 0], [0.5, 0, 1.0])[None]
+    base = _object_cloud(512, seed=5)
+    step = _rigid([0.02, 0.03, 0], [0.01, 0, 0.005])
+    clouds, pose = [], torch.eye(4)
+    for _ in range(4):
+        pc = torch.zeros(1, 512, 5)
+        pc[0, :, :3] = flow.transform(pose, base)
+        pc[..., 3] = 1
+        clouds.append(pc)
+        pose = step @ pose
+    for pc in clouds[:3]:
+        policy._chained_motion(pc, tcp)
+        policy._history.append((pc, tcp))
+    chained = policy._chained_motion(clouds[3], tcp)[0]  # oldest first: 3, 2, 1 steps of motion
+    world = tcp[0] @ step @ torch.linalg.inv(tcp[0])  # the step was applied in the (fixed) gripper frame
+    for k, expected in enumerate([world @ world @ world, world @ world, world]):
+        assert torch.allclose(chained[k], expected, atol=2e-3)
+
+
+def test_processor_turns_stored_millimetres_into_metres_and_one_hot():
+    stored = torch.tensor([[[100, -20, 300, 1], [0, 0, 0, 0], [5, 6, 7, 2]]], dtype=torch.int64)
+    out = GenH2RPointCloudProcessorStep().observation({"observation.pointcloud": stored})[
+        "observation.pointcloud"
+    ]
+    assert out.dtype == torch.float32 and out.shape == (1, 3, 5)
+    assert torch.allclose(out[0, 0], torch.tensor([0.1, -0.02, 0.3, 1, 0]))
+    assert torch.allclose(out[0, 2, 3:], torch.tensor([0.0, 1.0]))
+    with pytest.raises(ValueError, match="4 channels"):
+        GenH2RPointCloudProcessorStep().observation({"observation.pointcloud": torch.zeros(1, 3, 6)})
