@@ -86,6 +86,7 @@ def _kabsch(src: Tensor, dst: Tensor, w: Tensor) -> Tensor:
     return out
 
 
+@torch.no_grad()
 def icp(
     src: Tensor,
     src_mask: Tensor,
@@ -101,11 +102,12 @@ def icp(
     """Rigid (..., 4, 4) taking cloud ``src`` onto ``dst`` ((..., N, 3) with masks); identity where either
     cloud has fewer than ``min_points`` valid points.
 
-    Starts from ``init`` or the centroid offset; ``num_points`` source points are matched against the
-    whole destination cloud; stops early once no transform changes by more than ``tolerance``.
+    Starts from ``init`` or the centroid offset; ``num_points`` source points are matched against
+    ``2 num_points`` destination points; stops early once no transform changes by more than
+    ``tolerance``. No gradient flows through it (the motion is an input feature, not a prediction).
     """
     s, sm = _subsample(src, src_mask, num_points)
-    d, dm = dst, dst_mask
+    d, dm = _subsample(dst, dst_mask, 2 * num_points)  # twice as many targets as sources
     ok = (sm.sum(-1) >= min_points) & (dm.sum(-1) >= min_points)
     smf, dmf = sm.to(src.dtype), dm.to(src.dtype)
     if init is None:
@@ -115,11 +117,16 @@ def icp(
         ).sum(-2) / smf.sum(-1, keepdim=True).clamp_min(1)
     else:
         pose = init.to(src.dtype).clone()
-    far = torch.finfo(src.dtype).max / 4
-    blocked = (~dm[..., None, :]).to(src.dtype) * far
+    lead = s.shape[:-2]
+    d3 = d.reshape(-1, *d.shape[-2:])
+    d_t = d3.transpose(1, 2)
+    # |a - b|^2 = |a|^2 + |b|^2 - 2 a.b, with masked-out targets pushed 1 km away: one batched matmul
+    d_norm = ((d3 * d3).sum(-1) + (~dm.reshape(len(d3), -1)).to(src.dtype) * 1e6)[:, None]
     for _ in range(iterations):
-        moved = transform(pose, s)
-        nn_dist, nn = (torch.cdist(moved, d) + blocked).min(-1)
+        moved = transform(pose, s).reshape(len(d3), -1, 3)
+        d2, nn = torch.baddbmm(d_norm, moved, d_t, alpha=-2).min(-1)
+        nn_dist = (d2 + (moved * moved).sum(-1)).clamp_min(0).sqrt().reshape(*lead, -1)
+        nn = nn.reshape(*lead, -1)
         matched = torch.gather(d, -2, nn[..., None].expand(*nn.shape, 3))
         w = smf * (nn_dist < max_correspondence).to(src.dtype)
         w = torch.where(w.sum(-1, keepdim=True) >= 3, w, smf)  # nothing close yet: use every point

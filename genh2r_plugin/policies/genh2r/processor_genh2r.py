@@ -31,7 +31,7 @@ FUTURE_OBJECT_POSES = "future_object_poses"
 @ProcessorStepRegistry.register(name="genh2r_pointcloud_processor")
 @dataclass
 class GenH2RPointCloudProcessorStep(ObservationProcessorStep):
-    """(..., N, 4) mm + label -> (..., N, 5) float32 metres + one-hot (object, hand)."""
+    """(..., N, 4) mm + label -> (..., N, 5) float32 metres + one-hot (object, hand); (N, 4) gets a batch."""
 
     key: str = OBS_POINTCLOUD
 
@@ -44,6 +44,8 @@ class GenH2RPointCloudProcessorStep(ObservationProcessorStep):
                 f"{self.key} must have 4 channels (x, y, z in mm, label); got shape {tuple(pc.shape)}"
             )
         pc = torch.as_tensor(pc)
+        if pc.ndim == 2:  # one unbatched frame: LeRobot's batch step only batches vectors and images
+            pc = pc[None]
         label = pc[..., 3]
         observation[self.key] = torch.cat(
             [pc[..., :3].float() / 1000.0, (label == 1).float()[..., None], (label == 2).float()[..., None]],
