@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from genh2r_plugin.demos.generate import GenerateConfig, generate, sidecar
+from genh2r_plugin.demos.card import EPISODES_FILE, push_dataset
+from genh2r_plugin.demos.generate import Dart, GenerateConfig, dart_for_scene, generate, run_episode, sidecar
 
 
 def _scenes(root) -> list[int]:
@@ -66,6 +67,7 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
         (["--start", "200"], "out of range"),
         (["--workers", "0"], "--workers must be >= 1"),
         (["--camera", "lidar"], "unknown camera 'lidar'"),
+        (["--dart-fraction", "1.5"], "--dart-fraction must be in [0, 1]"),
     ],
 )
 def test_bad_options_fail_before_any_work(tmp_path, args, message):
@@ -87,3 +89,92 @@ def test_bad_options_fail_before_any_work(tmp_path, args, message):
     )
     assert out.returncode == 2 and message in out.stderr
     assert not (tmp_path / "d").exists()
+
+
+def test_dart_noise_perturbs_the_executed_actions_and_records_the_expert_labels():
+    cfg = GenerateConfig("simple_test", "scripted", 144, root=None, repo_id="x", dart_fraction=0.5)
+    picks = [dart_for_scene(cfg, i) for i in range(144)]
+    assert picks == [dart_for_scene(cfg, i) for i in range(144)]  # a pure function of (split, index)
+    assert 0.35 < sum(p is not None for p in picks) / 144 < 0.65
+    assert dart_for_scene(GenerateConfig("simple_test", "scripted", 1, root=None, repo_id="x"), 0) is None
+    dart = Dart(steps=30, translation=0.04, rotation=0.2, seed=7)
+    clean = run_episode("simple_test", 4, "scripted", "raycast", 1024)
+    noisy = run_episode("simple_test", 4, "scripted", "raycast", 1024, dart)
+    again = run_episode("simple_test", 4, "scripted", "raycast", 1024, dart)
+    assert noisy.dart and not clean.dart
+    labels = [np.asarray(f["action"]) for f in noisy.frames]
+    assert all(np.array_equal(a, np.asarray(b["action"])) for a, b in zip(labels, again.frames, strict=True))
+    assert np.array_equal(labels[0], np.asarray(clean.frames[0]["action"]))  # same state, same expert label
+    # the noise moved the robot: later observations differ from the clean run
+    states = lambda rec: np.stack([f["observation.state"] for f in rec.frames[:10]])  # noqa: E731
+    assert np.abs(states(noisy) - states(clean)).max() > 1e-3
+    assert all(np.abs(a[:6]).max() <= 0.6 for a in labels)  # labels are the expert's bounded actions
+
+
+def test_dataset_card_episode_metadata_and_push_to_hub_up_to_the_network(tmp_path, monkeypatch):
+    import huggingface_hub
+    import lerobot.datasets.lerobot_dataset as lerobot_dataset
+
+    root = tmp_path / "card"
+    report = generate(
+        GenerateConfig("simple_test", "scripted", 1, start=4, root=root, repo_id="me/genh2r_card")
+    )
+    card = (root / "README.md").read_text()
+    assert "genh2r-generate --split simple_test --planner scripted --num-scenes 1 --start 4" in card
+    assert report["summary"] in card and "observation.pointcloud" in card
+    episodes = json.loads((root / "meta" / EPISODES_FILE).read_text())
+    assert episodes == [
+        {
+            "episode_index": 0,
+            "split": "simple_test",
+            "scene_index": 4,
+            "planner": "scripted",
+            "outcome": "success",
+            "time": episodes[0]["time"],
+            "dart": False,
+        }
+    ]
+    calls = []
+
+    class FakeApi:  # stands in for the Hub: every call is recorded, nothing leaves the machine
+        def __getattr__(self, name):
+            return lambda *a, **k: calls.append((name, a, k))
+
+    monkeypatch.setattr(lerobot_dataset, "HfApi", FakeApi)
+    monkeypatch.setattr(
+        huggingface_hub.DatasetCard, "push_to_hub", lambda self, **k: calls.append(("card", self, k))
+    )
+    push_dataset(
+        root,
+        "me/genh2r_card",
+        json.loads((sidecar(root) / "generation_state.json").read_text())["config"],
+        report,
+    )
+    names = [c[0] for c in calls]
+    assert names[:2] == ["create_repo", "upload_folder"]
+    upload = calls[1][2]
+    assert upload["repo_id"] == "me/genh2r_card" and upload["repo_type"] == "dataset"
+    assert upload["folder_path"] == root
+    pushed_card = next(c[1] for c in calls if c[0] == "card")
+    assert "planner scripted" in str(pushed_card) and "genh2r" in pushed_card.data.tags
+    assert LeRobotDataset("me/genh2r_card", root=root).num_episodes == 1
+
+
+def test_generating_the_same_scenes_twice_gives_identical_frames(tmp_path):
+    """Whatever ran before in the process (here: other scenes first in one run), the dataset is the same."""
+    a = tmp_path / "a"
+    b = tmp_path / "b"
+    generate(
+        GenerateConfig("simple_test", "scripted", 2, start=4, root=a, repo_id="local/a", keep_failures=True)
+    )
+    generate(
+        GenerateConfig("simple_test", "scripted", 4, start=2, root=b, repo_id="local/b", keep_failures=True)
+    )
+    da, db = LeRobotDataset("local/a", root=a), LeRobotDataset("local/b", root=b)
+    sa = np.asarray(da.hf_dataset["scene_index"]).reshape(-1)
+    sb = np.asarray(db.hf_dataset["scene_index"]).reshape(-1)
+    for key in ("action", "observation.state", "observation.pointcloud", "future_object_poses"):
+        xa = np.stack([np.asarray(x) for x in da.hf_dataset[key]])
+        xb = np.stack([np.asarray(x) for x in db.hf_dataset[key]])
+        for scene in (4, 5):
+            assert np.array_equal(xa[sa == scene], xb[sb == scene]), (key, scene)

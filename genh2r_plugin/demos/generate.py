@@ -19,6 +19,7 @@ import logging
 import multiprocessing as mp
 import os
 import time
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -46,6 +47,12 @@ class GenerateConfig:
     keep_failures: bool = False
     checkpoint_every: int = 20
     ray_address: str | None = None
+    dart_fraction: float = 0.0  # share of episodes with DART noise on the executed actions (paper: 0.5)
+    dart_steps: int = 30  # noise during the first steps only
+    dart_translation: float = 0.04  # uniform in +-, metres per axis
+    dart_rotation: float = 0.2  # uniform in +-, radians per axis
+    push_to_hub: bool = False
+    endpoints: str = "forecast"  # landmark's endpoints: forecast | true | none
 
     def validate(self) -> None:
         """Every option is checked before any work starts."""
@@ -59,6 +66,14 @@ class GenerateConfig:
             raise ValueError(f"--num-scenes must be >= 1, got {self.num_scenes}")
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        from .planners import ENDPOINTS
+
+        if self.endpoints not in ENDPOINTS:
+            raise ValueError(f"unknown endpoints {self.endpoints!r}; allowed: {list(ENDPOINTS)}")
+        if not 0.0 <= self.dart_fraction <= 1.0:
+            raise ValueError(f"--dart-fraction must be in [0, 1], got {self.dart_fraction}")
+        if self.dart_steps < 0 or self.dart_translation < 0 or self.dart_rotation < 0:
+            raise ValueError("--dart-steps, --dart-translation and --dart-rotation must be >= 0")
         if self.checkpoint_every < 1:
             raise ValueError(f"--checkpoint-every must be >= 1, got {self.checkpoint_every}")
         if not 0 <= self.start or self.start + self.num_scenes > info.size:
@@ -86,12 +101,46 @@ class EpisodeRecord:
     steps: int
     wall_s: float
     frames: list = field(default_factory=list)
+    dart: bool = False
 
 
 _WORKER_ENV = {}
 
 
-def run_episode(split: str, index: int, planner: str, camera: str, num_points: int) -> EpisodeRecord:
+@dataclass(frozen=True)
+class Dart:
+    """DART-style noise: perturb the executed action, record the expert's own action as the label."""
+
+    steps: int = 0
+    translation: float = 0.0
+    rotation: float = 0.0
+    seed: int = 0
+
+    def noise(self, rng: np.random.Generator) -> np.ndarray:
+        t = rng.uniform(-self.translation, self.translation, 3)
+        r = rng.uniform(-self.rotation, self.rotation, 3)
+        return np.concatenate([t, r, [0.0]]).astype(np.float32)
+
+
+def dart_for_scene(cfg: GenerateConfig, index: int) -> Dart | None:
+    """Whether scene ``index`` gets noise, and its seed: a pure function of (split, index)."""
+    if cfg.dart_fraction <= 0:
+        return None
+    seed = (zlib.crc32(f"dart/{cfg.split}".encode()) << 32) | index
+    if np.random.default_rng(seed).random() >= cfg.dart_fraction:
+        return None
+    return Dart(cfg.dart_steps, cfg.dart_translation, cfg.dart_rotation, seed)
+
+
+def run_episode(
+    split: str,
+    index: int,
+    planner: str,
+    camera: str,
+    num_points: int,
+    dart: Dart | None = None,
+    endpoints: str = "forecast",
+) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its frames and outcome."""
     import gymnasium as gym
     import torch
@@ -111,17 +160,25 @@ def run_episode(split: str, index: int, planner: str, camera: str, num_points: i
     env = _WORKER_ENV[key]
     t0 = time.perf_counter()
     obs, info = env.reset(options={"scene_index": index})
-    expert = ScriptedHandover(env) if planner == "scripted" else HandoverPlanner(env, PlannerConfig(planner))
+    expert = (
+        ScriptedHandover(env)
+        if planner == "scripted"
+        else HandoverPlanner(env, PlannerConfig(planner, endpoints=endpoints))
+    )
     frames, steps = [], 0
+    rng = np.random.default_rng(dart.seed) if dart else None
     while True:
         action = expert.act()
-        frames.append(frame_from_step(env, obs, info, action))
-        obs, _, term, trunc, info = env.step(action)
+        frames.append(frame_from_step(env, obs, info, action))  # the label: the expert's action
+        executed = action + dart.noise(rng) if dart and steps < dart.steps else action
+        obs, _, term, trunc, info = env.step(executed)
         steps += 1
         if term or trunc:
             break
     outcome = Outcome(int(info["outcome"])).label
-    return EpisodeRecord(index, outcome, float(info["outcome_time"]), steps, time.perf_counter() - t0, frames)
+    return EpisodeRecord(
+        index, outcome, float(info["outcome_time"]), steps, time.perf_counter() - t0, frames, dart is not None
+    )
 
 
 def _run_episode_args(args: tuple) -> EpisodeRecord:
@@ -152,7 +209,10 @@ def _write_state(root: Path, state: dict) -> None:
 
 
 def _episode_results(cfg: GenerateConfig, todo: list[int]):
-    args = [(cfg.split, i, cfg.planner, cfg.camera, cfg.num_points) for i in todo]
+    args = [
+        (cfg.split, i, cfg.planner, cfg.camera, cfg.num_points, dart_for_scene(cfg, i), cfg.endpoints)
+        for i in todo
+    ]
     if cfg.ray_address:
         import ray
 
@@ -219,6 +279,7 @@ def generate(cfg: GenerateConfig) -> dict:
                 "time": rec.time,
                 "steps": rec.steps,
                 "wall_s": rec.wall_s,
+                "dart": rec.dart,
             }
             if since_checkpoint >= cfg.checkpoint_every:
                 ds.finalize()
@@ -231,7 +292,27 @@ def generate(cfg: GenerateConfig) -> dict:
         if ds is not None:
             ds.finalize()
         _write_state(cfg.root, state)
-    return _report(cfg, state, time.perf_counter() - t0)
+    report = _report(cfg, state, time.perf_counter() - t0)
+    if (cfg.root / "meta" / "info.json").exists():
+        _write_card_and_metadata(cfg, state, report)
+        if cfg.push_to_hub:
+            from .card import push_dataset
+
+            push_dataset(cfg.root, cfg.repo_id, state["config"], report)
+    return report
+
+
+def _write_card_and_metadata(cfg: GenerateConfig, state: dict, report: dict) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from .card import episode_metadata, write_card, write_episode_metadata
+
+    ds = LeRobotDataset(cfg.repo_id, root=cfg.root)
+    episodes = np.asarray(ds.hf_dataset["episode_index"]).reshape(-1)
+    scenes = np.asarray(ds.hf_dataset["scene_index"]).reshape(-1)
+    kept = [int(scenes[np.flatnonzero(episodes == e)[0]]) for e in range(ds.num_episodes)]
+    write_episode_metadata(cfg.root, episode_metadata(state, kept, cfg.split, cfg.planner))
+    write_card(cfg.root, cfg.repo_id, state["config"], report)
 
 
 def _report(cfg: GenerateConfig, state: dict, wall: float) -> dict:
@@ -275,6 +356,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument(
         "--ray-address", default=None, help="'local' for a local Ray cluster, or a cluster address"
     )
+    p.add_argument("--dart-fraction", type=float, default=0.0, help="share of episodes with DART noise")
+    p.add_argument("--dart-steps", type=int, default=30)
+    p.add_argument("--dart-translation", type=float, default=0.04)
+    p.add_argument("--dart-rotation", type=float, default=0.2)
+    p.add_argument("--endpoints", default="forecast", help="landmark endpoints: forecast | true | none")
+    p.add_argument("--push-to-hub", action="store_true", help="upload with LeRobot's push_to_hub at the end")
     a = p.parse_args(argv)
     cfg = GenerateConfig(
         split=a.split,
@@ -289,6 +376,12 @@ def main(argv: list[str] | None = None) -> None:
         keep_failures=a.keep_failures,
         checkpoint_every=a.checkpoint_every,
         ray_address=a.ray_address,
+        dart_fraction=a.dart_fraction,
+        dart_steps=a.dart_steps,
+        dart_translation=a.dart_translation,
+        dart_rotation=a.dart_rotation,
+        push_to_hub=a.push_to_hub,
+        endpoints=a.endpoints,
     )
     try:
         cfg.validate()

@@ -8,7 +8,8 @@ for and how often:
 
 - destination: once, for the pose where the trajectory ends;
 - dense: every control step, for the current pose;
-- landmark: every ``period`` steps, for the pose at min(t + period, next endpoint).
+- landmark: every ``period`` steps, for the pose at min(t + period, next endpoint), the endpoints coming
+  from the object-pose forecaster (``forecaster.py``), or the scene's true segment ends, or none.
 
 The path is resampled to a constant joint-space step and executed as egocentric end-effector actions;
 once at the grasp the shared ``post_grasp.PostGrasp`` script closes the gripper (0.52 s), backs out 9 cm
@@ -32,6 +33,7 @@ from .ik import ArmIK
 from .optimizer import Obstacle, RobotPoints, mesh_obstacle, optimize_path, resample_path
 
 PLANNERS = ("destination", "dense", "landmark")
+ENDPOINTS = ("forecast", "true", "none")
 CONTROL_DT = 0.13
 
 
@@ -41,6 +43,9 @@ class PlannerConfig:
     period: int = 5  # control steps between replans (0.65 s), landmark only
     standoff: float = 0.1  # pre-grasp distance behind the grasp along the approach axis, metres
     resample_step: float = 0.08  # joint-space distance between executed waypoints (supp. eq. 2)
+    # landmark foresight is capped at the next endpoint: from the forecaster (the paper's), the scene's
+    # true segment ends, or none (the "w/o endpoints" ablation)
+    endpoints: str = "forecast"
     post_grasp: PostGrasp = PostGrasp(
         goal=tuple(map(float, GOAL_CENTER))
     )  # close, back out, carry to the goal
@@ -48,6 +53,8 @@ class PlannerConfig:
     def __post_init__(self):
         if self.kind not in PLANNERS:
             raise ValueError(f"unknown planner {self.kind!r}; allowed: {list(PLANNERS)}")
+        if self.endpoints not in ENDPOINTS:
+            raise ValueError(f"unknown endpoints {self.endpoints!r}; allowed: {list(ENDPOINTS)}")
 
 
 def select_grasp(
@@ -95,6 +102,17 @@ class HandoverPlanner:
     def reset(self) -> None:
         self.phase, self.step, self.waypoints, self.grasp_in_object = "reach", 0, [], None
         self.plan_count, self.counter = 0, 0
+        self.endpoints = self._endpoints() if self.cfg.kind == "landmark" else ()
+
+    def _endpoints(self) -> tuple[float, ...]:
+        traj = self.env.scene_specs[0].trajectory
+        if self.cfg.endpoints == "true":
+            return traj.endpoint_times
+        if self.cfg.endpoints == "none":
+            return (traj.duration,)
+        from .forecaster import forecast_endpoints
+
+        return forecast_endpoints(traj)
 
     # -- what to plan for
     def _target_time(self) -> float:
@@ -106,7 +124,7 @@ class HandoverPlanner:
             return spec.trajectory.duration
         if self.cfg.kind == "dense":
             return t
-        ends = [e for e in spec.trajectory.endpoint_times if e > t + 1e-6]
+        ends = [e for e in self.endpoints if e > t + 1e-6]
         horizon = t + self.cfg.period * CONTROL_DT
         return min(horizon, ends[0]) if ends else horizon
 

@@ -85,6 +85,22 @@ def scene_rng(split: str, index: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(_split_key(split) << 32 | int(index)))
 
 
+def _t0_trajectory(u: np.ndarray, rng: np.random.Generator):
+    quat = random_quaternion(u[2:5])  # uniform on SO(3), as GenH2R-Sim
+    return sample_t0_trajectory(u[5:], rng.standard_normal(6 * MAX_SEGMENTS), quat, MAX_SEGMENTS)
+
+
+def t0_trajectory(split: str, index: int):
+    """Just the trajectory of t0 scene ``index`` (as ``make_scene(...).trajectory``, without solving the
+    hand grasp): what the endpoint forecaster trains on."""
+    info = check_split(split, index)
+    if info.kind != "t0":
+        raise ValueError(f"t0_trajectory needs a t0 split; got {split!r} (its trajectories follow the hand)")
+    rng = scene_rng(split, index)
+    u = rng.random(8 + 5 * MAX_SEGMENTS)
+    return _t0_trajectory(u, rng)
+
+
 def make_scene(split: str, index: int, object_source: str | None = None) -> SceneSpec:
     """Scene ``index`` of ``split``: the same description on every call and every machine.
 
@@ -102,8 +118,7 @@ def make_scene(split: str, index: int, object_source: str | None = None) -> Scen
     grasp_index = int(u[1] * HAND_GRASPS_PER_OBJECT)
     hand = object_hand_grasp(object_id, grasp_index)
     if info.kind == "t0":
-        quat = random_quaternion(u[2:5])  # uniform on SO(3), as GenH2R-Sim
-        traj = sample_t0_trajectory(u[5:], rng.standard_normal(6 * MAX_SEGMENTS), quat, MAX_SEGMENTS)
+        traj = _t0_trajectory(u, rng)
     else:
         quat = facing_person_quat(hand.T_obj_hand[:3, 3], 2 * np.pi * u[2])
         traj = sample_simple_trajectory(u[5:], quat)
@@ -120,4 +135,4 @@ def make_scene(split: str, index: int, object_source: str | None = None) -> Scen
     )
 
 
-__all__ = ["SPLITS", "SceneSpec", "SplitInfo", "check_split", "make_scene"]
+__all__ = ["SPLITS", "SceneSpec", "SplitInfo", "check_split", "make_scene", "t0_trajectory"]

@@ -117,7 +117,6 @@ class HandoverEnv(BaseEnv):
         self.camera_size = camera_size
         self._cursor = 0
         self.scene_specs: list[SceneSpec] = []
-        self._loaded_keys: tuple | None = None
         if kwargs.get("sim_backend", "auto") not in ("auto", "cpu", "physx_cpu"):
             raise ValueError(
                 "GenH2R-Handover-v0 needs sim_backend='cpu': releasing the object into physics "
@@ -186,9 +185,10 @@ class HandoverEnv(BaseEnv):
         options = dict(options or {})
         indices = self._choose_scenes(seed, options)
         self.scene_specs = [make_scene(self.split, i, self.object_source) for i in indices]
-        keys = tuple((s.object_id, s.hand) for s in self.scene_specs)
-        if keys != self._loaded_keys:
-            options["reconfigure"] = True
+        # A fresh PhysX scene every episode: reusing one carries solver and contact state from the last
+        # episode into the next, so the same scene and actions could give another episode (measured: two
+        # identical DART episodes diverged after 39 steps). Costs one scene build per reset.
+        options["reconfigure"] = True
         return super().reset(seed=seed, options=options)
 
     def _load_scene(self, options: dict):
@@ -262,7 +262,6 @@ class HandoverEnv(BaseEnv):
         # collision group 2 disables that pair). Robot-hand contacts are untouched.
         self.object.set_collision_group_bit(group=2, bit_idx=HAND_OBJECT_NO_COLLIDE_BIT, bit=1)
         self.hand.set_collision_group_bit(group=2, bit_idx=HAND_OBJECT_NO_COLLIDE_BIT, bit=1)
-        self._loaded_keys = tuple((s.object_id, s.hand) for s in self.scene_specs)
 
     def _after_reconfigure(self, options):
         links = self.agent.robot.links_map
@@ -294,6 +293,9 @@ class HandoverEnv(BaseEnv):
             self._stopped[i] = False
             self._rules[i] = HandoverRules(TABLE_HEIGHT)
             body = self.object._bodies[i]
+            if not body.kinematic:  # released last episode: stop it before it is the person's again
+                body.set_linear_velocity([0.0, 0.0, 0.0])
+                body.set_angular_velocity([0.0, 0.0, 0.0])
             body.kinematic = True
             obj_pose = object_pose_at(self.scene_specs[i].trajectory, 0.0)
             body.entity.set_pose(_pose_to_sapien(obj_pose))

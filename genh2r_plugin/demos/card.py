@@ -1,0 +1,107 @@
+"""The dataset card and per-episode metadata of a generated GenH2R dataset.
+
+Both live inside the dataset folder (``README.md`` and ``meta/genh2r_episodes.json``), so they travel
+with it to the Hub; the card says how the data was generated, from the generation state, and is what
+``push_dataset`` hands to LeRobot's own ``LeRobotDataset.push_to_hub``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+EPISODES_FILE = "genh2r_episodes.json"
+PAPER = "https://GenH2R.github.io"
+CITATION = """@inproceedings{wang2024genh2r,
+  title={GenH2R: Learning Generalizable Human-to-Robot Handover
+         via Scalable Simulation, Demonstration, and Imitation},
+  author={Wang, Zifan and Chen, Junyu and Chen, Ziqing and Xie, Pengwei and Chen, Rui and Yi, Li},
+  booktitle={CVPR},
+  year={2024}
+}"""
+
+
+def episode_metadata(state: dict, kept_scenes: list[int], split: str, planner: str) -> list[dict]:
+    """One record per dataset episode (in episode order): split, scene index, planner, outcome, time."""
+    out = []
+    for episode_index, scene in enumerate(kept_scenes):
+        attempt = state["attempts"][str(scene)]
+        out.append(
+            {
+                "episode_index": episode_index,
+                "split": split,
+                "scene_index": scene,
+                "planner": planner,
+                "outcome": attempt["outcome"],
+                "time": attempt["time"],
+                "dart": attempt.get("dart", False),
+            }
+        )
+    return out
+
+
+def write_episode_metadata(root: Path, records: list[dict]) -> None:
+    path = Path(root) / "meta" / EPISODES_FILE
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(records, indent=1))
+    tmp.replace(path)
+
+
+def card_kwargs(config: dict, report: dict) -> dict:
+    """Keyword arguments for LeRobot's dataset card template."""
+    cmd = (
+        f"genh2r-generate --split {config['split']} --planner {config['planner']} "
+        f"--num-scenes {config['num_scenes']} --start {config['start']} --workers {config['workers']} "
+        f"--root ROOT --repo-id {config['repo_id']}"
+    )
+    if config["planner"] == "landmark":
+        cmd += f" --endpoints {config.get('endpoints', 'forecast')}"
+    if float(config.get("dart_fraction", 0)) > 0:
+        cmd += f" --dart-fraction {config['dart_fraction']}"
+    description = f"""Human-to-robot handover demonstrations from genh2r-lerobot (the `lerobot_policy_genh2r`
+LeRobot plugin, a reimplementation of GenH2R, CVPR 2024), on procedural objects and a procedural hand.
+
+- **How it was generated**: `{cmd}`
+- **Expert**: `{config["planner"]}` (privileged: object and hand poses, the future trajectory, sampled
+  antipodal grasps, seeded IK, joint-space trajectory optimisation), split `{config["split"]}`, scenes
+  {config["start"]}..{int(config["start"]) + int(config["num_scenes"]) - 1}. Only successful episodes
+  are kept unless `--keep-failures`; every attempt is in `meta/{EPISODES_FILE}` (kept episodes) and the
+  generation report.
+- **Expert results on these scenes**: {report.get("summary") or "n/a"}
+- **Frames** (one per 0.13 s control step): `observation.pointcloud` int16 (1024, 4) (xyz in the
+  end-effector frame in mm, label 0 none / 1 object / 2 hand), `observation.state` (9 joints + TCP pose),
+  `observation.environment_state` (privileged object and hand poses), `action` (egocentric delta pose +
+  gripper), `future_object_poses` (the object's next 3 poses in the current end-effector frame).
+- **Use**: `lerobot-train --dataset.repo_id=... --policy.type=genh2r` (or act, diffusion), then
+  `lerobot-eval --policy.path=... --env.type=genh2r`.
+"""
+    return {
+        "dataset_description": description,
+        "paper": PAPER,
+        "citation_bibtex": CITATION,
+        "license": "apache-2.0",
+        "tags": ["genh2r", "handover", "point-cloud", "maniskill"],
+    }
+
+
+def write_card(root: Path, repo_id: str, config: dict, report: dict) -> Path:
+    """The card as ``README.md`` in the dataset folder (what the Hub shows)."""
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.datasets.utils import create_lerobot_dataset_card
+
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    kwargs = card_kwargs(config, report)
+    tags = kwargs.pop("tags")
+    card = create_lerobot_dataset_card(tags=tags, dataset_info=meta.info, repo_id=repo_id, **kwargs)
+    path = Path(root) / "README.md"
+    card.save(str(path))
+    return path
+
+
+def push_dataset(root: Path, repo_id: str, config: dict, report: dict, private: bool = False) -> None:
+    """Upload through LeRobot's ``LeRobotDataset.push_to_hub``, with this card."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    kwargs = card_kwargs(config, report)
+    tags = kwargs.pop("tags")
+    LeRobotDataset(repo_id, root=root).push_to_hub(tags=tags, private=private, push_videos=False, **kwargs)
