@@ -68,10 +68,41 @@ def _evaluate(model: Path, out: Path, batch_size: int) -> dict:
     return metrics
 
 
-def test_genh2r_policy_trains_and_evaluates_with_lerobot_commands(tiny_dataset, tmp_path):
+def test_genh2r_policy_trains_and_evaluates_with_lerobot_commands(tiny_dataset, tmp_path, monkeypatch):
     model = _train(tiny_dataset, tmp_path / "genh2r", ["--policy.type=genh2r"])
     assert json.loads((model / "config.json").read_text())["type"] == "genh2r"
     _evaluate(model, tmp_path / "genh2r_eval", batch_size=1)
+    _push_model_up_to_the_network(model, monkeypatch)
+
+
+def _push_model_up_to_the_network(model: Path, monkeypatch) -> None:
+    """The checkpoint loads back without unpickling (safetensors) and goes through LeRobot's own
+    push_model_to_hub, with its model card, as far as the first network call."""
+    import lerobot.policies.pretrained as pretrained
+    from lerobot.configs.train import TrainPipelineConfig
+
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
+
+    policy = GenH2RPolicy.from_pretrained(model)
+    assert policy.config.use_flow and policy.config.use_prediction
+    uploaded = {}
+
+    class FakeApi:  # records instead of talking to the Hub
+        def create_repo(self, repo_id, **_):
+            return type("Repo", (), {"repo_id": repo_id})()
+
+        def upload_folder(self, folder_path, **kwargs):
+            uploaded.update(kwargs, files=sorted(p.name for p in Path(folder_path).iterdir()))
+            uploaded["card"] = (Path(folder_path) / "README.md").read_text()
+            return type("Commit", (), {"repo_url": type("Url", (), {"url": "hub://fake"})()})()
+
+    monkeypatch.setattr(pretrained, "HfApi", FakeApi)
+    monkeypatch.setattr(pretrained.ModelCard, "validate", lambda self, **_: None)  # a Hub call as well
+    policy.config.repo_id = "me/genh2r_tiny"
+    policy.push_model_to_hub(TrainPipelineConfig.from_pretrained(model))
+    assert uploaded["repo_id"] == "me/genh2r_tiny" and uploaded["repo_type"] == "model"
+    assert {"model.safetensors", "config.json", "train_config.json", "README.md"} <= set(uploaded["files"])
+    assert "genh2r" in uploaded["card"]
 
 
 def test_act_trains_on_the_same_dataset_and_evaluates_on_the_same_env(tiny_dataset, tmp_path):

@@ -71,3 +71,15 @@ def test_episodes_play_the_scene_range_in_order_and_each_run_writes_handover_met
     assert metrics["num_episodes"] == 4 and metrics["counts"]["timeout"] == 4
     assert metrics["summary"].startswith("0.00 (0/4)")
     assert (tmp_path / CURVE_FILE).stat().st_size > 1000
+
+
+def test_wrist_pixels_reach_the_policy_as_an_image(tmp_path):
+    cfg = GenH2REnv(
+        split="simple_test", scene_start=4, num_scenes=1, wrist_pixels=True, metrics_dir=str(tmp_path)
+    )
+    vec = cfg.create_envs(n_envs=1)["genh2r"][0]
+    obs, _ = vec.reset(seed=[1000], options={NEW_ROLLOUT_OPTION: True})
+    image = preprocess_observation(obs)["observation.images.wrist"]
+    assert image.shape == (1, 3, 128, 128) and 0 <= float(image.min()) and float(image.max()) <= 1
+    assert float(image.std()) > 0.05  # a rendered view (table, hand, object), not a blank frame
+    vec.close()
