@@ -29,20 +29,47 @@ def _run(args: list[str], log: Path, timeout: int = 600) -> None:
 def tiny_dataset(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("e2e") / "data"
     _run(
-        [str(BIN / "genh2r-generate"), "--split", "simple_test", "--planner", "scripted", "--start", "4",
-         "--num-scenes", "7", "--workers", "2", "--root", str(root), "--repo-id", "local/genh2r_tiny"],
+        [
+            str(BIN / "genh2r-generate"),
+            "--split",
+            "simple_test",
+            "--planner",
+            "scripted",
+            "--start",
+            "4",
+            "--num-scenes",
+            "7",
+            "--workers",
+            "2",
+            "--root",
+            str(root),
+            "--repo-id",
+            "local/genh2r_tiny",
+        ],
         root.parent / "generate.log",
-    )  # fmt: skip
+    )
     return root
 
 
 def _train(dataset: Path, out: Path, policy_args: list[str]) -> Path:
     _run(
-        [str(BIN / "lerobot-train"), "--dataset.repo_id=local/genh2r_tiny", f"--dataset.root={dataset}",
-         *policy_args, "--policy.device=cpu", "--policy.push_to_hub=false", "--steps=3", "--batch_size=4",
-         f"--output_dir={out}", "--save_freq=3", "--log_freq=1", "--num_workers=0", "--wandb.enable=false"],
+        [
+            str(BIN / "lerobot-train"),
+            "--dataset.repo_id=local/genh2r_tiny",
+            f"--dataset.root={dataset}",
+            *policy_args,
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            "--steps=3",
+            "--batch_size=4",
+            f"--output_dir={out}",
+            "--save_freq=3",
+            "--log_freq=1",
+            "--num_workers=0",
+            "--wandb.enable=false",
+        ],
         out.parent / f"{out.name}_train.log",
-    )  # fmt: skip
+    )
     model = out / "checkpoints" / "last" / "pretrained_model"
     assert (model / "model.safetensors").exists() and (model / "config.json").exists()
     return model
@@ -50,11 +77,20 @@ def _train(dataset: Path, out: Path, policy_args: list[str]) -> Path:
 
 def _evaluate(model: Path, out: Path, batch_size: int) -> dict:
     _run(
-        [str(BIN / "lerobot-eval"), f"--policy.path={model}", "--policy.device=cpu", "--env.type=genh2r",
-         "--env.split=simple_test", "--env.scene_start=4", "--env.num_scenes=2", "--eval.n_episodes=2",
-         f"--eval.batch_size={batch_size}", f"--output_dir={out}"],
+        [
+            str(BIN / "lerobot-eval"),
+            f"--policy.path={model}",
+            "--policy.device=cpu",
+            "--env.type=genh2r",
+            "--env.split=simple_test",
+            "--env.scene_start=4",
+            "--env.num_scenes=2",
+            "--eval.n_episodes=2",
+            f"--eval.batch_size={batch_size}",
+            f"--output_dir={out}",
+        ],
         out.parent / f"{out.name}_eval.log",
-    )  # fmt: skip
+    )
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2
     metrics = json.loads((out / "genh2r_metrics.json").read_text())

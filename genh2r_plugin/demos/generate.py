@@ -202,6 +202,39 @@ def _done_scenes(root: Path) -> tuple[set[int], dict]:
     return done, state
 
 
+def _checkpoint(root: Path, state: dict) -> None:
+    """After a finalize: snapshot the dataset, then record it (and the episodes it confirms) atomically."""
+    from .checkpoint import drop_stale, write_checkpoint
+
+    state["checkpoint"] = write_checkpoint(root, sidecar(root), state.get("checkpoint"))
+    state["pending"] = []
+    _write_state(root, state)
+    drop_stale(sidecar(root), state["checkpoint"]["n"])
+
+
+def _recover_interrupted(root: Path) -> None:
+    """Undo what a killed run left unfinished; its kept-but-unfinalized episodes are run again."""
+    from .checkpoint import recover
+
+    path = sidecar(root) / STATE_FILE
+    if not path.exists():
+        if root.exists() and any(root.iterdir()):
+            recover(root, sidecar(root), None)
+        return
+    state = json.loads(path.read_text())
+    if "checkpoint" not in state and "pending" not in state:  # written before checkpoints existed
+        if (root / "meta" / "info.json").exists():
+            _checkpoint(root, state)  # trust the finalized dataset as it is
+        return
+    recover(root, sidecar(root), state.get("checkpoint"))
+    lost = state.pop("pending", [])
+    for scene in lost:
+        state["attempts"].pop(str(scene), None)
+    if lost:
+        log.warning("%d episodes were not finalized before the interruption and will be run again", len(lost))
+    _write_state(root, state)
+
+
 def _write_state(root: Path, state: dict) -> None:
     tmp = sidecar(root) / f"{STATE_FILE}.tmp"
     tmp.write_text(json.dumps(state, indent=1, sort_keys=True))
@@ -247,6 +280,7 @@ def generate(cfg: GenerateConfig) -> dict:
     cfg.validate()
     cfg.root.parent.mkdir(parents=True, exist_ok=True)
     sidecar(cfg.root).mkdir(exist_ok=True)
+    _recover_interrupted(cfg.root)
     done, state = _done_scenes(cfg.root)
     state.setdefault("config", {k: str(v) for k, v in asdict(cfg).items()})
     todo = [i for i in range(cfg.start, cfg.start + cfg.num_scenes) if i not in done]
@@ -274,6 +308,7 @@ def generate(cfg: GenerateConfig) -> dict:
                     ds.add_frame(frame)
                 ds.save_episode()
                 since_checkpoint += 1
+                state.setdefault("pending", []).append(rec.scene_index)  # kept, not yet finalized
             state["attempts"][str(rec.scene_index)] = {
                 "outcome": rec.outcome,
                 "time": rec.time,
@@ -283,6 +318,7 @@ def generate(cfg: GenerateConfig) -> dict:
             }
             if since_checkpoint >= cfg.checkpoint_every:
                 ds.finalize()
+                _checkpoint(cfg.root, state)
                 ds, since_checkpoint = None, 0
             _write_state(cfg.root, state)
             bar.update(1)
@@ -291,6 +327,7 @@ def generate(cfg: GenerateConfig) -> dict:
         bar.close()
         if ds is not None:
             ds.finalize()
+            _checkpoint(cfg.root, state)
         _write_state(cfg.root, state)
     report = _report(cfg, state, time.perf_counter() - t0)
     if (cfg.root / "meta" / "info.json").exists():

@@ -1,0 +1,99 @@
+"""Crash safety: SIGKILL the generator at random moments, resume, and get exactly the dataset of an
+uninterrupted run (no lost, duplicated or corrupt episode)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pyarrow.parquet as pq
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from genh2r_plugin.demos.generate import GenerateConfig, generate
+
+SCENES = list(range(3, 9))
+
+
+def _command(root) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "genh2r_plugin.demos.generate",
+        "--split",
+        "simple_test",
+        "--planner",
+        "scripted",
+        "--start",
+        "3",
+        "--num-scenes",
+        str(len(SCENES)),
+        "--root",
+        str(root),
+        "--repo-id",
+        "local/crash",
+        "--keep-failures",
+        "--checkpoint-every",
+        "2",
+    ]
+
+
+def _frames(root, repo_id) -> dict[int, dict[str, np.ndarray]]:
+    ds = LeRobotDataset(repo_id, root=root)
+    scenes = np.asarray(ds.hf_dataset["scene_index"]).reshape(-1)
+    out = {}
+    for key in ("action", "observation.state", "observation.pointcloud"):
+        values = np.stack([np.asarray(x) for x in ds.hf_dataset[key]])
+        for s in np.unique(scenes):
+            out.setdefault(int(s), {})[key] = values[scenes == s]
+    return out
+
+
+def test_sigkill_at_random_moments_then_resume_gives_the_uninterrupted_dataset(tmp_path):
+    root = tmp_path / "crash"
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    rng = np.random.default_rng(0)
+    kills = 0
+    for delay in rng.uniform(
+        5.0, 14.0, size=6
+    ):  # start-up takes ~5 s, an episode ~1.5 s, a checkpoint ~0.2 s
+        proc = subprocess.Popen(_command(root), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(delay)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+            kills += 1
+        proc.wait()
+    assert kills >= 5
+    done = subprocess.run(_command(root), env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+
+    ds = LeRobotDataset("local/crash", root=root)
+    assert ds.num_episodes == len(SCENES)
+    episodes = np.asarray(ds.hf_dataset["episode_index"]).reshape(-1)
+    scenes = np.asarray(ds.hf_dataset["scene_index"]).reshape(-1)
+    per_episode = [set(scenes[episodes == e].tolist()) for e in range(ds.num_episodes)]
+    assert all(len(s) == 1 for s in per_episode)  # one scene per episode
+    assert sorted(next(iter(s)) for s in per_episode) == SCENES  # each requested scene exactly once
+    for path in root.rglob("*.parquet"):  # every file on disk is a complete parquet file
+        pq.read_metadata(path)
+
+    reference = tmp_path / "reference"
+    generate(
+        GenerateConfig(
+            "simple_test",
+            "scripted",
+            len(SCENES),
+            start=3,
+            root=reference,
+            repo_id="local/ref",
+            keep_failures=True,
+        )
+    )
+    got, want = _frames(root, "local/crash"), _frames(reference, "local/ref")
+    assert got.keys() == want.keys()
+    for scene in want:
+        for key in want[scene]:
+            assert np.array_equal(got[scene][key], want[scene][key]), (scene, key)
