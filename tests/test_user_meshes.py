@@ -70,3 +70,39 @@ def test_a_folder_without_usable_meshes_is_a_clear_error(tmp_path):
         load_mesh_folder(str(tmp_path))
     with pytest.raises(MeshFolderError, match="is not a folder"):
         load_mesh_folder(str(tmp_path / "missing"))
+
+
+def test_extreme_meshes_are_repaired_or_skipped_with_a_logged_reason_naming_the_file(tmp_path, caplog):
+    trimesh.creation.box(extents=[100.0, 60.0, 40.0]).export(tmp_path / "a_100_metres.obj")
+    trimesh.creation.icosphere(radius=0.0005).export(tmp_path / "b_1_millimetre.stl")
+    huge = trimesh.creation.torus(0.05, 0.02, major_sections=1000, minor_sections=1000)  # 2M faces
+    assert len(huge.faces) >= 2_000_000
+    huge.export(tmp_path / "c_two_million_faces.ply")
+    fin = trimesh.creation.box(extents=[0.1, 0.05, 0.05])
+    v = np.vstack([fin.vertices, [[0.2, 0.2, 0.2]]])
+    f = np.vstack([fin.faces, [[0, 1, len(v) - 1]]])  # a triangle hanging off an edge: non-manifold
+    trimesh.Trimesh(v, f, process=False).export(tmp_path / "d_non_manifold.obj")
+    two = trimesh.util.concatenate(
+        [trimesh.creation.box(extents=[0.05] * 3), trimesh.creation.box(extents=[0.05] * 3)]
+    )  # the same box twice: coincident faces, zero thickness between them
+    two.export(tmp_path / "e_doubled_box.obj")
+    caplog.set_level("INFO")
+    usable, skipped = load_mesh_folder.__wrapped__(str(tmp_path))
+    names = {m.path.rsplit("/", 1)[-1]: m for m in usable}
+    reasons = {s.path.rsplit("/", 1)[-1]: s.reason for s in skipped}
+    assert set(names) | set(reasons) == {
+        "a_100_metres.obj",
+        "b_1_millimetre.stl",
+        "c_two_million_faces.ply",
+        "d_non_manifold.obj",
+        "e_doubled_box.obj",
+    }  # every file is accounted for
+    assert {"a_100_metres.obj", "b_1_millimetre.stl", "c_two_million_faces.ply"} <= set(names)
+    for m in names.values():  # whatever the file's units, a hand-held object
+        assert 0.03 <= float(m.mesh.extents.max()) <= 0.25 and m.mesh.is_watertight
+    assert len(names["c_two_million_faces.ply"].mesh.faces) <= 20_000
+    log = caplog.text
+    assert "c_two_million_faces.ply: " in log and "decimated" in log
+    assert "a_100_metres.obj: " in log and "rescaled x" in log
+    for name, reason in reasons.items():
+        assert f"skipping mesh {tmp_path / name}: {reason}" in log

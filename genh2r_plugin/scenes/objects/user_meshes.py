@@ -44,8 +44,10 @@ class MeshFolderError(ValueError):
     pass
 
 
-def _load_one(path: Path) -> trimesh.Trimesh:
-    """Load, clean, repair and centre one mesh; raise ValueError with the reason when unusable."""
+def _load_one(path: Path, repairs: list[str] | None = None) -> trimesh.Trimesh:
+    """Load, clean, repair and centre one mesh; raise ValueError with the reason when unusable. What was
+    repaired is appended to ``repairs`` (for the log line that names the file)."""
+    repairs = [] if repairs is None else repairs
     if path.stat().st_size == 0:
         raise ValueError("empty file")
     try:
@@ -58,12 +60,19 @@ def _load_one(path: Path) -> trimesh.Trimesh:
         raise ValueError("has NaN or infinite vertex coordinates")
     mesh = trimesh.Trimesh(loaded.vertices, loaded.faces, process=True)  # merge duplicate vertices
     mesh.remove_unreferenced_vertices()
+    degenerate = len(mesh.faces) - int(mesh.nondegenerate_faces().sum())
     mesh.update_faces(mesh.nondegenerate_faces())
+    if degenerate:
+        repairs.append(f"dropped {degenerate} degenerate faces")
     if len(mesh.faces) > MAX_FACES:
+        before = len(mesh.faces)
         mesh = _decimate(mesh, MAX_FACES)
+        repairs.append(f"decimated {before:,} -> {len(mesh.faces):,} faces")
     if not mesh.is_watertight:
         trimesh.repair.fill_holes(mesh)
         trimesh.repair.fix_normals(mesh)
+        if mesh.is_watertight:
+            repairs.append("closed its holes")
     if not mesh.is_watertight:
         raise ValueError(
             "is not watertight and trimesh could not close it (the hand solver and physics need "
@@ -72,6 +81,7 @@ def _load_one(path: Path) -> trimesh.Trimesh:
     trimesh.repair.fix_normals(mesh)
     if mesh.volume < 0:
         mesh.invert()
+        repairs.append("turned its faces outward")
     if not mesh.volume > 1e-12 or float(mesh.extents.min()) <= 1e-9:
         raise ValueError("encloses no volume (flat or degenerate)")
     return mesh
@@ -84,7 +94,6 @@ def _decimate(mesh: trimesh.Trimesh, faces: int) -> trimesh.Trimesh:
         o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces)
     )
     o3 = o3.simplify_quadric_decimation(target_number_of_triangles=faces)
-    log.info("decimated %d -> %d faces", len(mesh.faces), len(o3.triangles))
     return trimesh.Trimesh(np.asarray(o3.vertices), np.asarray(o3.triangles), process=True)
 
 
@@ -113,8 +122,13 @@ def load_mesh_folder(folder: str) -> tuple[tuple[UserMesh, ...], tuple[SkippedMe
     usable, skipped = [], []
     for path in files:
         rel = str(path.relative_to(root))
+        repairs: list[str] = []
         try:
-            mesh, scale = _hand_held(_load_one(path), rel)
+            raw = _load_one(path, repairs)
+            mesh, scale = _hand_held(raw, rel)
+            size = f"largest extent {raw.extents.max():.3g} -> {mesh.extents.max():.3f} m"
+            repairs.append(f"rescaled x{scale:.3g} ({size})")
+            log.info("mesh %s: %s", path, "; ".join(repairs))
         except ValueError as exc:
             log.warning("skipping mesh %s: %s", path, exc)
             skipped.append(SkippedMesh(str(path), str(exc)))
