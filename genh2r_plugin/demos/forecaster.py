@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors.torch import load_file, save_file
 from scipy.spatial.transform import Rotation
 from torch import nn
 
@@ -127,7 +128,7 @@ def _cache_path(cfg: ForecasterConfig) -> Path:
     from ..scenes.objects.collision import cache_dir
 
     digest = zlib.crc32(json.dumps(vars(cfg), sort_keys=True).encode())  # stable across processes
-    key = f"forecaster_v{VERSION}_{digest:08x}.pt"
+    key = f"forecaster_v{VERSION}_{digest:08x}.safetensors"
     return cache_dir() / key
 
 
@@ -137,13 +138,13 @@ def load_forecaster(cfg: ForecasterConfig = ForecasterConfig()) -> PoseForecaste
     path = _cache_path(cfg)
     model = PoseForecaster(cfg)
     if path.exists():
-        model.load_state_dict(torch.load(path, weights_only=True))
+        model.load_state_dict(load_file(path))  # safetensors: no unpickling
         return model.eval()
     log.info("training the endpoint forecaster on t0_train trajectories (once): %s", path)
     model = train_forecaster(cfg)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".tmp{os.getpid()}")
-    torch.save(model.state_dict(), tmp)
+    save_file(model.state_dict(), tmp)
     os.replace(tmp, path)
     return model
 
