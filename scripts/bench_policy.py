@@ -121,7 +121,11 @@ def bench_inference(frames: list[dict], device: str, repeats: int, **flags) -> d
     }
 
 
-def bench_training(frames: list[dict], device: str, batch_size: int, steps: int) -> dict:
+def bench_training(
+    frames: list[dict], device: str, batch_size: int, steps: int, cached: bool = False
+) -> dict:
+    """Training steps/s. ``cached``: the flow's ICP motions of every frame were computed in an earlier epoch
+    (the policy keeps them by frame index), as from the second epoch on."""
     policy, pre = make_policy(device)
     opt = policy.config.get_optimizer_preset().build(policy.parameters())
     n = len(frames)
@@ -136,8 +140,10 @@ def bench_training(frames: list[dict], device: str, batch_size: int, steps: int)
         action = np.zeros((batch_size, 7), np.float32)
         action[:, 6] = 1
         future = np.tile(np.array([0, 0, 0.3, 1, 0, 0, 0], np.float32), (batch_size, 3, 1))
+        out = {"index": torch.from_numpy(idx)} if cached else {}
         return pre(
             {
+                **out,
                 "observation.pointcloud": torch.from_numpy(pc),
                 "observation.state": torch.from_numpy(st),
                 "observation.environment_state": torch.from_numpy(env),
@@ -148,6 +154,28 @@ def bench_training(frames: list[dict], device: str, batch_size: int, steps: int)
         )
 
     policy.train()
+    if cached:  # one pass over every frame fills the motion cache
+        for start in range(0, n, batch_size):
+            rows = np.arange(start, min(start + batch_size, n))
+            hist = np.clip(rows[:, None] + np.arange(-3, 1)[None], 0, n - 1)
+            b = pre(
+                {
+                    "index": torch.from_numpy(rows),
+                    "observation.pointcloud": torch.from_numpy(
+                        np.stack([[frames[j]["pointcloud"] for j in r] for r in hist])
+                    ),
+                    "observation.state": torch.from_numpy(
+                        np.stack([[frames[j]["agent_pos"] for j in r] for r in hist])
+                    ),
+                    "observation.environment_state": torch.from_numpy(
+                        np.stack([[frames[j]["environment_state"] for j in r] for r in hist])
+                    ),
+                    "observation.pointcloud_is_pad": torch.from_numpy(
+                        rows[:, None] + np.arange(-3, 1)[None] < 0
+                    ),
+                }
+            )
+            policy._training_motion(b["index"], b["observation.pointcloud"][:, -1], *_tcps(b))
     if device == "cuda":
         torch.cuda.reset_peak_memory_stats()
     times, data_times = [], []
@@ -174,6 +202,13 @@ def bench_training(frames: list[dict], device: str, batch_size: int, steps: int)
     if device == "cuda":
         out["peak_gpu_mib"] = torch.cuda.max_memory_allocated() / 2**20
     return out
+
+
+def _tcps(b: dict):
+    from genh2r_plugin.policies.genh2r.flow import pose_to_matrix
+
+    pc, st = b["observation.pointcloud"], b["observation.state"]
+    return pose_to_matrix(st[:, -1, -7:]), pc[:, :-1], pose_to_matrix(st[:, :-1, -7:])
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -212,16 +247,12 @@ def main(argv: list[str] | None = None) -> None:
         )
     results["inference_peak_rss_mib"] = proc.memory_info().rss / 2**20
     torch.set_num_threads(2)
-    r = bench_training(frames, "cpu", args.batch_size, args.train_steps)
-    results["training_cpu_2threads"] = r
-    rows.append(
-        (
-            "training",
-            "full",
-            "cpu x2",
-            f"{r['samples_per_s']:.0f} samples/s (batch {r['batch_size']}, {r['step_ms']:.0f} ms/step)",
-        )
-    )
+    for cached in (False, True):
+        r = bench_training(frames, "cpu", args.batch_size, args.train_steps, cached=cached)
+        label = "flow cached" if cached else "first epoch"
+        results[f"training_cpu_2threads_{label.replace(' ', '_')}"] = r
+        rate = f"{r['samples_per_s']:.0f} samples/s (batch {r['batch_size']}, {r['step_ms']:.0f} ms/step)"
+        rows.append(("training", label, "cpu x2", rate))
     results["peak_rss_mib"] = psutil.Process().memory_info().rss / 2**20
     results["rss_growth_mib"] = (proc.memory_info().rss - rss0) / 2**20
     import resource

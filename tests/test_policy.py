@@ -214,3 +214,18 @@ def test_processor_turns_stored_millimetres_into_metres_and_one_hot():
     assert torch.allclose(out[0, 2, 3:], torch.tensor([0.0, 1.0]))
     with pytest.raises(ValueError, match="4 channels"):
         GenH2RPointCloudProcessorStep().observation({"observation.pointcloud": torch.zeros(1, 3, 6)})
+
+
+def test_training_reuses_the_flow_of_frames_it_has_seen():
+    torch.manual_seed(0)
+    policy = GenH2RPolicy(_config())
+    batch = {**_batch(), "index": torch.arange(4)}
+    policy.train()
+    first, _ = policy.forward(batch)
+    assert sorted(policy._motion_cache) == [0, 1, 2, 3]
+    cached = dict(policy._motion_cache)
+    again, _ = policy.forward(batch)
+    assert all(policy._motion_cache[k] is cached[k] for k in cached)  # not recomputed
+    direct = {k: v for k, v in batch.items() if k != "index"}
+    fresh, _ = policy.forward(direct)  # without an index: computed now
+    assert torch.allclose(again, fresh, atol=1e-6)

@@ -34,6 +34,8 @@ from .processor_genh2r import FUTURE_OBJECT_POSES
 
 # Control points of the Panda gripper in its TCP frame (z approach, y finger axis): wrist, palm centre,
 # the two finger bases and the two fingertips.
+MOTION_CACHE_FRAMES = 2_000_000  # about 400 MB of cached training motions at most
+
 GRIPPER_POINTS = [
     [0, 0, -0.10],
     [0, 0, -0.05],
@@ -102,6 +104,8 @@ class GenH2RPolicy(PreTrainedPolicy):
         self._last_seen: tuple[Tensor, Tensor] | None = None
         self._grasp_step: np.ndarray | None = None
         self._steps: deque[Tensor] = deque(maxlen=self.config.history)  # frame-to-frame object motions
+        if not hasattr(self, "_motion_cache"):
+            self._motion_cache: dict[int, Tensor] = {}  # training: dataset frame index -> motions
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         """L = L_action + lambda * L_pred on a batch of dataset frames (with their past frames)."""
@@ -116,17 +120,11 @@ class GenH2RPolicy(PreTrainedPolicy):
             past = torch.where(pad, cur[:, None], past)  # no past frame yet: the current one (no motion)
             past_tcp = torch.where(pad, cur_tcp[:, None], past_tcp)
             env_state = batch[OBS_ENV_STATE][:, -1] if cfg.use_prediction else None
-            flow = None
-            if cfg.use_flow:
-                flow = object_motion(
-                    cur[..., :3],
-                    cur[..., 3] > 0,
-                    cur_tcp,
-                    past[..., :3],
-                    past[..., 3] > 0,
-                    past_tcp,
-                    **self._icp_kwargs,
-                )
+            flow = (
+                self._training_motion(batch.get("index"), cur, cur_tcp, past, past_tcp)
+                if cfg.use_flow
+                else None
+            )
         else:
             cur, cur_tcp, past, past_tcp, flow = pc, pose_to_matrix(state[..., -7:]), None, None, None
             env_state = batch[OBS_ENV_STATE] if cfg.use_prediction else None
@@ -190,6 +188,43 @@ class GenH2RPolicy(PreTrainedPolicy):
         return action
 
     # ------------------------------------------------------------------ the network
+    def _training_motion(self, index, cur, cur_tcp, past, past_tcp) -> Tensor:
+        """Past -> now object motions for a training batch. ICP is a deterministic function of the frames,
+        so each dataset frame's motions are computed once and kept (by LeRobot's global frame ``index``)."""
+        keys = None if index is None else [int(i) for i in torch.as_tensor(index).reshape(-1).tolist()]
+        if keys is None or len(keys) != len(cur):
+            return object_motion(
+                cur[..., :3],
+                cur[..., 3] > 0,
+                cur_tcp,
+                past[..., :3],
+                past[..., 3] > 0,
+                past_tcp,
+                **self._icp_kwargs,
+            )
+        missing = [j for j, k in enumerate(keys) if k not in self._motion_cache]
+        if missing:
+            m = torch.tensor(missing, device=cur.device)
+            new = object_motion(
+                cur[m, :, :3],
+                cur[m, :, 3] > 0,
+                cur_tcp[m],
+                past[m, ..., :3],
+                past[m, ..., 3] > 0,
+                past_tcp[m],
+                **self._icp_kwargs,
+            )
+            if len(self._motion_cache) < MOTION_CACHE_FRAMES:
+                self._motion_cache.update({keys[j]: new[i].cpu() for i, j in enumerate(missing)})
+            else:
+                out = torch.stack(
+                    [self._motion_cache.get(k, torch.eye(4).expand(past.shape[1], 4, 4)) for k in keys]
+                )
+                out = out.to(cur.device)
+                out[m] = new
+                return out
+        return torch.stack([self._motion_cache[k] for k in keys]).to(cur.device)
+
     @property
     def _icp_kwargs(self) -> dict:
         cfg = self.config
