@@ -178,3 +178,15 @@ def test_generating_the_same_scenes_twice_gives_identical_frames(tmp_path):
         xb = np.stack([np.asarray(x) for x in db.hf_dataset[key]])
         for scene in (4, 5):
             assert np.array_equal(xa[sa == scene], xb[sb == scene]), (key, scene)
+
+
+def test_the_sapien_camera_is_refused_before_any_work_where_it_cannot_render(tmp_path, monkeypatch):
+    import genh2r_plugin.sim.render_check as render_check
+
+    monkeypatch.setattr(render_check, "has_render_device", lambda: False)
+    cfg = GenerateConfig(
+        "simple_test", "scripted", 1, root=tmp_path / "d", repo_id="local/d", camera="sapien"
+    )
+    with pytest.raises(ValueError, match="camera 'sapien' needs a Vulkan render device"):
+        generate(cfg)
+    assert not (tmp_path / "d").exists()

@@ -83,3 +83,13 @@ def test_wrist_pixels_reach_the_policy_as_an_image(tmp_path):
     assert image.shape == (1, 3, 128, 128) and 0 <= float(image.min()) and float(image.max()) <= 1
     assert float(image.std()) > 0.05  # a rendered view (table, hand, object), not a blank frame
     vec.close()
+
+
+def test_a_camera_the_machine_cannot_render_is_refused_up_front(monkeypatch):
+    import genh2r_plugin.sim.render_check as render_check
+
+    monkeypatch.setattr(render_check, "has_render_device", lambda: False)
+    with pytest.raises(ValueError, match="need a Vulkan render device and this machine has none"):
+        GenH2REnv(camera="sapien")
+    with pytest.raises(ValueError, match="need a Vulkan render device"):
+        GenH2REnv(wrist_pixels=True)
