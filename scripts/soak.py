@@ -4,9 +4,12 @@ long ``lerobot-eval`` with asynchronous envs.
     .venv/bin/python scripts/soak.py [--resets 1000] [--cameras raycast sapien] [--eval-episodes 50]
                                      [--policy-path PATH] [--out outputs/soak.json]
 
-Resets cycle through t0_test scenes (a new object and hand almost every time, so the scene is rebuilt),
-with 3 control steps each. Resident memory and open file descriptors are sampled every 50 resets; the
-growth is measured from the sample after the first 100 resets (allocator and cache warm-up) to the end.
+Resets cycle through t0_test scenes (by default a new object and hand almost every time; the scene is
+rebuilt at every reset), with 3 control steps each. The per-object caches (meshes, hand grasps,
+candidate grasps; bounded LRUs) fill up over the first few hundred distinct objects, so ``--scenes 50``
+separates a leak from the caches filling. Resident memory and open file descriptors are sampled every 50
+resets; the growth is measured from the sample after the first 100 resets (allocator and cache warm-up)
+to the end.
 The eval part trains nothing: it needs a checkpoint (``--policy-path``), e.g. one from genh2r-reproduce.
 """
 
@@ -24,7 +27,7 @@ import numpy as np
 import psutil
 
 
-def soak_resets(camera: str, resets: int) -> dict:
+def soak_resets(camera: str, resets: int, scenes: int = 3260) -> dict:
     import gymnasium as gym
 
     import genh2r_plugin  # noqa: F401
@@ -33,7 +36,7 @@ def soak_resets(camera: str, resets: int) -> dict:
     env = gym.make("GenH2R-Handover-v0", split="t0_test", camera=camera)
     samples, t0 = [], time.time()
     for k in range(resets):
-        env.reset(options={"scene_index": k % 3260})
+        env.reset(options={"scene_index": k % scenes})
         for _ in range(3):
             env.step(np.array([0, 0, 0.01, 0, 0, 0, 1.0], np.float32))
         if k % 50 == 0 or k == resets - 1:
@@ -82,11 +85,17 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--resets", type=int, default=1000)
     ap.add_argument("--cameras", nargs="+", default=["raycast", "sapien"])
+    ap.add_argument(
+        "--scenes",
+        type=int,
+        default=3260,
+        help="cycle over this many t0_test scenes (fewer: caches saturate)",
+    )
     ap.add_argument("--eval-episodes", type=int, default=50)
     ap.add_argument("--policy-path", default=None)
     ap.add_argument("--out", type=Path, default=Path("outputs/soak.json"))
     a = ap.parse_args(argv)
-    results = {"resets": [soak_resets(c, a.resets) for c in a.cameras]}
+    results = {"resets": [soak_resets(c, a.resets, a.scenes) for c in a.cameras]}
     if a.policy_path:
         results["eval"] = soak_eval(a.policy_path, a.eval_episodes, a.out.with_suffix("") / "eval")
     print(f"\n{'camera':<8} {'resets':>6} {'wall s':>7} {'RSS growth %':>13} {'fd growth %':>12}")
