@@ -28,6 +28,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--root", type=Path, default=Path("outputs/expert_table"))
     ap.add_argument("--out", type=Path, default=Path("docs/expert_table.md"))
+    ap.add_argument("--report-only", action="store_true", help="write the table from the runs so far")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
 
@@ -38,45 +39,60 @@ def main(argv: list[str] | None = None) -> None:
             count = (n if n_dense is None else n_dense) if planner == "dense" else n
             if count > 0:
                 runs.append((split, planner, count))
-    rows, started = [], time.time()
+    rows = []
     for split, planner, count in runs:
         root = args.root / f"{split}_{planner}"
-        cfg = GenerateConfig(
-            split,
-            planner,
-            count,
-            root=root,
-            repo_id=f"local/{root.name}",
-            workers=args.workers,
-            keep_failures=True,
-        )
-        report = generate(cfg)
-        m = report["metrics"]
-        attempts = json.loads((root.with_name(root.name + ".genh2r") / "generation_state.json").read_text())
-        wall = [v["wall_s"] for k, v in attempts["attempts"].items() if int(k) < count]
-        rows.append(
-            {
-                "split": split,
-                "planner": planner,
-                "scenes": count,
-                **m,
-                "wall_s_per_episode": sum(wall) / len(wall),
-            }
-        )
-        _write(args.out, rows, started)
-    _write(args.out, rows, started)
+        if not args.report_only:
+            cfg = GenerateConfig(
+                split,
+                planner,
+                count,
+                root=root,
+                repo_id=f"local/{root.name}",
+                workers=args.workers,
+                keep_failures=True,
+            )
+            generate(cfg)
+        row = _row(root, split, planner, count)
+        if row:
+            rows.append(row)
+        _write(args.out, rows)
 
 
-def _write(out: Path, rows: list[dict], started: float) -> None:
+def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
+    """The metrics of the scenes attempted so far (all of them once the run is complete)."""
+    from genh2r_plugin.sim.metrics import EpisodeResult, compute_metrics
+
+    path = root.with_name(root.name + ".genh2r") / "generation_state.json"
+    if not path.exists():
+        return None
+    attempts = {int(k): v for k, v in json.loads(path.read_text())["attempts"].items() if int(k) < count}
+    if not attempts:
+        return None
+    m = compute_metrics([EpisodeResult(v["outcome"], v["time"]) for _, v in sorted(attempts.items())])
+    wall = [v["wall_s"] for v in attempts.values()]
+    return {
+        "split": split,
+        "planner": planner,
+        "scenes": len(attempts),
+        "of": count,
+        **m.to_dict(),
+        "wall_s_per_episode": sum(wall) / len(wall),
+        "core_hours": sum(wall) / 3600,
+    }
+
+
+def _write(out: Path, rows: list[dict]) -> None:
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
     ).stdout.strip()
     lines = [
         "# Expert planners on the test splits",
         "",
-        f"Produced by `scripts/expert_table.py` at commit `{commit}` ({time.strftime('%Y-%m-%d')}, "
-        f"{(time.time() - started) / 60:.0f} min of this run). Scenes 0..N-1 of each split; privileged",
-        "experts; landmark with the forecaster's endpoints. S and AS in percent, T in seconds.",
+        f"Produced by `scripts/expert_table.py` (written at commit `{commit}`, {time.strftime('%Y-%m-%d')};",
+        f"{sum(r['core_hours'] for r in rows):.1f} core-hours of episodes). Scenes 0..N-1 of each split (a",
+        "row with fewer scenes than asked is a run still in progress); privileged experts; landmark with",
+        "the forecaster's endpoints. S and AS in percent, T in seconds; s / episode: one worker's wall time.",
         "",
         "| split | planner | scenes | S | T | AS | hand contact | drop | timeout | s / episode |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -84,7 +100,7 @@ def _write(out: Path, rows: list[dict], started: float) -> None:
     for r in rows:
         t = "-" if r["mean_success_time"] != r["mean_success_time"] else f"{r['mean_success_time']:.2f}"
         lines.append(
-            f"| {r['split']} | {r['planner']} | {r['scenes']} | {r['success_rate']:.1f} | {t} | "
+            f"| {r['split']} | {r['planner']} | {r['scenes']} of {r['of']} | {r['success_rate']:.1f} | {t} | "
             f"{r['average_success']:.1f} | {r['hand_contact_rate']:.1f} | {r['drop_rate']:.1f} | "
             f"{r['timeout_rate']:.1f} | {r['wall_s_per_episode']:.1f} |"
         )
