@@ -3,6 +3,7 @@ uninterrupted run (no lost, duplicated or corrupt episode)."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -11,9 +12,10 @@ import time
 
 import numpy as np
 import pyarrow.parquet as pq
+import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from genh2r_plugin.demos.generate import GenerateConfig, generate
+from genh2r_plugin.demos.generate import GenerateConfig, generate, sidecar
 
 SCENES = list(range(3, 9))
 
@@ -97,3 +99,18 @@ def test_sigkill_at_random_moments_then_resume_gives_the_uninterrupted_dataset(t
     for scene in want:
         for key in want[scene]:
             assert np.array_equal(got[scene][key], want[scene][key]), (scene, key)
+
+
+@pytest.mark.parametrize("state", [{"attempts": {}, "format": 2}, {"attempts": {}}], ids=["new", "older"])
+def test_a_dataset_killed_before_its_first_checkpoint_is_started_again(tmp_path, state):
+    """Files of a run that never finalized (a parquet without footer) are not trusted, whatever wrote them."""
+    root = tmp_path / "d"
+    (root / "meta").mkdir(parents=True)
+    (root / "data" / "chunk-000").mkdir(parents=True)
+    (root / "meta" / "info.json").write_text("{}")
+    (root / "data" / "chunk-000" / "file-000.parquet").write_bytes(b"PAR1 half written")
+    side = sidecar(root)
+    side.mkdir()
+    (side / "generation_state.json").write_text(json.dumps(state))
+    generate(GenerateConfig("simple_test", "scripted", 1, start=4, root=root, repo_id="local/d"))
+    assert LeRobotDataset("local/d", root=root).num_episodes == 1

@@ -18,6 +18,7 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import shutil
 import time
 import zlib
 from dataclasses import asdict, dataclass, field
@@ -31,6 +32,7 @@ log = logging.getLogger("genh2r.generate")
 # of genh2r_plugin.sim.scripted (no planning; for smoke runs).
 EXPERTS = ("destination", "dense", "landmark", "scripted")
 STATE_FILE = "generation_state.json"
+STATE_FORMAT = 2  # with checkpoints (demos/checkpoint.py)
 
 
 @dataclass(frozen=True)
@@ -192,7 +194,11 @@ def sidecar(root: Path) -> Path:
 
 def _done_scenes(root: Path) -> tuple[set[int], dict]:
     state_path = sidecar(root) / STATE_FILE
-    state = json.loads(state_path.read_text()) if state_path.exists() else {"attempts": {}}
+    state = (
+        json.loads(state_path.read_text())
+        if state_path.exists()
+        else {"attempts": {}, "format": STATE_FORMAT}
+    )
     done = {int(k) for k in state["attempts"]}
     if (root / "meta" / "info.json").exists():
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -222,10 +228,24 @@ def _recover_interrupted(root: Path) -> None:
             recover(root, sidecar(root), None)
         return
     state = json.loads(path.read_text())
-    if "checkpoint" not in state and "pending" not in state:  # written before checkpoints existed
-        if (root / "meta" / "info.json").exists():
-            _checkpoint(root, state)  # trust the finalized dataset as it is
-        return
+    if state.get("format") != STATE_FORMAT:  # written before checkpoints existed: keep it only if it loads
+        state["format"] = STATE_FORMAT
+        if not (root / "meta" / "info.json").exists():  # no dataset: only failed attempts, keep them
+            _write_state(root, state)
+            return
+        try:
+            from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+            LeRobotDataset(root.name, root=root)
+            _checkpoint(root, state)
+            return
+        except Exception as exc:  # noqa: BLE001 - any failure to load means it was never finalized
+            log.warning("%s does not load (%s: %s); starting it again", root, type(exc).__name__, exc)
+            state = {"attempts": {}, "format": STATE_FORMAT}
+            _write_state(root, state)
+            if root.exists():
+                shutil.rmtree(root)
+            return
     recover(root, sidecar(root), state.get("checkpoint"))
     lost = state.pop("pending", [])
     for scene in lost:
@@ -283,6 +303,8 @@ def generate(cfg: GenerateConfig) -> dict:
     _recover_interrupted(cfg.root)
     done, state = _done_scenes(cfg.root)
     state.setdefault("config", {k: str(v) for k, v in asdict(cfg).items()})
+    state["format"] = STATE_FORMAT
+    _write_state(cfg.root, state)  # from now on, an interruption is recognised as one
     todo = [i for i in range(cfg.start, cfg.start + cfg.num_scenes) if i not in done]
     log.info("%d of %d scenes already done; %d to run", cfg.num_scenes - len(todo), cfg.num_scenes, len(todo))
 
