@@ -296,7 +296,7 @@ class HandoverMetricsRecorder(gym.vector.VectorWrapper):
         self._render_time = 0.0
         obs, reward, terminated, truncated, info = self.env.step(actions)
         ended = (np.asarray(terminated) | np.asarray(truncated)) & self._live
-        source = info.get("final_info", info) if "final_info" in info else info
+        source = info.get("final_info", info)  # SAME_STEP autoreset: the ended episode's info is there
         for i in np.flatnonzero(ended):
             self.records.append(self._record(source, i))
             self._live[i] = False

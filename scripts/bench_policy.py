@@ -131,57 +131,42 @@ def bench_training(
     n = len(frames)
     rng = np.random.default_rng(0)
 
-    def batch():
-        idx = rng.integers(0, n, batch_size)
-        hist = np.clip(idx[:, None] + np.arange(-3, 1)[None], 0, n - 1)
-        pc = np.stack([[frames[j]["pointcloud"] for j in row] for row in hist])
-        st = np.stack([[frames[j]["agent_pos"] for j in row] for row in hist])
-        env = np.stack([[frames[j]["environment_state"] for j in row] for row in hist])
-        action = np.zeros((batch_size, 7), np.float32)
+    def batch(rows: np.ndarray) -> dict:
+        """Frames ``rows`` with their 3 past frames, as LeRobot's dataloader gives them."""
+        hist = np.clip(rows[:, None] + np.arange(-3, 1)[None], 0, n - 1)
+        action = np.zeros((len(rows), 7), np.float32)
         action[:, 6] = 1
-        future = np.tile(np.array([0, 0, 0.3, 1, 0, 0, 0], np.float32), (batch_size, 3, 1))
-        out = {"index": torch.from_numpy(idx)} if cached else {}
+        future = np.tile(np.array([0, 0, 0.3, 1, 0, 0, 0], np.float32), (len(rows), 3, 1))
+        index = {"index": torch.from_numpy(rows)} if cached else {}
         return pre(
             {
-                **out,
-                "observation.pointcloud": torch.from_numpy(pc),
-                "observation.state": torch.from_numpy(st),
-                "observation.environment_state": torch.from_numpy(env),
-                "observation.pointcloud_is_pad": torch.from_numpy(idx[:, None] + np.arange(-3, 1)[None] < 0),
+                **index,
+                "observation.pointcloud": torch.from_numpy(
+                    np.stack([[frames[j]["pointcloud"] for j in r] for r in hist])
+                ),
+                "observation.state": torch.from_numpy(
+                    np.stack([[frames[j]["agent_pos"] for j in r] for r in hist])
+                ),
+                "observation.environment_state": torch.from_numpy(
+                    np.stack([[frames[j]["environment_state"] for j in r] for r in hist])
+                ),
+                "observation.pointcloud_is_pad": torch.from_numpy(rows[:, None] + np.arange(-3, 1)[None] < 0),
                 "action": torch.from_numpy(action),
                 "future_object_poses": torch.from_numpy(future),
             }
         )
 
     policy.train()
-    if cached:  # one pass over every frame fills the motion cache
-        for start in range(0, n, batch_size):
-            rows = np.arange(start, min(start + batch_size, n))
-            hist = np.clip(rows[:, None] + np.arange(-3, 1)[None], 0, n - 1)
-            b = pre(
-                {
-                    "index": torch.from_numpy(rows),
-                    "observation.pointcloud": torch.from_numpy(
-                        np.stack([[frames[j]["pointcloud"] for j in r] for r in hist])
-                    ),
-                    "observation.state": torch.from_numpy(
-                        np.stack([[frames[j]["agent_pos"] for j in r] for r in hist])
-                    ),
-                    "observation.environment_state": torch.from_numpy(
-                        np.stack([[frames[j]["environment_state"] for j in r] for r in hist])
-                    ),
-                    "observation.pointcloud_is_pad": torch.from_numpy(
-                        rows[:, None] + np.arange(-3, 1)[None] < 0
-                    ),
-                }
-            )
-            policy._training_motion(b["index"], b["observation.pointcloud"][:, -1], *_tcps(b))
+    if cached:  # one untimed pass over every frame fills the policy's motion cache
+        with torch.no_grad():
+            for start in range(0, n, batch_size):
+                policy.forward(batch(np.arange(start, min(start + batch_size, n))))
     if device == "cuda":
         torch.cuda.reset_peak_memory_stats()
     times, data_times = [], []
     for i in range(steps + 2):
         t = time.perf_counter()
-        b = batch()
+        b = batch(rng.integers(0, n, batch_size))
         t_data = time.perf_counter() - t
         loss, _ = policy.forward(b)
         opt.zero_grad()
@@ -202,13 +187,6 @@ def bench_training(
     if device == "cuda":
         out["peak_gpu_mib"] = torch.cuda.max_memory_allocated() / 2**20
     return out
-
-
-def _tcps(b: dict):
-    from genh2r_plugin.policies.genh2r.flow import pose_to_matrix
-
-    pc, st = b["observation.pointcloud"], b["observation.state"]
-    return pose_to_matrix(st[:, -1, -7:]), pc[:, :-1], pose_to_matrix(st[:, :-1, -7:])
 
 
 def main(argv: list[str] | None = None) -> None:

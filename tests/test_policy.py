@@ -229,3 +229,12 @@ def test_training_reuses_the_flow_of_frames_it_has_seen():
     direct = {k: v for k, v in batch.items() if k != "index"}
     fresh, _ = policy.forward(direct)  # without an index: computed now
     assert torch.allclose(again, fresh, atol=1e-6)
+
+
+def test_the_policy_and_the_experts_carry_to_the_task_goal():
+    """The goal is written out where the policy cannot import the simulator; they must agree."""
+    from genh2r_plugin.post_grasp import PostGrasp
+    from genh2r_plugin.sim.rules import GOAL_CENTER
+
+    assert np.allclose(GenH2RConfig().goal_position, GOAL_CENTER)
+    assert np.allclose(PostGrasp().goal, GOAL_CENTER)

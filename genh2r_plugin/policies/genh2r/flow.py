@@ -26,13 +26,23 @@ def quat_to_matrix(q: Tensor) -> Tensor:
     ).reshape(*q.shape[:-1], 3, 3)  # fmt: skip
 
 
-def pose_to_matrix(pq: Tensor) -> Tensor:
-    """(..., 7) xyz + wxyz -> (..., 4, 4)."""
-    out = torch.zeros(*pq.shape[:-1], 4, 4, dtype=pq.dtype, device=pq.device)
-    out[..., :3, :3] = quat_to_matrix(pq[..., 3:7])
-    out[..., :3, 3] = pq[..., :3]
+def make_pose(rotation: Tensor, translation: Tensor) -> Tensor:
+    """(..., 3, 3) and (..., 3) -> (..., 4, 4) rigid transforms."""
+    out = torch.zeros(*translation.shape[:-1], 4, 4, dtype=translation.dtype, device=translation.device)
+    out[..., :3, :3] = rotation
+    out[..., :3, 3] = translation
     out[..., 3, 3] = 1
     return out
+
+
+def pose_to_matrix(pq: Tensor) -> Tensor:
+    """(..., 7) xyz + wxyz -> (..., 4, 4)."""
+    return make_pose(quat_to_matrix(pq[..., 3:7]), pq[..., :3])
+
+
+def delta_to_matrix(delta: Tensor) -> Tensor:
+    """(..., 6) translation + rotation vector (an egocentric action) -> (..., 4, 4)."""
+    return make_pose(axis_angle_to_matrix(delta[..., 3:6]), delta[..., :3])
 
 
 def axis_angle_to_matrix(rotvec: Tensor) -> Tensor:
@@ -55,12 +65,8 @@ def transform(pose: Tensor, points: Tensor) -> Tensor:
 
 
 def invert(pose: Tensor) -> Tensor:
-    out = torch.zeros_like(pose)
     rt = pose[..., :3, :3].transpose(-1, -2)
-    out[..., :3, :3] = rt
-    out[..., :3, 3] = -(rt @ pose[..., :3, 3:4])[..., 0]
-    out[..., 3, 3] = 1
-    return out
+    return make_pose(rt, -(rt @ pose[..., :3, 3:4])[..., 0])
 
 
 def _subsample(points: Tensor, mask: Tensor, m: int) -> tuple[Tensor, Tensor]:
@@ -79,11 +85,7 @@ def _kabsch(src: Tensor, dst: Tensor, w: Tensor) -> Tensor:
     d = torch.sign(torch.linalg.det(vt.transpose(-1, -2) @ u.transpose(-1, -2)))
     fix = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
     r = vt.transpose(-1, -2) @ fix @ u.transpose(-1, -2)
-    out = torch.zeros(*src.shape[:-2], 4, 4, dtype=src.dtype, device=src.device)
-    out[..., :3, :3] = r
-    out[..., :3, 3] = cd - (r @ cs[..., None])[..., 0]
-    out[..., 3, 3] = 1
-    return out
+    return make_pose(r, cd - (r @ cs[..., None])[..., 0])
 
 
 @torch.no_grad()

@@ -21,8 +21,8 @@ from torch import Tensor, nn
 from ...post_grasp import GRIPPER_OPEN, PostGrasp
 from .configuration_genh2r import OBS_POINTCLOUD, GenH2RConfig
 from .flow import (
-    axis_angle_to_matrix,
     coordinates_in_past,
+    delta_to_matrix,
     icp,
     invert,
     object_motion,
@@ -44,15 +44,6 @@ GRIPPER_POINTS = [
     [0, 0.04, 0],
     [0, -0.04, 0],
 ]
-
-
-def _delta_to_matrix(delta: Tensor) -> Tensor:
-    """(..., 6) translation + rotation vector -> (..., 4, 4)."""
-    out = torch.zeros(*delta.shape[:-1], 4, 4, dtype=delta.dtype, device=delta.device)
-    out[..., :3, :3] = axis_angle_to_matrix(delta[..., 3:6])
-    out[..., :3, 3] = delta[..., :3]
-    out[..., 3, 3] = 1
-    return out
 
 
 def _mlp(dims: list[int], batch_norm: bool) -> nn.Sequential:
@@ -136,7 +127,7 @@ class GenH2RPolicy(PreTrainedPolicy):
         )
         denom = mask.sum().clamp_min(1.0)
         loss_action = (
-            self._point_distance(_delta_to_matrix(delta), _delta_to_matrix(expert[:, :6])) * mask
+            self._point_distance(delta_to_matrix(delta), delta_to_matrix(expert[:, :6])) * mask
         ).sum()
         loss_action = loss_action / denom
         loss, logs = loss_action, {"loss_action": loss_action.item()}
@@ -145,7 +136,7 @@ class GenH2RPolicy(PreTrainedPolicy):
             obj_now = invert(cur_tcp) @ pose_to_matrix(env_state[:, :7])
             future = pose_to_matrix(batch[FUTURE_OBJECT_POSES].to(cur.device))
             target = future @ invert(obj_now)[:, None]
-            dist = self._point_distance(_delta_to_matrix(motion), target).mean(-1)
+            dist = self._point_distance(delta_to_matrix(motion), target).mean(-1)
             loss_pred = (dist * mask).sum() / denom
             loss = loss + cfg.prediction_weight * loss_pred
             logs["loss_prediction"] = loss_pred.item()
@@ -191,39 +182,30 @@ class GenH2RPolicy(PreTrainedPolicy):
     def _training_motion(self, index, cur, cur_tcp, past, past_tcp) -> Tensor:
         """Past -> now object motions for a training batch. ICP is a deterministic function of the frames,
         so each dataset frame's motions are computed once and kept (by LeRobot's global frame ``index``)."""
+
+        def motion(rows) -> Tensor:
+            c, p = cur[rows], past[rows]
+            return object_motion(
+                c[..., :3],
+                c[..., 3] > 0,
+                cur_tcp[rows],
+                p[..., :3],
+                p[..., 3] > 0,
+                past_tcp[rows],
+                **self._icp_kwargs,
+            )
+
         keys = None if index is None else [int(i) for i in torch.as_tensor(index).reshape(-1).tolist()]
         if keys is None or len(keys) != len(cur):
-            return object_motion(
-                cur[..., :3],
-                cur[..., 3] > 0,
-                cur_tcp,
-                past[..., :3],
-                past[..., 3] > 0,
-                past_tcp,
-                **self._icp_kwargs,
-            )
+            return motion(slice(None))
         missing = [j for j, k in enumerate(keys) if k not in self._motion_cache]
+        fresh = {}
         if missing:
-            m = torch.tensor(missing, device=cur.device)
-            new = object_motion(
-                cur[m, :, :3],
-                cur[m, :, 3] > 0,
-                cur_tcp[m],
-                past[m, ..., :3],
-                past[m, ..., 3] > 0,
-                past_tcp[m],
-                **self._icp_kwargs,
-            )
+            new = motion(torch.tensor(missing, device=cur.device))
+            fresh = {keys[j]: new[i] for i, j in enumerate(missing)}
             if len(self._motion_cache) < MOTION_CACHE_FRAMES:
-                self._motion_cache.update({keys[j]: new[i].cpu() for i, j in enumerate(missing)})
-            else:
-                out = torch.stack(
-                    [self._motion_cache.get(k, torch.eye(4).expand(past.shape[1], 4, 4)) for k in keys]
-                )
-                out = out.to(cur.device)
-                out[m] = new
-                return out
-        return torch.stack([self._motion_cache[k] for k in keys]).to(cur.device)
+                self._motion_cache.update({k: v.cpu() for k, v in fresh.items()})
+        return torch.stack([fresh[k] if k in fresh else self._motion_cache[k].to(cur.device) for k in keys])
 
     @property
     def _icp_kwargs(self) -> dict:
