@@ -60,6 +60,7 @@ class GenH2REnv(EnvConfig):
     wrist_pixels: bool = False  # also give the wrist camera's RGB as ``pixels/wrist`` (SAPIEN camera)
     wrist_size: int = 128
     episode_length: int = 100  # T_max = 13 s at 0.13 s per step
+    video_size: int = 512  # side of the frames render() gives LeRobot's eval videos
     seed_base: int = 1000  # the seed of episode 0 (lerobot-eval's default --seed); found from the run
     metrics_dir: str | None = None  # default: the run's output_dir (beside eval_info.json)
     features: dict[str, PolicyFeature] = field(default_factory=dict)
@@ -107,6 +108,8 @@ class GenH2REnv(EnvConfig):
             raise ValueError(f"env.num_points must be >= 1, got {self.num_points}")
         if self.episode_length < 1:
             raise ValueError(f"env.episode_length must be >= 1, got {self.episode_length}")
+        if not 16 <= self.video_size <= 2048:
+            raise ValueError(f"env.video_size={self.video_size} out of range: allowed 16..2048")
         if self.wrist_pixels or self.camera == "sapien":
             from .sim.render_check import has_render_device
 
@@ -135,6 +138,7 @@ class GenH2REnv(EnvConfig):
             wrist_pixels=self.wrist_pixels,
             wrist_size=self.wrist_size,
             episode_length=self.episode_length,
+            video_size=self.video_size,
         )
 
     def create_envs(
@@ -186,6 +190,7 @@ class GenH2RGymEnv(gym.Env):
         wrist_pixels: bool = False,
         wrist_size: int = 128,
         episode_length: int = 100,
+        video_size: int = 512,
     ):
         import genh2r_plugin.sim  # noqa: F401  (registers the ManiSkill task in a fresh worker)
 
@@ -203,6 +208,7 @@ class GenH2RGymEnv(gym.Env):
             camera_size=wrist_size,
             num_points=num_points,
             object_source=object_source,
+            human_render_camera_configs=dict(width=video_size, height=video_size),
         )
         self.wrist_pixels = wrist_pixels
         self._max_episode_steps = episode_length

@@ -3,8 +3,13 @@
 Every stage is one of the user-facing commands (``genh2r-generate``, ``lerobot-train``,
 ``lerobot-eval``) run as a process, so a result here is what a user gets from the same commands. A
 finished stage leaves a marker in ``<out>/stages/``; a re-run skips it. Each stage's output goes to
-``<out>/logs/<stage>.log`` and the progress to ``<out>/reproduce.log``. At the end the metrics of every
-evaluation are gathered into ``results.md`` and ``results.json``.
+``<out>/logs/<stage>.log`` and the progress to ``<out>/reproduce.log``. After every evaluation the
+tables are rewritten from the stages done so far (``results.md``, ``results.json``, the success-vs-time
+curves and a GIF grid of episodes), so an interrupted run still shows what it has measured;
+``--publish docs`` copies them into the repository's ``docs/``.
+
+The runs are ordered so that one training seed of every row comes first (the main table, then the
+ablations and the data-scale row), then the other seeds of the main table.
 
     genh2r-reproduce --scale tiny --out outputs/reproduce_tiny
 """
@@ -15,13 +20,26 @@ import argparse
 import json
 import logging
 import os
+import shutil
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 log = logging.getLogger("genh2r.reproduce")
+
+RESULT_FILES = (
+    "results.md",
+    "results.json",
+    "results_success_curves.png",
+    "results_ablation_curves.png",
+    "results_episodes.gif",
+)
+# the paper's own t0 row for its method (Table 1), shown beside ours and labelled as the paper's
+PAPER_T0_GENH2R = {"S": 41.43, "AS": 22.3}
 
 
 @dataclass(frozen=True)
@@ -31,38 +49,52 @@ class Scale:
     planners: tuple[str, ...]
     steps: int  # training steps per policy
     batch_size: int
-    eval_split: str
-    eval_episodes: int
-    expert_eval_episodes: int  # expert rows of the table, on the evaluation split
+    eval_splits: tuple[str, ...]  # the main table's columns; ablations use the first
+    eval_episodes: int  # first scenes of each evaluation split
+    expert_eval_episodes: int  # expert rows of the table, on the evaluation splits
     baselines: tuple[str, ...] = ("act",)
+    seeds: tuple[int, ...] = (1000,)  # training seeds of the main table's rows
+    ablations: bool = False  # w/o flow, w/o prediction, w/o both, frame stacking, w/o endpoints
+    data_fraction: float | None = None  # also train on this share of the landmark demonstrations
+    dart_fraction: float = 0.5  # DART noise on the training demonstrations (the paper's 0.5)
+    diffusion_eval_episodes: int | None = None  # diffusion's sampling is slow on a CPU
+    video_size: int = 256  # LeRobot's eval videos (its first 10 episodes)
 
 
 SCALES = {
     # CI-sized minutes: a smoke test of every stage
-    "tiny": Scale("simple_train", 16, ("landmark",), 40, 16, "simple_test", 4, 4),
-    # 2-core CPU, a few hours; the distilled policies on the simple split
+    "tiny": Scale("simple_train", 16, ("landmark",), 40, 16, ("simple_test",), 4, 4, dart_fraction=0.0),
+    # 2 CPU cores, about 3 hours: every table on the simple split, at a very small training budget
     "small": Scale(
         "simple_train",
-        300,
+        96,
         ("destination", "dense", "landmark"),
-        2000,
-        64,
-        "simple_test",
-        144,
-        144,
+        300,
+        32,
+        ("simple_test",),
+        24,
+        24,
         ("act", "diffusion"),
+        seeds=(1000, 1001, 1002),
+        ablations=True,
+        data_fraction=0.1,
+        diffusion_eval_episodes=12,
     ),
-    # a workstation or a Ray cluster (--ray-address); t0 as in the paper, at a tenth of its data
+    # a workstation or a Ray cluster (--ray-address); t0 as in the paper, at a hundredth of its data
     "medium": Scale(
         "t0_train",
         10_000,
         ("destination", "dense", "landmark"),
         20_000,
         256,
-        "t0_test",
-        3260,
+        ("t0_test", "unseen_test", "simple_test"),
+        1000,
         1000,
         ("act", "diffusion"),
+        seeds=(1000, 1001, 1002),
+        ablations=True,
+        data_fraction=0.1,
+        diffusion_eval_episodes=200,
     ),
     # the paper's scale: ~1M demonstrations, 80k steps of 256
     "paper": Scale(
@@ -71,12 +103,115 @@ SCALES = {
         ("destination", "dense", "landmark"),
         80_000,
         256,
-        "t0_test",
+        ("t0_test", "unseen_test", "simple_test"),
         3260,
         3260,
         ("act", "diffusion"),
+        seeds=(1000, 1001, 1002),
+        ablations=True,
+        data_fraction=0.1,
+        diffusion_eval_episodes=1000,
     ),
 }
+
+ABLATIONS = (  # (row, policy options, demonstrations)
+    ("genh2r w/o flow", ("--policy.use_flow=false",), "landmark"),
+    ("genh2r w/o prediction", ("--policy.use_prediction=false",), "landmark"),
+    (
+        "genh2r w/o flow, w/o prediction",
+        ("--policy.use_flow=false", "--policy.use_prediction=false"),
+        "landmark",
+    ),
+    (
+        "genh2r with frame stacking (no flow)",
+        ("--policy.use_flow=false", "--policy.frame_stacking=true"),
+        "landmark",
+    ),
+    ("genh2r w/o endpoints (landmark demos planned without endpoints)", (), "landmark_no_endpoints"),
+)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One trained policy: its row, its demonstrations and its seed."""
+
+    name: str
+    table: str  # "main", "ablation" or "data"
+    method: str
+    policy: str  # genh2r | act | diffusion
+    demos: str  # a planner, or landmark_no_endpoints
+    policy_args: tuple[str, ...]
+    seed: int
+    data_fraction: float = 1.0
+    eval_args: tuple[str, ...] = field(default=())
+
+
+def plan_runs(scale: Scale) -> list[Run]:
+    """Every training run of ``scale``: one seed of every row first, then the main table's other seeds."""
+
+    def genh2r(planner: str, seed: int) -> Run:
+        return Run(
+            f"genh2r_{planner}_s{seed}",
+            "main",
+            f"genh2r from {planner} demonstrations",
+            "genh2r",
+            planner,
+            ("--policy.type=genh2r",),
+            seed,
+        )
+
+    def baseline(name: str, seed: int) -> Run:  # LeRobot's own policies on the landmark demonstrations
+        label = "ACT" if name == "act" else name
+        return Run(
+            f"{name}_landmark_s{seed}",
+            "main",
+            f"LeRobot {label} from landmark demonstrations",
+            name,
+            "landmark",
+            tuple(_baseline_args(name)),
+            seed,
+            eval_args=tuple(_baseline_eval_args(name)),
+        )
+
+    def main_rows(seed: int) -> list[Run]:
+        rows = [genh2r("landmark", seed)] if "landmark" in scale.planners else []
+        rows += [baseline(b, seed) for b in scale.baselines if b == "act"]
+        rows += [genh2r(p, seed) for p in scale.planners if p != "landmark"]
+        # diffusion last: its evaluation is the slowest on a CPU
+        return rows + [baseline(b, seed) for b in scale.baselines if b != "act"]
+
+    first = scale.seeds[0]
+    runs = main_rows(first)
+    if scale.ablations:
+        for i, (method, args, demos) in enumerate(ABLATIONS):
+            runs.append(
+                Run(
+                    f"ablation{i}_s{first}",
+                    "ablation",
+                    method,
+                    "genh2r",
+                    demos,
+                    ("--policy.type=genh2r", *args),
+                    first,
+                )
+            )
+    if scale.data_fraction:
+        pct = round(100 * scale.data_fraction)
+        runs.append(
+            Run(
+                f"genh2r_landmark_{pct}pct_s{first}",
+                "data",
+                f"genh2r, {pct} % of the landmark demonstrations",
+                "genh2r",
+                "landmark",
+                ("--policy.type=genh2r",),
+                first,
+                data_fraction=scale.data_fraction,
+            )
+        )
+    for seed in scale.seeds[1:]:
+        runs += main_rows(seed)
+    return runs
 
 
 class Pipeline:
@@ -86,12 +221,15 @@ class Pipeline:
         for sub in ("stages", "logs"):
             (out / sub).mkdir(parents=True, exist_ok=True)
 
+    def done(self, name: str) -> bool:
+        return (self.out / "stages" / f"{name}.json").exists()
+
     def stage(self, name: str, args: list[str]) -> None:
         marker = self.out / "stages" / f"{name}.json"
         if marker.exists():
-            log.info("stage %-28s done before, skipped", name)
+            log.info("stage %-32s done before, skipped", name)
             return
-        log.info("stage %-28s running: %s", name, " ".join(args))
+        log.info("stage %-32s running: %s", name, " ".join(args))
         t0 = time.time()
         env = {**os.environ, "HF_HUB_OFFLINE": os.environ.get("HF_HUB_OFFLINE", "1")}
         with (self.out / "logs" / f"{name}.log").open("w") as f:
@@ -99,10 +237,17 @@ class Pipeline:
         if rc != 0:
             raise RuntimeError(f"stage {name} failed (exit {rc}); see {self.out / 'logs' / f'{name}.log'}")
         marker.write_text(json.dumps({"command": args, "wall_s": time.time() - t0}, indent=1))
-        log.info("stage %-28s done in %.0f s", name, time.time() - t0)
+        log.info("stage %-32s done in %.0f s", name, time.time() - t0)
 
     def generate(
-        self, name: str, split: str, planner: str, scenes: int, root: Path, keep_failures: bool
+        self,
+        name: str,
+        split: str,
+        planner: str,
+        scenes: int,
+        root: Path,
+        keep_failures: bool,
+        extra: tuple[str, ...] = (),
     ) -> None:
         args = [
             str(self.bin / "genh2r-generate"),
@@ -118,6 +263,7 @@ class Pipeline:
             str(root),
             "--repo-id",
             f"local/{root.name}",
+            *extra,
         ]
         if keep_failures:
             args.append("--keep-failures")
@@ -125,30 +271,41 @@ class Pipeline:
             args += ["--ray-address", self.ray_address]
         self.stage(name, args)
 
-    def train(self, name: str, dataset: Path, policy_args: list[str], steps: int, batch_size: int) -> Path:
+    def train(
+        self,
+        name: str,
+        dataset: Path,
+        policy_args: list[str],
+        steps: int,
+        batch_size: int,
+        seed: int = 1000,
+        episodes: list[int] | None = None,
+    ) -> Path:
         out = self.out / "train" / name
-        self.stage(
-            f"train_{name}",
-            [
-                str(self.bin / "lerobot-train"),
-                f"--dataset.repo_id=local/{dataset.name}",
-                f"--dataset.root={dataset}",
-                *policy_args,
-                f"--policy.device={self.device}",
-                "--policy.push_to_hub=false",
-                f"--steps={steps}",
-                f"--batch_size={batch_size}",
-                f"--output_dir={out}",
-                f"--save_freq={steps}",
-                f"--log_freq={max(1, steps // 20)}",
-                "--num_workers=2",
-                "--wandb.enable=false",
-                "--seed=1000",
-            ],
-        )
+        args = [
+            str(self.bin / "lerobot-train"),
+            f"--dataset.repo_id=local/{dataset.name}",
+            f"--dataset.root={dataset}",
+            *policy_args,
+            f"--policy.device={self.device}",
+            "--policy.push_to_hub=false",
+            f"--steps={steps}",
+            f"--batch_size={batch_size}",
+            f"--output_dir={out}",
+            f"--save_freq={steps}",
+            f"--log_freq={max(1, steps // 20)}",
+            "--num_workers=2",
+            "--wandb.enable=false",
+            f"--seed={seed}",
+        ]
+        if episodes is not None:
+            args.append(f"--dataset.episodes=[{','.join(map(str, episodes))}]")
+        self.stage(f"train_{name}", args)
         return out / "checkpoints" / "last" / "pretrained_model"
 
-    def evaluate(self, name: str, model: Path, split: str, episodes: int) -> Path:
+    def evaluate(
+        self, name: str, model: Path, split: str, episodes: int, extra: tuple[str, ...] = (), video_size=256
+    ) -> Path:
         out = self.out / "eval" / name
         self.stage(
             f"eval_{name}",
@@ -156,9 +313,11 @@ class Pipeline:
                 str(self.bin / "lerobot-eval"),
                 f"--policy.path={model}",
                 f"--policy.device={self.device}",
+                *extra,
                 "--env.type=genh2r",
                 f"--env.split={split}",
                 f"--env.num_scenes={episodes}",
+                f"--env.video_size={video_size}",
                 f"--eval.n_episodes={episodes}",
                 f"--eval.batch_size={min(self.workers, episodes)}",
                 f"--output_dir={out}",
@@ -168,45 +327,48 @@ class Pipeline:
 
 
 def run(
-    scale_name: str, out: Path, workers: int = 2, device: str = "cpu", ray_address: str | None = None
+    scale_name: str,
+    out: Path,
+    workers: int = 2,
+    device: str = "cpu",
+    ray_address: str | None = None,
+    publish: Path | None = None,
+    command: str = "",
 ) -> dict:
     scale = SCALES[scale_name]
     p = Pipeline(out, workers, device, ray_address)
     started = time.time()
-    rows = []
-    for planner in scale.planners:  # the experts themselves, on the evaluation scenes
-        root = out / "expert_eval" / f"{scale.eval_split}_{planner}"
-        p.generate(f"expert_{planner}", scale.eval_split, planner, scale.expert_eval_episodes, root, True)
-        report = json.loads((root.with_name(root.name + ".genh2r") / "generation_report.json").read_text())
-        rows.append({"method": f"{planner} planner (expert, privileged)", **report["metrics"]})
-    for planner in scale.planners:
-        data = out / "data" / f"{scale.demo_split}_{planner}"
-        p.generate(f"demos_{planner}", scale.demo_split, planner, scale.demo_scenes, data, False)
-        policies = [("genh2r", ["--policy.type=genh2r"])]
-        if planner == "landmark":  # LeRobot's own policies on the same demonstrations
-            policies += [(b, _baseline_args(b)) for b in scale.baselines]
-        for policy, args in policies:
-            name = f"{policy}_{planner}"
-            model = p.train(name, data, args, scale.steps, scale.batch_size)
-            metrics = json.loads(
-                (
-                    p.evaluate(name, model, scale.eval_split, scale.eval_episodes) / "genh2r_metrics.json"
-                ).read_text()
-            )
-            rows.append({"method": f"{policy} from {planner} demonstrations", **metrics})
-    results = {
-        "scale": scale_name,
-        "config": asdict(scale),
-        "commit": subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-        ).stdout.strip(),
-        "wall_s": time.time() - started,
-        "rows": rows,
-    }
-    (out / "results.json").write_text(json.dumps(results, indent=2, default=str))
-    (out / "results.md").write_text(_markdown(results))
-    log.info("results: %s", out / "results.md")
-    return results
+    state = {"scale": scale_name, "command": command, "started": started, "publish": publish}
+    for split in scale.eval_splits:  # the experts themselves, on the evaluation scenes
+        for planner in scale.planners:
+            root = out / "expert_eval" / f"{split}_{planner}"
+            p.generate(f"expert_{split}_{planner}", split, planner, scale.expert_eval_episodes, root, True)
+    write_results(out, scale, state)
+    for r in plan_runs(scale):
+        data = _demos(p, scale, r.demos)
+        episodes = None
+        if r.data_fraction < 1.0:
+            total = json.loads((data / "meta" / "info.json").read_text())["total_episodes"]
+            episodes = list(range(max(1, round(r.data_fraction * total))))
+        model = p.train(r.name, data, list(r.policy_args), scale.steps, scale.batch_size, r.seed, episodes)
+        splits = scale.eval_splits if r.table == "main" else scale.eval_splits[:1]
+        for split in splits:
+            n = scale.eval_episodes
+            if r.policy == "diffusion" and scale.diffusion_eval_episodes:
+                n = min(n, scale.diffusion_eval_episodes)
+            p.evaluate(f"{r.name}_{split}", model, split, n, r.eval_args, scale.video_size)
+            write_results(out, scale, state)
+    return write_results(out, scale, state, finished=True)
+
+
+def _demos(p: Pipeline, scale: Scale, key: str) -> Path:
+    """The training demonstrations ``key`` (a planner, or landmark_no_endpoints), generated on first use."""
+    planner, extra = key, ("--dart-fraction", str(scale.dart_fraction))
+    if key == "landmark_no_endpoints":
+        planner, extra = "landmark", (*extra, "--endpoints", "none")
+    data = p.out / "data" / f"{scale.demo_split}_{key}"
+    p.generate(f"demos_{key}", scale.demo_split, planner, scale.demo_scenes, data, False, extra)
+    return data
 
 
 def _baseline_args(name: str) -> list[str]:
@@ -227,30 +389,285 @@ def _baseline_args(name: str) -> list[str]:
     raise ValueError(f"unknown baseline {name!r}; allowed: act, diffusion")
 
 
+def _baseline_eval_args(name: str) -> list[str]:
+    # 10 DDIM steps instead of 100 DDPM steps: a CPU episode otherwise takes over 10 minutes
+    return (
+        ["--policy.noise_scheduler_type=DDIM", "--policy.num_inference_steps=10"]
+        if name == "diffusion"
+        else []
+    )
+
+
+# ----------------------------------------------------------------------------------------- results
+
+
+def _expert_episodes(out: Path, split: str, planner: str) -> list[dict] | None:
+    path = out / "expert_eval" / f"{split}_{planner}" / "meta" / "genh2r_episodes.json"
+    if not path.exists():
+        return None
+    return [
+        {"outcome": e["outcome"], "time": e["time"], "scene_index": e["scene_index"]}
+        for e in json.loads(path.read_text())
+    ]
+
+
+def _eval_metrics(out: Path, name: str) -> dict | None:
+    path = out / "eval" / name / "genh2r_metrics.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _metrics(episodes: list[dict]) -> dict:
+    from .sim.metrics import EpisodeResult, compute_metrics
+
+    m = compute_metrics(
+        [EpisodeResult(e["outcome"], e["time"], e.get("planning_time", 0.0)) for e in episodes]
+    )
+    return m.to_dict()
+
+
+KEYS = (
+    "success_rate",
+    "mean_success_time",
+    "average_success",
+    "hand_contact_rate",
+    "drop_rate",
+    "timeout_rate",
+)
+
+
+def _aggregate(per_seed: list[dict]) -> dict:
+    """Mean and standard deviation over seeds (population std; T over the seeds that had a success)."""
+    agg = {"seeds": len(per_seed), "episodes": sum(m["num_episodes"] for m in per_seed)}
+    for k in KEYS:
+        vals = [m[k] for m in per_seed if m[k] is not None and m[k] == m[k]]
+        agg[k] = float(np.mean(vals)) if vals else None
+        agg[k + "_std"] = float(np.std(vals)) if len(vals) > 1 else None
+    return agg
+
+
+def collect(out: Path, scale: Scale) -> dict:
+    """Every measured row so far: {table: [{method, split: {aggregate, per_seed, episodes}}]}."""
+    tables: dict[str, list[dict]] = {"main": [], "ablation": [], "data": []}
+    for planner in scale.planners:
+        row = {"method": f"{planner} planner (expert, privileged)", "kind": "expert", "splits": {}}
+        for split in scale.eval_splits:
+            eps = _expert_episodes(out, split, planner)
+            if eps:
+                m = _metrics(eps)
+                row["splits"][split] = {**_aggregate([m]), "per_seed": [m], "episodes_list": eps}
+        if row["splits"]:
+            tables["main"].append(row)
+    by_method: dict[tuple[str, str], dict] = {}
+    for r in plan_runs(scale):
+        row = by_method.setdefault(
+            (r.table, r.method), {"method": r.method, "kind": r.policy, "splits": {}, "runs": []}
+        )
+        for split in scale.eval_splits if r.table == "main" else scale.eval_splits[:1]:
+            m = _eval_metrics(out, f"{r.name}_{split}")
+            if m is None:
+                continue
+            s = row["splits"].setdefault(split, {"per_seed": [], "episodes_list": [], "seed_values": []})
+            s["per_seed"].append({k: m[k] for k in (*KEYS, "num_episodes", "mean_planning_time")})
+            s["seed_values"].append(r.seed)
+            s["episodes_list"] += m["episodes"]
+            row["runs"].append(f"{r.name}_{split}")
+    for (table, _), row in by_method.items():
+        for s in row["splits"].values():
+            s.update(_aggregate(s["per_seed"]))
+        if row["splits"]:
+            tables[table].append(row)
+    return tables
+
+
+def _cell(agg: dict, key: str, digits: int = 1) -> str:
+    v, sd = agg.get(key), agg.get(key + "_std")
+    if v is None:
+        return "-"
+    return f"{v:.{digits}f} ± {sd:.{digits}f}" if sd is not None else f"{v:.{digits}f}"
+
+
+def _table(rows: list[dict], splits: tuple[str, ...]) -> list[str]:
+    head = (
+        "| method | "
+        + " | ".join(f"{s}: S | T | AS" for s in splits)
+        + " | hand contact | drop | timeout | seeds × episodes |"
+    )
+    cols = 3 * len(splits) + 5
+    lines = [head, "|" + "---|" * cols]
+    for row in rows:
+        cells = [row["method"]]
+        first = None
+        for split in splits:
+            agg = row["splits"].get(split)
+            if agg is None:
+                cells += ["not run yet"] * 3
+                continue
+            first = first or agg
+            cells += [
+                _cell(agg, "success_rate"),
+                _cell(agg, "mean_success_time", 2),
+                _cell(agg, "average_success"),
+            ]
+        if first is None:
+            continue
+        cells += [_cell(first, "hand_contact_rate"), _cell(first, "drop_rate"), _cell(first, "timeout_rate")]
+        cells.append(f"{first['seeds']} × {first['episodes'] // max(1, first['seeds'])}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def _markdown(results: dict) -> str:
     s = results["config"]
+    splits = tuple(s["eval_splits"])
+    t = results["tables"]
+    status = (
+        "finished"
+        if results["finished"]
+        else "**partial: the run was still going or stopped; re-running resumes it**"
+    )
     lines = [
         f"# Results at scale `{results['scale']}`",
         "",
-        f"Produced by `genh2r-reproduce --scale {results['scale']}` at commit `{results['commit']}` in "
-        f"{results['wall_s'] / 60:.0f} min. Demonstrations: {s['demo_scenes']} attempted scenes of "
-        f"`{s['demo_split']}` per planner (successes kept); training: {s['steps']} steps of "
-        f"{s['batch_size']}; "
-        f"evaluation: the first {s['eval_episodes']} scenes of `{s['eval_split']}` (experts: "
-        f"{s['expert_eval_episodes']}). Seed 1000. S and AS in percent, T in seconds.",
+        f"Produced by `{results['command']}` at commit `{results['commit']}`; "
+        f"{results['wall_s'] / 60:.0f} min of stages so far ({status}); "
+        f"stages done: {results['stages_done']}.",
         "",
-        "| method | S | T | AS | hand contact | drop | timeout | episodes |",
-        "|---|---|---|---|---|---|---|---|",
+        f"- Demonstrations: {s['demo_scenes']} attempted scenes of `{s['demo_split']}` per planner "
+        f"(successful episodes kept), DART noise on {100 * s['dart_fraction']:.0f} % of them.",
+        f"- Training: {s['steps']} steps of {s['batch_size']} per policy, training seeds {list(s['seeds'])} "
+        "for the main table (one seed for the ablations and the data-scale row).",
+        f"- Evaluation: the first {s['eval_episodes']} scenes of each evaluation split (experts: "
+        f"{s['expert_eval_episodes']}; diffusion: {s['diffusion_eval_episodes'] or s['eval_episodes']}). "
+        "S and AS in percent, T in seconds; mean ± std over the seeds; failure shares on the first split.",
+        "",
+        "## Table 1 form: experts, the distilled genh2r policy, LeRobot baselines",
+        "",
+        *_table(t["main"], splits),
+        "",
+        f"For reference, **the paper's** reported t0 row for its own method (ShapeNet objects, DexYCB "
+        f"and GenH2R-Sim hands, 1M demonstrations, GPU training): S {PAPER_T0_GENH2R['S']}, "
+        f"AS {PAPER_T0_GENH2R['AS']}. It is not a number of ours.",
+        "",
+        "![success vs. time](results_success_curves.png)",
+        "",
     ]
-    for r in results["rows"]:
-        t = r.get("mean_success_time")
-        t = "-" if t is None or t != t else f"{t:.2f}"
-        lines.append(
-            f"| {r['method']} | {r['success_rate']:.1f} | {t} | {r['average_success']:.1f} | "
-            f"{r['hand_contact_rate']:.1f} | {r['drop_rate']:.1f} | {r['timeout_rate']:.1f} | "
-            f"{r['num_episodes']} |"
-        )
+    if s["ablations"]:
+        base = [r for r in t["main"] if r["method"] == "genh2r from landmark demonstrations"]
+        lines += [
+            "## Table 2 form: ablations (landmark demonstrations, first seed)",
+            "",
+            *_table(_first_seed(base) + t["ablation"], splits[:1]),
+            "",
+            "![ablations](results_ablation_curves.png)",
+            "",
+        ]
+    if s["data_fraction"]:
+        base = [r for r in t["main"] if r["method"] == "genh2r from landmark demonstrations"]
+        lines += ["## Data scale (first seed)", "", *_table(_first_seed(base) + t["data"], splits[:1]), ""]
+    lines += [
+        "## Episodes",
+        "",
+        "A success and each failure kind, from the evaluation videos (LeRobot renders the first 10 "
+        "episodes of each run):",
+        "",
+        "![episodes](results_episodes.gif)",
+        "",
+    ]
     return "\n".join(lines) + "\n"
+
+
+def _first_seed(rows: list[dict]) -> list[dict]:
+    """The main-table row restricted to its first seed, to compare with single-seed rows."""
+    out = []
+    for row in rows:
+        splits = {}
+        for split, s in row["splits"].items():
+            m = s["per_seed"][:1]
+            splits[split] = {**_aggregate(m), "per_seed": m}
+        out.append({**row, "method": row["method"] + " (first seed)", "splits": splits})
+    return out
+
+
+def write_results(out: Path, scale: Scale, state: dict, finished: bool = False) -> dict:
+    """Rewrite the tables and pictures from every stage done so far (and copy them to ``--publish``)."""
+    tables = collect(out, scale)
+    results = {
+        "scale": state["scale"],
+        "command": state["command"],
+        "config": asdict(scale),
+        "commit": subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+        ).stdout.strip(),
+        "wall_s": sum(json.loads(m.read_text())["wall_s"] for m in (out / "stages").glob("*.json")),
+        "stages_done": len(list((out / "stages").glob("*.json"))),
+        "finished": finished,
+        "tables": tables,
+    }
+    slim = json.loads(json.dumps(results, default=str))
+    for rows in slim["tables"].values():
+        for row in rows:
+            for s in row["splits"].values():
+                s.pop("episodes_list", None)
+    (out / "results.json").write_text(json.dumps(slim, indent=1))
+    (out / "results.md").write_text(_markdown(results))
+    _plots(out, scale, tables)
+    if state.get("publish"):
+        dest = Path(state["publish"])
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in RESULT_FILES:
+            if (out / name).exists():
+                shutil.copy2(out / name, dest / name)
+    return results
+
+
+def _plots(out: Path, scale: Scale, tables: dict) -> None:
+    from .sim.metrics import EpisodeResult
+    from .viz import episode_grid_gif, plot_success_curves
+
+    split = scale.eval_splits[0]
+
+    def curves(rows):
+        return {
+            r["method"]: [EpisodeResult(e["outcome"], e["time"]) for e in r["splits"][split]["episodes_list"]]
+            for r in rows
+            if split in r["splits"] and r["splits"][split].get("episodes_list")
+        }
+
+    main = curves(tables["main"])
+    if main:
+        plot_success_curves(
+            main, out / "results_success_curves.png", f"{split}: success vs. time (area = AS)"
+        )
+    landmark = [r for r in tables["main"] if r["method"] == "genh2r from landmark demonstrations"]
+    ablation = curves(landmark + tables["ablation"] + tables["data"])
+    if len(ablation) > 1:
+        plot_success_curves(ablation, out / "results_ablation_curves.png", f"{split}: ablations")
+    picks = _pick_videos(out, tables)
+    if picks:
+        episode_grid_gif(picks, out / "results_episodes.gif")
+
+
+def _pick_videos(out: Path, tables: dict) -> list[tuple[Path, str]]:
+    """One rendered episode per outcome (success twice), from the learned policies' evaluation runs."""
+    wanted = {"success": 2, "hand_contact": 1, "drop": 1, "timeout": 1}
+    picks: list[tuple[Path, str]] = []
+    for rows in (tables["main"], tables["ablation"], tables["data"]):
+        for row in rows:
+            for run_name in row.get("runs", []):
+                metrics = _eval_metrics(out, run_name)
+                videos = sorted((out / "eval" / run_name / "videos").glob("*/eval_episode_*.mp4"))
+                for video in videos:
+                    i = int(video.stem.rsplit("_", 1)[1])
+                    if metrics is None or i >= len(metrics["episodes"]):
+                        continue
+                    e = metrics["episodes"][i]
+                    if wanted.get(e["outcome"], 0) > 0:
+                        wanted[e["outcome"]] -= 1
+                        label = (
+                            f"{row['method']}, scene {e['scene_index']}: {e['outcome']} at {e['time']:.1f} s"
+                        )
+                        picks.append((video, label))
+    return picks
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -262,6 +679,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--ray-address", default=None)
+    ap.add_argument("--publish", type=Path, default=None, help="also copy the results here (e.g. docs)")
     a = ap.parse_args(argv)
     if a.workers < 1:
         ap.error(f"--workers must be >= 1, got {a.workers}")
@@ -272,11 +690,9 @@ def main(argv: list[str] | None = None) -> None:
         format="%(asctime)s %(message)s",
         handlers=[logging.StreamHandler(), logging.FileHandler(out / "reproduce.log")],
     )
-    print(
-        (Path(out) / "results.md").read_text()
-        if run(a.scale, out, a.workers, a.device, a.ray_address)
-        else ""
-    )
+    command = "genh2r-reproduce " + " ".join(sys.argv[1:] if argv is None else argv)
+    run(a.scale, out, a.workers, a.device, a.ray_address, a.publish, command)
+    print((out / "results.md").read_text())
 
 
 if __name__ == "__main__":

@@ -74,6 +74,49 @@ def plot_success_curves(curves: dict[str, list], out: Path, title: str = "") -> 
     return out
 
 
+def episode_grid_gif(
+    videos: list[tuple[Path, str]], out: Path, size: int = 192, columns: int = 3, stride: int = 2
+) -> Path:
+    """Tile episode videos (each with a caption) into one looping GIF; short ones hold their last frame."""
+    import av
+    from PIL import Image, ImageDraw
+
+    clips = []
+    for path, caption in videos:
+        with av.open(str(path)) as container:
+            frames = [f.to_image().resize((size, size)) for f in container.decode(video=0)][::stride]
+        if frames:
+            clips.append((frames, caption))
+    if not clips:
+        raise ValueError(f"no decodable frames in {[str(v) for v, _ in videos]}")
+    rows = -(-len(clips) // columns)
+    caption_h = 40
+    length = max(len(f) for f, _ in clips)
+    canvas = []
+    for t in range(length):
+        img = Image.new("RGB", (columns * size, rows * (size + caption_h)), "white")
+        draw = ImageDraw.Draw(img)
+        for k, (frames, caption) in enumerate(clips):
+            x, y = (k % columns) * size, (k // columns) * (size + caption_h)
+            img.paste(frames[min(t, len(frames) - 1)], (x, y))
+            words, line = caption.split(), ""
+            lines = []
+            for w in words:  # wrap the caption to the tile's width (about 6 px per character)
+                if len(line) + len(w) + 1 > size // 6:
+                    lines.append(line)
+                    line = w
+                else:
+                    line = f"{line} {w}".strip()
+            lines.append(line)
+            draw.multiline_text((x + 2, y + size + 1), "\n".join(lines[:3]), fill="black", spacing=1)
+        canvas.append(img.convert("P", palette=Image.Palette.ADAPTIVE, colors=128))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    duration_ms = int(1000 * 0.13 * stride)
+    canvas[0].save(out, save_all=True, append_images=canvas[1:], duration=duration_ms, loop=0, optimize=True)
+    return out
+
+
 def _make_env(split: str, camera: str):
     import gymnasium as gym
     import torch
