@@ -15,6 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
+TIME_KEYS = ("reset", "physics", "camera", "ik", "optimisation", "writing", "rest")
+
 
 class Timers:
     def __init__(self):
@@ -55,7 +57,9 @@ def time_split(split: str, planner: str, scenes: list[int]) -> dict:
     )
     frames_kept, successes, t_start = 0, 0, time.perf_counter()
     for idx in scenes:
-        env.reset(options={"scene_index": idx})
+        t0 = time.perf_counter()
+        env.reset(options={"scene_index": idx})  # builds the scene's PhysX world afresh
+        timers.t["reset"] = timers.t.get("reset", 0.0) + time.perf_counter() - t0
         u.scene.step = timers.wrap("physics", u.scene.step)
         u.point_cloud = timers.wrap("camera", type(u).point_cloud.__get__(u))
         expert = (
@@ -126,41 +130,39 @@ def scaling(split: str, planner: str, scenes: int) -> dict:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--split", default="simple_test")
-    p.add_argument("--scenes", type=int, default=8)
+    p.add_argument("--scenes", type=int, default=16)
     p.add_argument("--planners", nargs="+", default=["destination", "landmark", "dense"])
-    p.add_argument("--scaling-scenes", type=int, default=8)
+    p.add_argument("--scaling-scenes", type=int, default=24, help="0 skips the 1 -> 2 worker run")
     p.add_argument("--out", type=Path, default=Path("outputs/bench_generate.json"))
     a = p.parse_args()
     results = {
         "split": a.split,
         "planners": [time_split(a.split, pl, list(range(a.scenes))) for pl in a.planners],
     }
-    results["scaling_landmark"] = scaling(a.split, "landmark", a.scaling_scenes)
+    if a.scaling_scenes:
+        results["scaling_landmark"] = scaling(a.split, "landmark", a.scaling_scenes)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(results, indent=2))
     print(f"\n{a.split}, {a.scenes} scenes per planner, 1 thread")
     print(
         "| planner | successes | wall s | demos/core-hour | bytes/frame "
-        "| physics | camera | IK | optimisation | "
+        "| reset | physics | camera | IK | optimisation | "
         "writing | rest |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results["planners"]:
         t = r["time_split_s"]
         print(
             f"| {r['planner']} | {r['successes']}/{r['scenes']} | {r['wall_s']:.1f} | "
             f"{r['demos_per_core_hour']:.0f} | "
-            f"{r['bytes_per_frame']:.0f} | "
-            + " | ".join(
-                f"{t.get(k, 0.0):.1f}" for k in ("physics", "camera", "ik", "optimisation", "writing", "rest")
-            )
-            + " |"
+            f"{r['bytes_per_frame']:.0f} | " + " | ".join(f"{t.get(k, 0.0):.1f}" for k in TIME_KEYS) + " |"
         )
-    s = results["scaling_landmark"]
-    print(
-        f"\nlandmark, {a.scaling_scenes} scenes: 1 worker {s['wall_s_1_worker']:.1f} s, 2 workers "
-        f"{s['wall_s_2_workers']:.1f} s, speed-up {s['speedup']:.2f}x"
-    )
+    if a.scaling_scenes:
+        s = results["scaling_landmark"]
+        print(
+            f"\nlandmark, {a.scaling_scenes} scenes: 1 worker {s['wall_s_1_worker']:.1f} s, 2 workers "
+            f"{s['wall_s_2_workers']:.1f} s, speed-up {s['speedup']:.2f}x"
+        )
     print(f"wrote {a.out}")
 
 

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import trimesh
 
 from genh2r_plugin.demos.grasps import (
     MAX_OPENING,
     MIN_GRASPS,
+    closing_region_points,
+    filter_against_hand,
     gripper_points,
     object_grasps,
     scene_grasps,
@@ -50,3 +53,35 @@ def test_scene_grasps_keep_clear_of_the_hand():
     hand_sdf = SignedDistance(hand_mesh(spec.hand))
     pts = np.einsum("nij,pj->npi", grasps[:, :3, :3], gripper_points()) + grasps[:, None, :3, 3]
     assert hand_sdf((pts - T[:3, 3]) @ T[:3, :3]).min() > 0.0059
+
+
+def test_hand_filter_keeps_exactly_the_grasps_the_full_distance_keeps():
+    """The bounding-box broad phase changes the cost, not the answer."""
+    spec = make_scene("t0_test", 3)
+    grasps = object_grasps(spec.object_id)
+    T = spec.hand.T_obj_hand
+    gpts = np.concatenate([gripper_points(), closing_region_points()])
+    local = (np.einsum("nij,pj->npi", grasps[:, :3, :3], gpts) + grasps[:, None, :3, 3] - T[:3, 3]) @ T[
+        :3, :3
+    ]
+    brute = grasps[SignedDistance(hand_mesh(spec.hand))(local).min(axis=1) > 0.006]
+    np.testing.assert_array_equal(filter_against_hand(grasps, spec.hand), brute)
+
+
+def test_closest_point_distance_and_gradient_match_the_signed_distance():
+    spec = make_scene("t0_test", 3)
+    rng = np.random.default_rng(0)
+    for mesh in (hand_mesh(spec.hand), trimesh.creation.box((0.1, 0.06, 0.04))):
+        sdf = SignedDistance(mesh)
+        lo, hi = mesh.bounds
+        pts = rng.uniform(lo - 0.03, hi + 0.03, (3000, 3))
+        d, g = sdf.distance_and_gradient(pts)
+        ref = sdf(pts)
+        # ray parity itself is unreliable for a few points of the hand (a union of overlapping parts)
+        assert np.mean(np.abs(d - ref) < 1e-4) > 0.98
+        eps = 1e-4
+        fd = np.stack([(sdf(pts + eps * e) - sdf(pts - eps * e)) / (2 * eps) for e in np.eye(3)], axis=1)
+        ok = (np.abs(d - ref) < 1e-4) & (np.abs(d) > 2 * eps)
+        cos = np.einsum("ij,ij->i", g[ok], fd[ok]) / np.maximum(np.linalg.norm(fd[ok], axis=1), 1e-9)
+        assert np.percentile(cos, 5) > 0.99
+        np.testing.assert_allclose(np.linalg.norm(g, axis=1), 1.0, atol=1e-5)

@@ -58,3 +58,34 @@ def test_planner_takes_the_object_on_an_easy_scene(simple_env, kind):
 def test_unknown_planner_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown planner 'oracle'.*allowed"):
         PlannerConfig("oracle")
+
+
+def test_obstacle_distance_is_exact_near_and_a_lower_bound_far():
+    from genh2r_plugin.demos.optimizer import mesh_obstacle
+    from genh2r_plugin.scenes import make_scene
+    from genh2r_plugin.scenes.hand import SignedDistance, hand_mesh
+
+    mesh = hand_mesh(make_scene("t0_test", 3).hand)
+    pose = make_pose(np.eye(3)[[1, 2, 0]], [0.4, 0.1, 1.0])
+    obstacle = mesh_obstacle(mesh, pose)
+    local = np.random.default_rng(1).uniform(mesh.bounds[0] - 0.1, mesh.bounds[1] + 0.1, (4000, 3))
+    world = local @ pose[:3, :3].T + pose[:3, 3]
+    d, g = obstacle.distance_and_gradient(world, cutoff=0.03)
+    ref, ref_g = SignedDistance(mesh).distance_and_gradient(local)
+    near = d < 0.03
+    assert near.sum() > 100 and (~near).sum() > 100
+    np.testing.assert_allclose(d[near], ref[near], atol=1e-6)
+    np.testing.assert_allclose(g[near], ref_g[near] @ pose[:3, :3].T, atol=1e-6)  # back in the world frame
+    assert np.all(d[~near] <= ref[~near] + 1e-6)  # the box bound never claims more clearance
+
+
+def test_box_obstacle_gradient_is_the_distance_slope():
+    box = Obstacle(None, make_pose(translation=[0.6, 0.3, 0.9]), box_half=np.array([0.6, 0.45, 0.02]))
+    pts = np.random.default_rng(2).uniform([-0.2, -0.4, 0.8], [1.4, 1.0, 1.0], (2000, 3))
+    d, g = box.distance_and_gradient(pts, cutoff=0.03)
+    np.testing.assert_allclose(d, box.distance(pts), atol=1e-9)
+    eps = 1e-6
+    fd = np.stack(
+        [(box.distance(pts + eps * e) - box.distance(pts - eps * e)) / (2 * eps) for e in np.eye(3)], 1
+    )
+    assert np.percentile(np.linalg.norm(g - fd, axis=1), 99) < 1e-4

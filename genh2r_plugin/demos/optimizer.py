@@ -24,18 +24,51 @@ class Obstacle:
     sdf: SignedDistance | None
     pose: np.ndarray
     box_half: np.ndarray | None = None  # analytic box instead of a mesh
+    bounds: np.ndarray | None = None  # (2, 3) local bounding box of the mesh, for the broad phase
 
     def distance(self, pts: np.ndarray) -> np.ndarray:
         local = (pts - self.pose[:3, 3]) @ self.pose[:3, :3]
         if self.box_half is not None:
-            q = np.abs(local) - self.box_half
-            outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-            return outside + np.minimum(q.max(axis=-1), 0.0)
+            return _box_distance(local, self.box_half)
         return self.sdf(local)
+
+    def distance_and_gradient(self, pts: np.ndarray, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
+        """World-frame distance (P,) and gradient (P, 3); exact below ``cutoff``, a lower bound above it."""
+        R, t = self.pose[:3, :3], self.pose[:3, 3]
+        local = (pts - t) @ R
+        if self.box_half is not None:
+            d, g = _box_distance_and_gradient(local, self.box_half)
+            return d, g @ R.T
+        centre, half = self.bounds.mean(axis=0), (self.bounds[1] - self.bounds[0]) / 2
+        d = _box_distance(local - centre, half)  # never more than the true distance
+        g = np.zeros_like(local)
+        near = d < cutoff  # only points near the mesh's box need the mesh
+        if near.any():
+            d[near], g[near] = self.sdf.distance_and_gradient(local[near])
+        return d, g @ R.T
+
+
+def _box_distance(local: np.ndarray, half: np.ndarray) -> np.ndarray:
+    q = np.abs(local) - half
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    return outside + np.minimum(q.max(axis=-1), 0.0)
+
+
+def _box_distance_and_gradient(local: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    q = np.abs(local) - half
+    out = np.maximum(q, 0.0)
+    norm = np.linalg.norm(out, axis=-1)
+    inside = norm <= 0.0
+    grad = out / np.maximum(norm, 1e-12)[:, None]
+    axis = q.argmax(axis=-1)  # inside: the nearest face's normal
+    grad[inside] = 0.0
+    grad[inside, axis[inside]] = 1.0
+    grad *= np.where(local < 0, -1.0, 1.0)
+    return norm + np.minimum(q.max(axis=-1), 0.0), grad
 
 
 def mesh_obstacle(mesh: trimesh.Trimesh, pose: np.ndarray) -> Obstacle:
-    return Obstacle(SignedDistance(mesh), pose)
+    return Obstacle(SignedDistance(mesh), pose, bounds=np.asarray(mesh.bounds, np.float64))
 
 
 class RobotPoints:
@@ -88,15 +121,17 @@ class RobotPoints:
         return pts, jac
 
 
-def _sdf_gradient(
-    obstacles: list[Obstacle], pts: np.ndarray, eps: float = 1e-3
-) -> tuple[np.ndarray, np.ndarray]:
-    """Minimum distance over obstacles and its gradient by central differences (P,), (P, 3)."""
-    offsets = np.concatenate([np.zeros((1, 3)), np.eye(3) * eps, -np.eye(3) * eps])
-    probe = pts[:, None, :] + offsets[None]  # (P, 7, 3)
-    d = np.min([o.distance(probe) for o in obstacles], axis=0)
-    grad = (d[:, 1:4] - d[:, 4:7]) / (2 * eps)
-    return d[:, 0], grad
+def clearance(obstacles: list[Obstacle], pts: np.ndarray, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
+    """Distance to the nearest obstacle (P,) and its gradient (P, 3), exact below ``cutoff``."""
+    best_d, best_g = None, None
+    for o in obstacles:
+        d, g = o.distance_and_gradient(pts, cutoff)
+        if best_d is None:
+            best_d, best_g = d, g
+        else:
+            closer = d < best_d
+            best_d, best_g = np.where(closer, d, best_d), np.where(closer[:, None], g, best_g)
+    return best_d, best_g
 
 
 def optimize_path(
@@ -131,15 +166,14 @@ def optimize_path(
     for _ in range(iterations):
         g_smooth = A @ xi + K.T @ e
         g_coll = np.zeros_like(xi)
-        min_clear = np.inf
-        for t in range(n):
-            pts, jac = points.world(xi[t], jacobian=True)
-            d, grad = _sdf_gradient(obstacles, pts)
-            min_clear = min(min_clear, float(d.min()))
-            active = d < margin
+        world = [points.world(xi[t], jacobian=True) for t in range(n)]
+        d, grad = clearance(obstacles, np.concatenate([p for p, _ in world]), margin)
+        min_clear = float(d.min())
+        for t, (d_t, g_t) in enumerate(zip(np.split(d, n), np.split(grad, n))):
+            active = d_t < margin
             if active.any():
-                w = (margin - d[active])[:, None] * -grad[active]  # push along the outward normal
-                g_coll[t] = -np.einsum("pi,pij->j", w, jac[active])
+                w = (margin - d_t[active])[:, None] * -g_t[active]  # push along the outward normal
+                g_coll[t] = -np.einsum("pi,pij->j", w, world[t][1][active])
         xi = np.clip(xi - step * A_inv @ (0.05 * g_smooth + collision_weight * g_coll) / n, lower, upper)
         if min_clear > margin:
             break

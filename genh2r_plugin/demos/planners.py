@@ -18,7 +18,7 @@ along the approach axis and carries the object to the goal in 3 cm steps.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -103,6 +103,22 @@ class HandoverPlanner:
         self.phase, self.step, self.waypoints, self.grasp_in_object = "reach", 0, [], None
         self.plan_count, self.counter = 0, 0
         self.endpoints = self._endpoints() if self.cfg.kind == "landmark" else ()
+        self._meshes = None  # the scene's hand and object obstacles, built on the first plan
+
+    def _obstacles(self, obj_pose: np.ndarray) -> list[Obstacle]:
+        """Table, hand and object at the planned object pose (the meshes' distance fields built once)."""
+        spec = self.env.scene_specs[0]
+        if self._meshes is None:
+            self._meshes = (
+                mesh_obstacle(hand_mesh(spec.hand), np.eye(4)),
+                mesh_obstacle(object_mesh(spec.object_id), np.eye(4)),
+            )
+        hand, obj = self._meshes
+        return [
+            Obstacle(None, make_pose(translation=[0.61, 0.28, 0.9]), box_half=np.array([0.6, 0.45, 0.02])),
+            replace(hand, pose=obj_pose @ spec.hand.T_obj_hand),
+            replace(obj, pose=obj_pose),
+        ]
 
     def _endpoints(self) -> tuple[float, ...]:
         traj = self.env.scene_specs[0].trajectory
@@ -153,12 +169,9 @@ class HandoverPlanner:
             return  # keep the previous plan (or wait) when no candidate is reachable
         grasp, q_pre = choice
         self.grasp_in_object = np.linalg.inv(obj_pose) @ grasp
-        obstacles = [
-            Obstacle(None, make_pose(translation=[0.61, 0.28, 0.9]), box_half=np.array([0.6, 0.45, 0.02])),
-            mesh_obstacle(hand_mesh(spec.hand), obj_pose @ spec.hand.T_obj_hand),
-            mesh_obstacle(object_mesh(spec.object_id), obj_pose),
-        ]
-        path, _ = optimize_path(self.points, q_now[:7], q_pre[:7], obstacles, self.lower, self.upper)
+        path, _ = optimize_path(
+            self.points, q_now[:7], q_pre[:7], self._obstacles(obj_pose), self.lower, self.upper
+        )
         self.waypoints = list(resample_path(path, self.cfg.resample_step))
 
     # -- the action

@@ -152,6 +152,27 @@ class SignedDistance:
         d = self._scene.compute_signed_distance(o3d.core.Tensor(flat), nsamples=3).numpy()
         return d.reshape(points.shape[:-1])
 
+    def distance_and_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Signed distance (P,) and its unit gradient (P, 3) from one closest-point query per point.
+
+        The sign comes from the closest face's normal, or from ray parity where the closest point is
+        on an edge or a vertex (the normal is then ambiguous); ~10x cheaper than ``__call__`` with
+        finite differences, which is what trajectory optimisation needs.
+        """
+        import open3d as o3d
+
+        flat = np.asarray(points, np.float32).reshape(-1, 3)
+        ans = self._scene.compute_closest_points(o3d.core.Tensor(flat))
+        diff = flat - ans["points"].numpy()
+        dist = np.linalg.norm(diff, axis=1)
+        along = np.einsum("ij,ij->i", diff, ans["primitive_normals"].numpy())
+        sign = np.where(along < 0, -1.0, 1.0)
+        unsure = np.abs(along) < 0.1 * dist  # closest to an edge or a vertex: ask ray parity instead
+        if unsure.any():
+            sign[unsure] = np.where(self(flat[unsure]) < 0, -1.0, 1.0)
+        grad = sign[:, None] * diff / np.maximum(dist, 1e-9)[:, None]
+        return sign * dist, grad
+
 
 def _frame_from_normal(normal: np.ndarray, roll: float) -> np.ndarray:
     """A rotation whose z axis is ``normal`` and whose x axis is rolled by ``roll`` about it."""

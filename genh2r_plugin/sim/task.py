@@ -123,6 +123,9 @@ class HandoverEnv(BaseEnv):
                 "switches a body from kinematic to dynamic, which PhysX supports on the CPU only"
             )
         kwargs["sim_backend"] = "cpu"
+        if camera == "raycast" and kwargs.get("render_mode") is None:
+            # nothing is rendered: no renderer, which makes each per-episode scene rebuild ~3x cheaper
+            kwargs.setdefault("render_backend", "none")
         super().__init__(*args, robot_uids=robot_uids, control_mode=control_mode, **kwargs)
         # HandoverSim's 0.13 s control step is not a whole number of Hz: set the step count directly.
         self._control_freq = 1.0 / CONTROL_DT
