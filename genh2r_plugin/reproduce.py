@@ -236,7 +236,8 @@ class Pipeline:
             rc = subprocess.run(args, stdout=f, stderr=subprocess.STDOUT, env=env).returncode
         if rc != 0:
             raise RuntimeError(f"stage {name} failed (exit {rc}); see {self.out / 'logs' / f'{name}.log'}")
-        marker.write_text(json.dumps({"command": args, "wall_s": time.time() - t0}, indent=1))
+        done = {"command": args, "wall_s": time.time() - t0, "commit": _commit()}
+        marker.write_text(json.dumps(done, indent=1))
         log.info("stage %-32s done in %.0f s", name, time.time() - t0)
 
     def generate(
@@ -369,6 +370,11 @@ def _demos(p: Pipeline, scale: Scale, key: str) -> Path:
     data = p.out / "data" / f"{scale.demo_split}_{key}"
     p.generate(f"demos_{key}", scale.demo_split, planner, scale.demo_scenes, data, False, extra)
     return data
+
+
+def _commit() -> str:
+    git = ["git", "rev-parse", "--short", "HEAD"]
+    return subprocess.run(git, capture_output=True, text=True, cwd=Path(__file__).parent).stdout.strip()
 
 
 def _baseline_args(name: str) -> list[str]:
@@ -528,9 +534,10 @@ def _markdown(results: dict) -> str:
     lines = [
         f"# Results at scale `{results['scale']}`",
         "",
-        f"Produced by `{results['command']}` at commit `{results['commit']}`; "
-        f"{results['wall_s'] / 60:.0f} min of stages so far ({status}); "
-        f"stages done: {results['stages_done']}.",
+        f"Produced by `{results['command']}`; {results['wall_s'] / 60:.0f} min of stages so far "
+        f"({status}); stages done: {results['stages_done']}, at commits "
+        + ", ".join(f"`{c}` ({n})" for c, n in results.get("stage_commits", {}).items())
+        + f"; tables written at `{results['commit']}`.",
         "",
         f"- Demonstrations: {s['demo_scenes']} attempted scenes of `{s['demo_split']}` per planner "
         f"(successful episodes kept), DART noise on {100 * s['dart_fraction']:.0f} % of them.",
@@ -591,15 +598,18 @@ def _first_seed(rows: list[dict]) -> list[dict]:
 def write_results(out: Path, scale: Scale, state: dict, finished: bool = False) -> dict:
     """Rewrite the tables and pictures from every stage done so far (and copy them to ``--publish``)."""
     tables = collect(out, scale)
+    markers = [json.loads(m.read_text()) for m in sorted((out / "stages").glob("*.json"))]
+    stage_commits: dict[str, int] = {}
+    for m in markers:
+        stage_commits[m.get("commit", "unknown")] = stage_commits.get(m.get("commit", "unknown"), 0) + 1
     results = {
         "scale": state["scale"],
         "command": state["command"],
         "config": asdict(scale),
-        "commit": subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
-        ).stdout.strip(),
-        "wall_s": sum(json.loads(m.read_text())["wall_s"] for m in (out / "stages").glob("*.json")),
-        "stages_done": len(list((out / "stages").glob("*.json"))),
+        "commit": _commit(),
+        "stage_commits": stage_commits,
+        "wall_s": sum(m["wall_s"] for m in markers),
+        "stages_done": len(markers),
         "finished": finished,
         "tables": tables,
     }

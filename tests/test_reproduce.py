@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import sys
 
+import numpy as np
 import pytest
 
-from genh2r_plugin.reproduce import SCALES, Pipeline, _markdown
+from genh2r_plugin.reproduce import SCALES, Pipeline, Scale, plan_runs, write_results
 
 
 def test_stages_run_once_and_resume(tmp_path):
@@ -28,22 +30,90 @@ def test_stages_run_once_and_resume(tmp_path):
     assert not (tmp_path / "stages" / "broken.json").exists()  # a failed stage runs again next time
 
 
-def test_scales_are_ordered_and_the_table_is_written():
+def test_scales_are_ordered():
     sizes = [SCALES[k].demo_scenes for k in ("tiny", "small", "medium", "paper")]
     assert sizes == sorted(sizes) and SCALES["paper"].demo_scenes == 1_000_000
-    row = {
-        "method": "genh2r from landmark demonstrations",
-        "success_rate": 50.0,
-        "mean_success_time": None,
-        "average_success": 20.0,
-        "hand_contact_rate": 25.0,
-        "drop_rate": 0.0,
-        "timeout_rate": 25.0,
-        "num_episodes": 4,
-    }
-    from dataclasses import asdict
+    assert len(SCALES["small"].seeds) == 3 and SCALES["small"].ablations and SCALES["small"].data_fraction
 
-    md = _markdown(
-        {"scale": "tiny", "config": asdict(SCALES["tiny"]), "commit": "abc", "wall_s": 60, "rows": [row]}
+
+def test_runs_put_one_seed_of_every_row_first():
+    runs = plan_runs(SCALES["small"])
+    names = [r.name for r in runs]
+    assert len(names) == len(set(names))
+    first_other_seed = next(i for i, r in enumerate(runs) if r.seed != 1000)
+    assert {r.table for r in runs[:first_other_seed]} == {"main", "ablation", "data"}
+    assert all(r.table == "main" for r in runs[first_other_seed:])
+    assert sum(r.demos == "landmark_no_endpoints" for r in runs) == 1
+    stacking = next(r for r in runs if "frame stacking" in r.method)
+    assert "--policy.use_flow=false" in stacking.policy_args  # the config refuses flow + stacking
+
+
+def _episodes(outcomes: list[tuple[str, float]]) -> list[dict]:
+    return [
+        {"rollout": i, "env": 0, "scene_index": i, "outcome": o, "time": t, "planning_time": 0.02}
+        for i, (o, t) in enumerate(outcomes)
+    ]
+
+
+def _fake_eval(out, name: str, outcomes, video: bool = False) -> None:
+    from genh2r_plugin.sim.metrics import EpisodeResult, compute_metrics
+
+    d = out / "eval" / name
+    d.mkdir(parents=True)
+    m = compute_metrics([EpisodeResult(o, t) for o, t in outcomes]).to_dict()
+    m = {k: (None if isinstance(v, float) and v != v else v) for k, v in m.items()}
+    (d / "genh2r_metrics.json").write_text(json.dumps({**m, "episodes": _episodes(outcomes)}))
+    if video:
+        import imageio.v2 as imageio
+
+        (d / "videos" / "genh2r_0").mkdir(parents=True)
+        for i in range(len(outcomes)):
+            frames = [np.full((32, 32, 3), 40 * k, np.uint8) for k in range(4)]
+            imageio.mimsave(d / "videos" / "genh2r_0" / f"eval_episode_{i}.mp4", frames, fps=8)
+
+
+def test_results_tables_from_the_stages_done(tmp_path):
+    scale = Scale(
+        "simple_train", 4, ("landmark",), 2, 2, ("simple_test",), 2, 2, ("act",),
+        seeds=(1000, 1001), ablations=True, data_fraction=0.5,
+    )  # fmt: skip
+    out = tmp_path / "run"
+    (out / "stages").mkdir(parents=True)
+    (out / "stages" / "x.json").write_text(json.dumps({"wall_s": 120}))
+    experts = out / "expert_eval" / "simple_test_landmark" / "meta"
+    experts.mkdir(parents=True)
+    experts.joinpath("genh2r_episodes.json").write_text(
+        json.dumps(
+            [
+                {"scene_index": 0, "outcome": "success", "time": 6.5},
+                {"scene_index": 1, "outcome": "drop", "time": 3.0},
+            ]
+        )
     )
-    assert "| genh2r from landmark demonstrations | 50.0 | - | 20.0 | 25.0 | 0.0 | 25.0 | 4 |" in md
+    _fake_eval(
+        out, "genh2r_landmark_s1000_simple_test", [("success", 6.5), ("hand_contact", 2.0)], video=True
+    )
+    _fake_eval(out, "genh2r_landmark_s1001_simple_test", [("timeout", 13.0), ("timeout", 13.0)])
+    _fake_eval(out, "ablation0_s1000_simple_test", [("timeout", 13.0), ("drop", 4.0)])
+    publish = tmp_path / "docs"
+    results = write_results(out, scale, {"scale": "x", "command": "genh2r-reproduce", "publish": publish})
+
+    main = {r["method"]: r for r in results["tables"]["main"]}
+    landmark = main["genh2r from landmark demonstrations"]["splits"]["simple_test"]
+    assert (
+        landmark["seeds"] == 2 and landmark["success_rate"] == 25.0 and landmark["success_rate_std"] == 25.0
+    )
+    assert main["landmark planner (expert, privileged)"]["splits"]["simple_test"]["success_rate"] == 50.0
+    assert "LeRobot ACT from landmark demonstrations" not in main  # not evaluated yet: no row
+    md = (out / "results.md").read_text()
+    assert "| genh2r from landmark demonstrations | 25.0 ± 25.0 | 6.50 | 12.5 ± 12.5 |" in md
+    assert "| genh2r w/o flow | 0.0 | - | 0.0 | 0.0 | 50.0 | 50.0 | 1 × 2 |" in md
+    assert "(first seed) | 50.0 | 6.50 | 25.0 |" in md  # the ablation table compares like with like
+    assert "partial" in md and "the paper's" in md and "at commits `unknown` (1)" in md
+    for name in ("results.md", "results.json", "results_success_curves.png", "results_ablation_curves.png"):
+        assert (publish / name).stat().st_size > 0
+    gif = publish / "results_episodes.gif"
+    assert gif.stat().st_size > 0  # the success and the hand contact, from the rendered episodes
+    from PIL import Image
+
+    assert Image.open(gif).size == (3 * 192, 192 + 40)
