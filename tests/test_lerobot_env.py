@@ -38,6 +38,7 @@ def test_plugin_discovery_registers_the_env_and_the_policy():
         ({"split": "simple_test", "scene_start": 140, "num_scenes": 5}, "env.num_scenes=5 out of range"),
         ({"camera": "lidar"}, "env.camera='lidar'"),
         ({"num_points": 0}, "env.num_points must be >= 1"),
+        ({"video_size": 8}, r"env.video_size=8 out of range: allowed 16..2048"),
     ],
 )
 def test_bad_options_are_refused_before_any_env_is_built(kwargs, message):
@@ -47,7 +48,12 @@ def test_bad_options_are_refused_before_any_env_is_built(kwargs, message):
 
 def test_episodes_play_the_scene_range_in_order_and_each_run_writes_handover_metrics(tmp_path):
     cfg = GenH2REnv(
-        split="simple_test", scene_start=7, num_scenes=3, episode_length=3, metrics_dir=str(tmp_path)
+        split="simple_test",
+        scene_start=7,
+        num_scenes=3,
+        episode_length=3,
+        metrics_dir=str(tmp_path),
+        video_size=96,
     )
     vec = cfg.create_envs(n_envs=2)["genh2r"][0]
     assert vec.call("_max_episode_steps") == (3, 3)
@@ -64,7 +70,7 @@ def test_episodes_play_the_scene_range_in_order_and_each_run_writes_handover_met
     for _ in range(3):
         vec.step(np.zeros((2, 7), np.float32))
     frame = vec.call("render")[0]
-    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert frame.dtype == np.uint8 and frame.shape == (96, 96, 3)  # env.video_size
     vec.close()
     metrics = json.loads((tmp_path / METRICS_FILE).read_text())
     assert [e["scene_index"] for e in metrics["episodes"]] == [7, 8, 9, 7]
