@@ -652,9 +652,29 @@ def _plots(out: Path, scale: Scale, tables: dict) -> None:
     ablation = curves(landmark + tables["ablation"] + tables["data"])
     if len(ablation) > 1:
         plot_success_curves(ablation, out / "results_ablation_curves.png", f"{split}: ablations")
-    picks = _pick_videos(out, tables)
+    picks = _expert_video(out, scale) + _pick_videos(out, tables)
     if picks:
         episode_grid_gif(picks, out / "results_episodes.gif")
+
+
+def _expert_video(out: Path, scale: Scale) -> list[tuple[Path, str]]:
+    """A success of the landmark expert (privileged), rendered once: what the policies imitate."""
+    from .viz import record_episode
+
+    split = scale.eval_splits[0]
+    episodes = _expert_episodes(out, split, "landmark") or []
+    success = next((e for e in episodes if e["outcome"] == "success"), None)
+    if success is None:
+        return []
+    video = out / "expert_videos" / f"{split}_landmark_{success['scene_index']}.mp4"
+    if not video.exists():
+        tmp = video.with_name(f"tmp_{video.name}")
+        record_episode(split, success["scene_index"], tmp, policy="landmark")
+        tmp.replace(video)
+    label = (
+        f"landmark expert (privileged), scene {success['scene_index']}: success at {success['time']:.1f} s"
+    )
+    return [(video, label)]
 
 
 def _pick_videos(out: Path, tables: dict) -> list[tuple[Path, str]]:
@@ -690,6 +710,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--ray-address", default=None)
     ap.add_argument("--publish", type=Path, default=None, help="also copy the results here (e.g. docs)")
+    ap.add_argument("--report-only", action="store_true", help="rewrite the results from the stages done")
     a = ap.parse_args(argv)
     if a.workers < 1:
         ap.error(f"--workers must be >= 1, got {a.workers}")
@@ -701,7 +722,13 @@ def main(argv: list[str] | None = None) -> None:
         handlers=[logging.StreamHandler(), logging.FileHandler(out / "reproduce.log")],
     )
     command = "genh2r-reproduce " + " ".join(sys.argv[1:] if argv is None else argv)
-    run(a.scale, out, a.workers, a.device, a.ray_address, a.publish, command)
+    if a.report_only:  # keep the command that ran the stages
+        previous = out / "results.json"
+        command = json.loads(previous.read_text())["command"] if previous.exists() else command
+        state = {"scale": a.scale, "command": command, "publish": a.publish}
+        write_results(out, SCALES[a.scale], state)
+    else:
+        run(a.scale, out, a.workers, a.device, a.ray_address, a.publish, command)
     print((out / "results.md").read_text())
 
 

@@ -74,6 +74,17 @@ def plot_success_curves(curves: dict[str, list], out: Path, title: str = "") -> 
     return out
 
 
+def _fit(image, size: int):
+    """``image`` scaled to fit a ``size`` square, centred on black (keeps a side-by-side video's aspect)."""
+    from PIL import Image
+
+    scale = size / max(image.size)
+    scaled = image.resize((max(1, round(image.width * scale)), max(1, round(image.height * scale))))
+    tile = Image.new("RGB", (size, size))
+    tile.paste(scaled, ((size - scaled.width) // 2, (size - scaled.height) // 2))
+    return tile
+
+
 def episode_grid_gif(
     videos: list[tuple[Path, str]], out: Path, size: int = 192, columns: int = 3, stride: int = 2
 ) -> Path:
@@ -84,7 +95,7 @@ def episode_grid_gif(
     clips = []
     for path, caption in videos:
         with av.open(str(path)) as container:
-            frames = [f.to_image().resize((size, size)) for f in container.decode(video=0)][::stride]
+            frames = [_fit(f.to_image(), size) for f in container.decode(video=0)][::stride]
         if frames:
             clips.append((frames, caption))
     if not clips:
@@ -134,12 +145,18 @@ def record_episode(
     import imageio.v2 as imageio
     from tqdm import tqdm
 
+    from .demos.planners import PLANNERS, HandoverPlanner, PlannerConfig
     from .sim.rules import Outcome
     from .sim.scripted import ScriptedHandover
 
     env = _make_env(split, camera)
     obs, info = env.reset(options={"scene_index": index})
-    actor = ScriptedHandover(env) if policy == "scripted" else None
+    if policy == "scripted":
+        actor = ScriptedHandover(env)
+    elif policy in PLANNERS:  # a privileged expert, as genh2r-generate runs it
+        actor = HandoverPlanner(env, PlannerConfig(policy))
+    else:
+        actor = None  # idle: the gripper stays open and still
     frames = []
     for _ in tqdm(range(100), desc=f"{split}[{index}]", unit="step"):
         action = actor.act() if actor else np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)
@@ -212,7 +229,9 @@ def main(argv: list[str] | None = None) -> None:
     ep = sub.add_parser("episode", help="video of one episode beside its wrist point cloud")
     ep.add_argument("--split", default="simple_test")
     ep.add_argument("--index", type=int, default=1)
-    ep.add_argument("--policy", choices=["scripted", "idle"], default="scripted")
+    ep.add_argument(
+        "--policy", choices=["scripted", "idle", "destination", "dense", "landmark"], default="scripted"
+    )
     ep.add_argument("--camera", choices=["raycast", "sapien"], default="raycast")
     ep.add_argument("--out", type=Path, default=Path("outputs/episode.mp4"))
     mo = sub.add_parser("montage", help="PNG grid of scenes")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 
 import numpy as np
@@ -95,6 +96,9 @@ def test_results_tables_from_the_stages_done(tmp_path):
     )
     _fake_eval(out, "genh2r_landmark_s1001_simple_test", [("timeout", 13.0), ("timeout", 13.0)])
     _fake_eval(out, "ablation0_s1000_simple_test", [("timeout", 13.0), ("drop", 4.0)])
+    expert_video = out / "expert_videos" / "simple_test_landmark_0.mp4"  # rendered before: not again
+    expert_video.parent.mkdir()
+    shutil.copy(next((out / "eval").rglob("eval_episode_0.mp4")), expert_video)
     publish = tmp_path / "docs"
     results = write_results(out, scale, {"scale": "x", "command": "genh2r-reproduce", "publish": publish})
 
@@ -116,4 +120,4 @@ def test_results_tables_from_the_stages_done(tmp_path):
     assert gif.stat().st_size > 0  # the success and the hand contact, from the rendered episodes
     from PIL import Image
 
-    assert Image.open(gif).size == (3 * 192, 192 + 40)
+    assert Image.open(gif).size == (3 * 192, 192 + 40)  # the expert's success, then the policy's two
