@@ -391,6 +391,9 @@ def _baseline_args(name: str) -> list[str]:
             "--policy.n_obs_steps=2",
             "--policy.horizon=16",
             "--policy.n_action_steps=4",
+            # LeRobot's default U-Net (512, 1024, 2048: 249M parameters) takes 9 s a step of 32 on 2 CPU
+            # cores; this one has 16x fewer parameters (no images here: the input is two state vectors)
+            "--policy.down_dims=[128,256,512]",
         ]
     raise ValueError(f"unknown baseline {name!r}; allowed: act, diffusion")
 
