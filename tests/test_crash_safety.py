@@ -17,7 +17,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from genh2r_plugin.demos.generate import GenerateConfig, generate, sidecar
 
-SCENES = list(range(3, 9))
+SCENES = list(range(3, 19))  # enough work that every one of the 6 runs is still going when killed
 
 
 def _command(root) -> list[str]:
@@ -59,16 +59,16 @@ def test_sigkill_at_random_moments_then_resume_gives_the_uninterrupted_dataset(t
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
     rng = np.random.default_rng(0)
     kills = 0
-    for delay in rng.uniform(
-        5.0, 14.0, size=6
-    ):  # start-up takes ~5 s, an episode ~1.5 s, a checkpoint ~0.2 s
+    # start-up takes ~8 s, a scripted episode ~1.5 s, a checkpoint ~0.2 s: kills land in start-up, in
+    # an episode and in the writer; 6 runs make about 7 episodes, so the last run finishes the rest
+    for delay in rng.uniform(6.0, 13.0, size=6):
         proc = subprocess.Popen(_command(root), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         time.sleep(delay)
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
             kills += 1
         proc.wait()
-    assert kills >= 5
+    assert kills == 6
     done = subprocess.run(_command(root), env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
 
