@@ -128,6 +128,13 @@ def invert_pose(pose: np.ndarray) -> np.ndarray:
     return inv
 
 
+def box_distance(local: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Signed distance of points (..., 3) to an axis-aligned box of half-extents ``half`` at the origin."""
+    q = np.abs(local) - half
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    return outside + np.minimum(q.max(axis=-1), 0.0)
+
+
 def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a 4x4 transform to (N, 3) points."""
     return points @ pose[:3, :3].T + pose[:3, 3]

@@ -221,9 +221,6 @@ class Pipeline:
         for sub in ("stages", "logs"):
             (out / sub).mkdir(parents=True, exist_ok=True)
 
-    def done(self, name: str) -> bool:
-        return (self.out / "stages" / f"{name}.json").exists()
-
     def stage(self, name: str, args: list[str]) -> None:
         marker = self.out / "stages" / f"{name}.json"
         if marker.exists():
@@ -338,8 +335,7 @@ def run(
 ) -> dict:
     scale = SCALES[scale_name]
     p = Pipeline(out, workers, device, ray_address)
-    started = time.time()
-    state = {"scale": scale_name, "command": command, "started": started, "publish": publish}
+    state = {"scale": scale_name, "command": command, "publish": publish}
     for split in scale.eval_splits:  # the experts themselves, on the evaluation scenes
         for planner in scale.planners:
             root = out / "expert_eval" / f"{split}_{planner}"
@@ -352,14 +348,19 @@ def run(
             total = json.loads((data / "meta" / "info.json").read_text())["total_episodes"]
             episodes = list(range(max(1, round(r.data_fraction * total))))
         model = p.train(r.name, data, list(r.policy_args), scale.steps, scale.batch_size, r.seed, episodes)
-        splits = scale.eval_splits if r.table == "main" else scale.eval_splits[:1]
-        for split in splits:
+        for split, name in _evaluations(scale, r):
             n = scale.eval_episodes
             if r.policy == "diffusion" and scale.diffusion_eval_episodes:
                 n = min(n, scale.diffusion_eval_episodes)
-            p.evaluate(f"{r.name}_{split}", model, split, n, r.eval_args, scale.video_size)
+            p.evaluate(name, model, split, n, r.eval_args, scale.video_size)
             write_results(out, scale, state)
     return write_results(out, scale, state, finished=True)
+
+
+def _evaluations(scale: Scale, r: Run) -> list[tuple[str, str]]:
+    """(split, evaluation name) of run ``r``: every split for the main table, the first for the others."""
+    splits = scale.eval_splits if r.table == "main" else scale.eval_splits[:1]
+    return [(split, f"{r.name}_{split}") for split in splits]
 
 
 def _demos(p: Pipeline, scale: Scale, key: str) -> Path:
@@ -471,15 +472,15 @@ def collect(out: Path, scale: Scale) -> dict:
         row = by_method.setdefault(
             (r.table, r.method), {"method": r.method, "kind": r.policy, "splits": {}, "runs": []}
         )
-        for split in scale.eval_splits if r.table == "main" else scale.eval_splits[:1]:
-            m = _eval_metrics(out, f"{r.name}_{split}")
+        for split, name in _evaluations(scale, r):
+            m = _eval_metrics(out, name)
             if m is None:
                 continue
             s = row["splits"].setdefault(split, {"per_seed": [], "episodes_list": [], "seed_values": []})
             s["per_seed"].append({k: m[k] for k in (*KEYS, "num_episodes", "mean_planning_time")})
             s["seed_values"].append(r.seed)
             s["episodes_list"] += m["episodes"]
-            row["runs"].append(f"{r.name}_{split}")
+            row["runs"].append(name)
     for (table, _), row in by_method.items():
         for s in row["splits"].values():
             s.update(_aggregate(s["per_seed"]))

@@ -157,17 +157,16 @@ def filter_against_hand(grasps: np.ndarray, hand_grasp, clearance: float = 0.006
     from the person's hand (grasps and hand both in the object frame)."""
     if len(grasps) == 0:
         return grasps
-    mesh = hand_mesh(hand_grasp)
+    hand_sdf = SignedDistance(hand_mesh(hand_grasp))
     T = hand_grasp.T_obj_hand
     gpts = np.concatenate([gripper_points(), closing_region_points()])
     world = np.einsum("nij,pj->npi", grasps[:, :3, :3], gpts) + grasps[:, None, :3, 3]
     local = (world - T[:3, 3]) @ T[:3, :3]  # into the hand frame
     # broad phase: a point farther than the clearance from the hand's bounding box is clear of the hand
-    lo, hi = mesh.bounds
-    near = np.all((local > lo - clearance) & (local < hi + clearance), axis=-1)
+    near = hand_sdf.lower_bound(local) <= clearance
     distance = np.full(local.shape[:2], np.inf)
     if near.any():
-        distance[near] = SignedDistance(mesh)(local[near])
+        distance[near] = hand_sdf(local[near])
     return grasps[distance.min(axis=1) > clearance]
 
 

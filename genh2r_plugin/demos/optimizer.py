@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from ..geometry import box_distance
 from ..scenes.hand import SignedDistance
 
 
@@ -24,12 +25,11 @@ class Obstacle:
     sdf: SignedDistance | None
     pose: np.ndarray
     box_half: np.ndarray | None = None  # analytic box instead of a mesh
-    bounds: np.ndarray | None = None  # (2, 3) local bounding box of the mesh, for the broad phase
 
     def distance(self, pts: np.ndarray) -> np.ndarray:
         local = (pts - self.pose[:3, 3]) @ self.pose[:3, :3]
         if self.box_half is not None:
-            return _box_distance(local, self.box_half)
+            return box_distance(local, self.box_half)
         return self.sdf(local)
 
     def distance_and_gradient(self, pts: np.ndarray, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
@@ -39,19 +39,12 @@ class Obstacle:
         if self.box_half is not None:
             d, g = _box_distance_and_gradient(local, self.box_half)
             return d, g @ R.T
-        centre, half = self.bounds.mean(axis=0), (self.bounds[1] - self.bounds[0]) / 2
-        d = _box_distance(local - centre, half)  # never more than the true distance
+        d = self.sdf.lower_bound(local)
         g = np.zeros_like(local)
         near = d < cutoff  # only points near the mesh's box need the mesh
         if near.any():
             d[near], g[near] = self.sdf.distance_and_gradient(local[near])
         return d, g @ R.T
-
-
-def _box_distance(local: np.ndarray, half: np.ndarray) -> np.ndarray:
-    q = np.abs(local) - half
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-    return outside + np.minimum(q.max(axis=-1), 0.0)
 
 
 def _box_distance_and_gradient(local: np.ndarray, half: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -68,7 +61,7 @@ def _box_distance_and_gradient(local: np.ndarray, half: np.ndarray) -> tuple[np.
 
 
 def mesh_obstacle(mesh: trimesh.Trimesh, pose: np.ndarray) -> Obstacle:
-    return Obstacle(SignedDistance(mesh), pose, bounds=np.asarray(mesh.bounds, np.float64))
+    return Obstacle(SignedDistance(mesh), pose)
 
 
 class RobotPoints:
@@ -123,15 +116,9 @@ class RobotPoints:
 
 def clearance(obstacles: list[Obstacle], pts: np.ndarray, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
     """Distance to the nearest obstacle (P,) and its gradient (P, 3), exact below ``cutoff``."""
-    best_d, best_g = None, None
-    for o in obstacles:
-        d, g = o.distance_and_gradient(pts, cutoff)
-        if best_d is None:
-            best_d, best_g = d, g
-        else:
-            closer = d < best_d
-            best_d, best_g = np.where(closer, d, best_d), np.where(closer[:, None], g, best_g)
-    return best_d, best_g
+    ds, gs = zip(*(o.distance_and_gradient(pts, cutoff) for o in obstacles))
+    nearest, rows = np.argmin(ds, axis=0), np.arange(len(pts))  # ties: the first obstacle, as before
+    return np.stack(ds)[nearest, rows], np.stack(gs)[nearest, rows]
 
 
 def optimize_path(

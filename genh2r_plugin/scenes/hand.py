@@ -139,6 +139,7 @@ class SignedDistance:
     def __init__(self, mesh: trimesh.Trimesh):
         import open3d as o3d
 
+        self.bounds = np.asarray(mesh.bounds, np.float64)  # (2, 3), for cheap lower bounds
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(
             o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
@@ -151,6 +152,13 @@ class SignedDistance:
         flat = np.asarray(points, np.float32).reshape(-1, 3)
         d = self._scene.compute_signed_distance(o3d.core.Tensor(flat), nsamples=3).numpy()
         return d.reshape(points.shape[:-1])
+
+    def lower_bound(self, points: np.ndarray) -> np.ndarray:
+        """The distance to the mesh's bounding box: never more than the distance to the mesh itself."""
+        from ..geometry import box_distance
+
+        centre, half = self.bounds.mean(axis=0), (self.bounds[1] - self.bounds[0]) / 2
+        return box_distance(np.asarray(points) - centre, half)
 
     def distance_and_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance (P,) and its unit gradient (P, 3) from one closest-point query per point.
