@@ -6,7 +6,9 @@ finished stage leaves a marker in ``<out>/stages/``; a re-run skips it. Each sta
 ``<out>/logs/<stage>.log`` and the progress to ``<out>/reproduce.log``. After every evaluation the
 tables are rewritten from the stages done so far (``results.md``, ``results.json``, the success-vs-time
 curves and a GIF grid of episodes), so an interrupted run still shows what it has measured;
-``--publish docs`` copies them into the repository's ``docs/``.
+``--publish docs`` copies them into the repository's ``docs/``, with a record of the stages
+(``docs/results_record/<scale>/``: markers and metrics, a few hundred KB) that ``--resume-from`` continues
+from on another machine: recorded evaluations are kept, and only what the missing ones need is re-run.
 
 The runs are ordered so that one training seed of every row comes first (the main table, then the
 ablations and the data-scale row), then the other seeds of the main table.
@@ -38,6 +40,7 @@ RESULT_FILES = (
     "results_ablation_curves.png",
     "results_episodes.gif",
 )
+RECORD_DIR = "results_record"  # under --publish: what a run on another machine resumes from
 # the paper's own t0 row for its method (Table 1), shown beside ours and labelled as the paper's
 PAPER_T0_GENH2R = {"S": 41.43, "AS": 22.3}
 
@@ -221,11 +224,14 @@ class Pipeline:
         for sub in ("stages", "logs"):
             (out / sub).mkdir(parents=True, exist_ok=True)
 
-    def stage(self, name: str, args: list[str]) -> None:
+    def stage(self, name: str, args: list[str], output: Path | None = None) -> None:
+        """Run one command, unless its marker and its ``output`` are there from before."""
         marker = self.out / "stages" / f"{name}.json"
-        if marker.exists():
+        if marker.exists() and (output is None or output.exists()):
             log.info("stage %-32s done before, skipped", name)
             return
+        if marker.exists():  # e.g. resumed from a record, which keeps the results, not the checkpoints
+            log.info("stage %-32s done before, but %s is gone: running it again", name, output)
         log.info("stage %-32s running: %s", name, " ".join(args))
         t0 = time.time()
         env = {**os.environ, "HF_HUB_OFFLINE": os.environ.get("HF_HUB_OFFLINE", "1")}
@@ -267,7 +273,7 @@ class Pipeline:
             args.append("--keep-failures")
         if self.ray_address:
             args += ["--ray-address", self.ray_address]
-        self.stage(name, args)
+        self.stage(name, args, root / "meta" / "genh2r_episodes.json")
 
     def train(
         self,
@@ -298,8 +304,9 @@ class Pipeline:
         ]
         if episodes is not None:
             args.append(f"--dataset.episodes=[{','.join(map(str, episodes))}]")
-        self.stage(f"train_{name}", args)
-        return out / "checkpoints" / "last" / "pretrained_model"
+        model = out / "checkpoints" / "last" / "pretrained_model"
+        self.stage(f"train_{name}", args, model)
+        return model
 
     def evaluate(
         self, name: str, model: Path, split: str, episodes: int, extra: tuple[str, ...] = (), video_size=256
@@ -320,6 +327,7 @@ class Pipeline:
                 f"--eval.batch_size={min(self.workers, episodes)}",
                 f"--output_dir={out}",
             ],
+            out / "genh2r_metrics.json",
         )
         return out
 
@@ -342,6 +350,9 @@ def run(
             p.generate(f"expert_{split}_{planner}", split, planner, scale.expert_eval_episodes, root, True)
     write_results(out, scale, state)
     for r in plan_runs(scale):
+        if all(_eval_metrics(out, name) is not None for _, name in _evaluations(scale, r)):
+            log.info("run %-34s evaluated before, skipped", r.name)
+            continue  # nothing to train for (a resumed record keeps results, not checkpoints)
         data = _demos(p, scale, r.demos)
         episodes = None
         if r.data_fraction < 1.0:
@@ -631,7 +642,34 @@ def write_results(out: Path, scale: Scale, state: dict, finished: bool = False) 
         for name in RESULT_FILES:
             if (out / name).exists():
                 shutil.copy2(out / name, dest / name)
+        _copy_record(out, dest / RECORD_DIR / state["scale"])
     return results
+
+
+def _record_files(root: Path) -> list[Path]:
+    """What the tables are made of, relative to ``root``: stage markers, evaluation metrics, expert
+    episodes (small JSON files; no datasets, checkpoints or videos)."""
+    patterns = ("stages/*.json", "eval/*/genh2r_metrics.json", "expert_eval/*/meta/genh2r_episodes.json")
+    return sorted(f.relative_to(root) for pattern in patterns for f in root.glob(pattern))
+
+
+def _copy_record(src: Path, dest: Path, overwrite: bool = True) -> int:
+    copied = 0
+    for rel in _record_files(src):
+        if overwrite or not (dest / rel).exists():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src / rel, dest / rel)
+            copied += 1
+    return copied
+
+
+def resume_from_record(record: Path, out: Path) -> int:
+    """Seed ``out`` with a published record (``--publish`` writes one), so that a run on another machine
+    continues: the recorded evaluations are kept, and only what the missing ones need is run again
+    (demonstrations and checkpoints are regenerated on demand; scenes and seeds are deterministic)."""
+    if not (record / "stages").is_dir():
+        raise FileNotFoundError(f"{record} is not a reproduce record (no stages/ folder)")
+    return _copy_record(record, out, overwrite=False)
 
 
 def _plots(out: Path, scale: Scale, tables: dict) -> None:
@@ -715,6 +753,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--ray-address", default=None)
     ap.add_argument("--publish", type=Path, default=None, help="also copy the results here (e.g. docs)")
     ap.add_argument("--report-only", action="store_true", help="rewrite the results from the stages done")
+    ap.add_argument(
+        "--resume-from",
+        type=Path,
+        default=None,
+        help=f"continue a run from its published record (e.g. docs/{RECORD_DIR}/small)",
+    )
     a = ap.parse_args(argv)
     if a.workers < 1:
         ap.error(f"--workers must be >= 1, got {a.workers}")
@@ -726,6 +770,8 @@ def main(argv: list[str] | None = None) -> None:
         handlers=[logging.StreamHandler(), logging.FileHandler(out / "reproduce.log")],
     )
     command = "genh2r-reproduce " + " ".join(sys.argv[1:] if argv is None else argv)
+    if a.resume_from:
+        log.info("resumed %d recorded files from %s", resume_from_record(a.resume_from, out), a.resume_from)
     if a.report_only:  # keep the command that ran the stages
         previous = out / "results.json"
         command = json.loads(previous.read_text())["command"] if previous.exists() else command

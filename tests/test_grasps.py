@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import trimesh
 
 from genh2r_plugin.demos.grasps import (
@@ -55,17 +56,33 @@ def test_scene_grasps_keep_clear_of_the_hand():
     assert hand_sdf((pts - T[:3, 3]) @ T[:3, :3]).min() > 0.0059
 
 
-def test_hand_filter_keeps_exactly_the_grasps_the_full_distance_keeps():
-    """The bounding-box broad phase changes the cost, not the answer."""
+def test_hand_distance_matches_the_hand_mesh_and_the_filter_uses_it():
+    """The filter's analytic distance (box and capsules, as simulated) agrees with the hand's triangle
+    mesh up to the mesh's polygonal capsules, and the filter keeps exactly the grasps it clears."""
+    from genh2r_plugin.scenes.hand import hand_distance
+
     spec = make_scene("t0_test", 3)
+    mesh = hand_mesh(spec.hand)
+    pts = np.random.default_rng(3).uniform(mesh.bounds[0] - 0.02, mesh.bounds[1] + 0.02, (5000, 3))
+    exact = hand_distance(spec.hand, pts)
+    # the mesh's parts overlap, so only its unsigned distance is reliable: compare outside the hand
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32))
+    )
+    ref = scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
+    outside = exact > 0.002
+    assert outside.sum() > 1000 and (~outside).sum() > 100
+    np.testing.assert_allclose(exact[outside], ref[outside], atol=1.5e-3)  # 8-sided capsules: 0.7 mm in
     grasps = object_grasps(spec.object_id)
     T = spec.hand.T_obj_hand
     gpts = np.concatenate([gripper_points(), closing_region_points()])
-    local = (np.einsum("nij,pj->npi", grasps[:, :3, :3], gpts) + grasps[:, None, :3, 3] - T[:3, 3]) @ T[
-        :3, :3
-    ]
-    brute = grasps[SignedDistance(hand_mesh(spec.hand))(local).min(axis=1) > 0.006]
+    world = np.einsum("nij,pj->npi", grasps[:, :3, :3], gpts) + grasps[:, None, :3, 3]
+    brute = grasps[hand_distance(spec.hand, (world - T[:3, 3]) @ T[:3, :3]).min(axis=1) > 0.006]
     np.testing.assert_array_equal(filter_against_hand(grasps, spec.hand), brute)
+    assert 0 < len(brute) < len(grasps)
 
 
 def test_closest_point_distance_and_gradient_match_the_signed_distance():
@@ -85,3 +102,29 @@ def test_closest_point_distance_and_gradient_match_the_signed_distance():
         cos = np.einsum("ij,ij->i", g[ok], fd[ok]) / np.maximum(np.linalg.norm(fd[ok], axis=1), 1e-9)
         assert np.percentile(cos, 5) > 0.99
         np.testing.assert_allclose(np.linalg.norm(g, axis=1), 1.0, atol=1e-5)
+
+
+@pytest.mark.parametrize("split", ["simple_test", "t0_test"])
+def test_every_scene_leaves_the_robot_grasps_clear_of_the_hand(split):
+    """A hand that covers every robot grasp makes a scene no robot can solve; scenes never have one."""
+    from genh2r_plugin.scenes.hand import MIN_FREE_GRASPS
+
+    for index in range(6):
+        spec = make_scene(split, index)
+        assert spec.hand.free_grasps >= MIN_FREE_GRASPS
+        assert len(scene_grasps(spec.object_id, spec.hand)) == spec.hand.free_grasps
+
+
+def test_hand_grasps_are_cached_on_disk_and_a_damaged_file_is_solved_again(tmp_path, monkeypatch):
+    from genh2r_plugin.scenes.hand import object_hand_grasp
+
+    monkeypatch.setenv("GENH2R_CACHE", str(tmp_path))
+    object_hand_grasp.cache_clear()
+    first = object_hand_grasp(3, 0)
+    (path,) = tmp_path.joinpath("hand_grasps").iterdir()
+    object_hand_grasp.cache_clear()
+    assert object_hand_grasp(3, 0) == first  # read back exactly
+    path.write_text("{not json")
+    object_hand_grasp.cache_clear()
+    assert object_hand_grasp(3, 0) == first  # solved again, the same
+    object_hand_grasp.cache_clear()

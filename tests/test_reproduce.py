@@ -121,3 +121,35 @@ def test_results_tables_from_the_stages_done(tmp_path):
     from PIL import Image
 
     assert Image.open(gif).size == (3 * 192, 192 + 40)  # the expert's success, then the policy's two
+    record = publish / "results_record" / "x"
+    assert (record / "stages" / "x.json").exists()
+    assert (record / "eval" / "genh2r_landmark_s1001_simple_test" / "genh2r_metrics.json").exists()
+    assert not list(record.rglob("*.mp4"))  # results only: no videos, datasets or checkpoints
+
+
+def test_a_run_resumes_from_a_published_record_on_another_machine(tmp_path):
+    from genh2r_plugin.reproduce import resume_from_record
+
+    record = tmp_path / "docs" / "results_record" / "small"
+    _fake_eval(record, "genh2r_landmark_s1000_simple_test", [("success", 6.5)])
+    (record / "stages").mkdir()
+    (record / "stages" / "eval_genh2r_landmark_s1000_simple_test.json").write_text('{"wall_s": 1}')
+    (record / "stages" / "train_genh2r_landmark_s1000.json").write_text('{"wall_s": 1}')
+    out = tmp_path / "fresh"
+    assert resume_from_record(record, out) == 3
+    assert resume_from_record(record, out) == 0  # never overwrites what the new run has
+    # a recorded stage whose output is gone (checkpoints are not recorded) runs again
+    p = Pipeline(out, workers=1, device="cpu", ray_address=None)
+    ran = out / "ran.txt"
+    cmd = [sys.executable, "-c", f"import pathlib; pathlib.Path({str(ran)!r}).write_text('x')"]
+    p.stage("train_genh2r_landmark_s1000", cmd, output=out / "train" / "missing_checkpoint")
+    assert ran.exists()
+    ran.unlink()
+    p.stage(
+        "eval_genh2r_landmark_s1000_simple_test",
+        cmd,
+        output=out / "eval" / "genh2r_landmark_s1000_simple_test" / "genh2r_metrics.json",
+    )
+    assert not ran.exists()  # recorded with its output: skipped
+    with pytest.raises(FileNotFoundError, match="not a reproduce record"):
+        resume_from_record(tmp_path, out)

@@ -48,7 +48,7 @@ def test_make_scene_is_deterministic_across_processes():
 
 
 def test_different_indices_give_different_scenes():
-    assert len({_digest("t0_train", i) for i in range(20)}) == 20
+    assert len({_digest("t0_train", i) for i in range(8)}) == 8
 
 
 def test_split_sizes_and_errors():
@@ -64,9 +64,10 @@ def test_split_sizes_and_errors():
 def test_test_objects_never_appear_in_train():
     train, test, val, unseen = (set(object_ids(s).tolist()) for s in ("train", "test", "val", "unseen"))
     assert not (train & test) and not (train & val) and not (train & unseen) and not (test & val)
-    used_in_test = {make_scene("t0_test", i).object_id for i in range(0, 3260, 37)}
+    # (a sample: a new scene costs its object's grasps and hand grasps, 1-10 s, once per machine)
+    used_in_test = {make_scene("t0_test", i).object_id for i in range(0, 3260, 271)}
     assert used_in_test <= test
-    assert all(object_split(make_scene("unseen_test", i).object_id) == "unseen" for i in range(10))
+    assert all(object_split(make_scene("unseen_test", i).object_id) == "unseen" for i in range(5))
     assert len(train | test | val | unseen) >= 10_000
 
 

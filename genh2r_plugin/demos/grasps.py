@@ -15,7 +15,7 @@ import os
 import numpy as np
 import trimesh
 
-from ..scenes.hand import SignedDistance, hand_mesh
+from ..scenes.hand import SignedDistance, hand_distance, hand_primitives
 from ..scenes.objects.collision import cache_dir, mesh_hash
 
 log = logging.getLogger(__name__)
@@ -154,20 +154,23 @@ def closing_region_points() -> np.ndarray:
 
 def filter_against_hand(grasps: np.ndarray, hand_grasp, clearance: float = 0.006) -> np.ndarray:
     """Grasps whose open gripper, and the region its fingers sweep when closing, keep ``clearance``
-    from the person's hand (grasps and hand both in the object frame)."""
+    from the person's hand (grasps and hand both in the object frame; the hand's exact distance, from
+    the box and capsules the simulator collides with)."""
     if len(grasps) == 0:
         return grasps
-    hand_sdf = SignedDistance(hand_mesh(hand_grasp))
     T = hand_grasp.T_obj_hand
-    gpts = np.concatenate([gripper_points(), closing_region_points()])
-    world = np.einsum("nij,pj->npi", grasps[:, :3, :3], gpts) + grasps[:, None, :3, 3]
-    local = (world - T[:3, 3]) @ T[:3, :3]  # into the hand frame
-    # broad phase: a point farther than the clearance from the hand's bounding box is clear of the hand
-    near = hand_sdf.lower_bound(local) <= clearance
-    distance = np.full(local.shape[:2], np.inf)
-    if near.any():
-        distance[near] = hand_sdf(local[near])
-    return grasps[distance.min(axis=1) > clearance]
+    # the closing region first: it is where a hand holding the object usually is, so most blocked
+    # grasps are found after a few points and the rest are only checked for the grasps still clear
+    gpts = np.concatenate([closing_region_points(), gripper_points()])
+    alive, prims = np.arange(len(grasps)), hand_primitives(hand_grasp)
+    for chunk in np.array_split(gpts, 8):
+        g = grasps[alive]
+        world = np.einsum("nij,pj->npi", g[:, :3, :3], chunk) + g[:, None, :3, 3]
+        local = (world - T[:3, 3]) @ T[:3, :3]  # into the hand frame
+        alive = alive[hand_distance(hand_grasp, local, prims).min(axis=1) > clearance]
+        if len(alive) == 0:
+            break
+    return grasps[alive]
 
 
 @functools.lru_cache(maxsize=1024)

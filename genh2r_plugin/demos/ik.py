@@ -22,11 +22,17 @@ class ArmIK:
         self._link_names = [
             link.name for link in u.agent.robot.links if link.name in kin._kinematic_chain_link_names
         ]
+        limits = u.agent.robot.get_qlimits()[0].cpu().numpy()
+        self.lower, self.upper = limits[:7, 0], limits[:7, 1]
         base = u.agent.robot.pose
         self._base_inv = invert_pose(pose_from_pq(base.p[0].cpu().numpy(), base.q[0].cpu().numpy()))
 
-    def solve(self, target_world: np.ndarray, q0: np.ndarray, max_iterations: int = 100) -> np.ndarray | None:
-        """Joint positions (all 9) reaching ``target_world`` from seed ``q0``, or None."""
+    def solve(
+        self, target_world: np.ndarray, q0: np.ndarray, max_iterations: int = 100, limit_margin: float = 0.0
+    ) -> np.ndarray | None:
+        """Joint positions (all 9) reaching ``target_world`` from seed ``q0``, or None; with
+        ``limit_margin``, also None when an arm joint ends within that many radians of its limit (the
+        arm controller's differential IK stalls against a limit on the way there)."""
         T = self._base_inv @ target_world
         pose = sapien.Pose(T[:3, 3].astype(np.float32), matrix_to_quat(T[:3, :3]).astype(np.float32))
         q, ok, _ = self._pmodel.compute_inverse_kinematics(
@@ -36,7 +42,14 @@ class ArmIK:
             active_qmask=self._mask,
             max_iterations=max_iterations,
         )
-        return np.asarray(q) if ok else None
+        if not ok:
+            return None
+        q = np.asarray(q)
+        if limit_margin > 0 and (
+            np.any(q[:7] < self.lower + limit_margin) or np.any(q[:7] > self.upper - limit_margin)
+        ):
+            return None
+        return q
 
     def fk(self, q: np.ndarray) -> np.ndarray:
         """World pose (4x4) of the TCP at joint positions ``q`` (the 7 arm joints, or all 9)."""

@@ -42,6 +42,7 @@ class PlannerConfig:
     kind: str = "landmark"
     period: int = 5  # control steps between replans (0.65 s), landmark only
     standoff: float = 0.1  # pre-grasp distance behind the grasp along the approach axis, metres
+    limit_margin: float = 0.2  # radians an IK solution keeps from every joint limit
     resample_step: float = 0.08  # joint-space distance between executed waypoints (supp. eq. 2)
     # landmark foresight is capped at the next endpoint: from the forecaster (the paper's), the scene's
     # true segment ends, or none (the "w/o endpoints" ablation)
@@ -66,6 +67,7 @@ def select_grasp(
     q0: np.ndarray,
     standoff: float,
     max_tries: int = 40,
+    limit_margin: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """(grasp pose, IK solution) of the nearest reachable candidate grasp for the object at ``obj_pose``."""
     grasps = scene_grasps(object_id, hand_grasp)
@@ -81,8 +83,8 @@ def select_grasp(
     rot = np.arccos(np.clip((np.einsum("nij,ij->n", world[:, :3, :3], tcp_pose[:3, :3]) - 1) / 2, -1, 1))
     dist = np.linalg.norm(world[:, :3, 3] - tcp_pose[:3, 3], axis=1) + 0.1 * rot
     for k in np.argsort(dist)[:max_tries]:
-        q_pre = ik.solve(world[k] @ make_pose(translation=[0, 0, -standoff]), q0)
-        if q_pre is not None and ik.solve(world[k], q_pre) is not None:
+        q_pre = ik.solve(world[k] @ make_pose(translation=[0, 0, -standoff]), q0, limit_margin=limit_margin)
+        if q_pre is not None and ik.solve(world[k], q_pre, limit_margin=limit_margin) is not None:
             return world[k], q_pre
     return None
 
@@ -94,9 +96,7 @@ class HandoverPlanner:
         self.env, self.cfg = env.unwrapped, config
         self.ik = ArmIK(env)
         self.points = RobotPoints(env, self.ik)
-        robot = self.env.agent.robot
-        limits = robot.get_qlimits()[0].cpu().numpy()
-        self.lower, self.upper = limits[:7, 0], limits[:7, 1]
+        self.lower, self.upper = self.ik.lower, self.ik.upper
         self.reset()
 
     def reset(self) -> None:
@@ -160,10 +160,20 @@ class HandoverPlanner:
         choice = None
         if self.grasp_in_object is not None:  # keep the current grasp while it stays reachable
             grasp = obj_pose @ self.grasp_in_object
-            q_pre = self.ik.solve(grasp @ make_pose(translation=[0, 0, -self.cfg.standoff]), q_now)
+            pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
+            q_pre = self.ik.solve(pre, q_now, limit_margin=self.cfg.limit_margin)
             choice = (grasp, q_pre) if q_pre is not None else None
         if choice is None:
-            choice = select_grasp(obj_pose, spec.object_id, spec.hand, tcp, self.ik, q_now, self.cfg.standoff)
+            choice = select_grasp(
+                obj_pose,
+                spec.object_id,
+                spec.hand,
+                tcp,
+                self.ik,
+                q_now,
+                self.cfg.standoff,
+                limit_margin=self.cfg.limit_margin,
+            )
         self.plan_count += 1
         if choice is None:
             return  # keep the previous plan (or wait) when no candidate is reachable

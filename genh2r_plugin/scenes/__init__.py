@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..geometry import random_quaternion
-from .hand import HandGrasp, object_hand_grasp
+from .hand import MIN_FREE_GRASPS, HandGrasp, object_hand_grasp
 from .objects.library import object_ids, object_spec
 from .objects.user_meshes import load_mesh_folder
 from .trajectories import Trajectory, facing_person_quat, sample_simple_trajectory, sample_t0_trajectory
@@ -101,6 +101,19 @@ def t0_trajectory(split: str, index: int):
     return _t0_trajectory(u, rng)
 
 
+def _object_and_hand(ids, first: int, grasp_index: int) -> tuple[int, HandGrasp]:
+    """The drawn object and hand grasp, or, when that hand leaves the robot fewer than
+    ``MIN_FREE_GRASPS`` grasps, the object's next hand grasp, then the next object's: every scene
+    can be solved by some robot grasp (as the paper's scenes keep only grasps a robot can take over)."""
+    for k in range(len(ids)):
+        object_id = int(ids[(first + k) % len(ids)])
+        for j in range(HAND_GRASPS_PER_OBJECT):
+            hand = object_hand_grasp(object_id, (grasp_index + j) % HAND_GRASPS_PER_OBJECT)
+            if hand.free_grasps >= MIN_FREE_GRASPS:
+                return object_id, hand
+    raise RuntimeError(f"no object among {len(ids)} has a hand grasp leaving {MIN_FREE_GRASPS} robot grasps")
+
+
 def make_scene(split: str, index: int, object_source: str | None = None) -> SceneSpec:
     """Scene ``index`` of ``split``: the same description on every call and every machine.
 
@@ -114,9 +127,7 @@ def make_scene(split: str, index: int, object_source: str | None = None) -> Scen
         ids = object_ids(info.object_split)
     else:
         ids = [m.object_id for m in load_mesh_folder(str(object_source))[0]]
-    object_id = int(ids[int(u[0] * len(ids))])
-    grasp_index = int(u[1] * HAND_GRASPS_PER_OBJECT)
-    hand = object_hand_grasp(object_id, grasp_index)
+    object_id, hand = _object_and_hand(ids, int(u[0] * len(ids)), int(u[1] * HAND_GRASPS_PER_OBJECT))
     if info.kind == "t0":
         traj = _t0_trajectory(u, rng)
     else:

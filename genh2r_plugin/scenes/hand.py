@@ -13,12 +13,18 @@ Hand frame: origin at the palm centre on its inner surface, +z the palm normal (
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+import json
+import logging
+import os
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import trimesh
 
 from ..geometry import axis_angle_to_matrix, make_pose, transform_points, unit_vector
+
+log = logging.getLogger(__name__)
 
 PALM_LENGTH, PALM_WIDTH, PALM_THICKNESS = 0.095, 0.085, 0.028
 FINGER_RADIUS = 0.009
@@ -36,6 +42,10 @@ CURL_STEPS = np.linspace(0.0, 1.0, 33)
 CONTACT_TOL = 0.006  # a finger "touches" when it comes within 6 mm of the surface
 PENETRATION_TOL = 0.003  # and may not sink more than 3 mm into it
 MAX_COVERAGE = 0.35  # share of the object's surface within 2 cm of the hand
+MIN_FREE_GRASPS = 20  # robot grasps of the object's candidate set that must stay clear of the hand
+FREE_BONUS = 4.0  # score of a hand pose that leaves MIN_FREE_GRASPS (as much as 4 fingers touching)
+APPROACH_ATTEMPTS = 48
+HAND_GRASP_VERSION = 4  # bump when the solver changes: cached hand grasps are keyed by it
 
 
 @dataclass(frozen=True)
@@ -48,6 +58,7 @@ class HandGrasp:
     pose_in_object: tuple[tuple[float, ...], ...]  # 4x4 T_obj^hand
     fingers_in_contact: int
     covered_fraction: float  # share of the object's surface within 2 cm of the hand
+    free_grasps: int = -1  # robot grasps left clear of this hand (-1: not counted)
 
     @property
     def T_obj_hand(self) -> np.ndarray:
@@ -117,6 +128,24 @@ def hand_primitives(grasp: HandGrasp) -> list[tuple[str, np.ndarray, np.ndarray]
         rot = np.stack([x, y, np.cross(x, y)], axis=1)
         prims.append(("capsule", np.array([FINGER_RADIUS * s, length / 2]), make_pose(rot, (a + b) / 2)))
     return prims
+
+
+def hand_distance(grasp: HandGrasp, points: np.ndarray, primitives: list | None = None) -> np.ndarray:
+    """Signed distance of points (..., 3, hand frame) to the hand as the simulator builds it: the minimum
+    over its box and capsules (exact outside the hand, negative inside), with no mesh to query."""
+    from ..geometry import box_distance
+
+    flat = np.asarray(points, np.float64).reshape(-1, 3)
+    best = np.full(len(flat), np.inf)
+    for kind, size, pose in primitives or hand_primitives(grasp):
+        local = (flat - pose[:3, 3]) @ pose[:3, :3]
+        if kind == "box":
+            d = box_distance(local, size)
+        else:  # a capsule along local x: distance to its segment minus the radius
+            along = np.clip(local[:, 0], -size[1], size[1])
+            d = np.sqrt((local[:, 0] - along) ** 2 + local[:, 1] ** 2 + local[:, 2] ** 2) - size[0]
+        np.minimum(best, d, out=best)
+    return best.reshape(np.shape(points)[:-1])
 
 
 def hand_mesh(grasp: HandGrasp) -> trimesh.Trimesh:
@@ -194,12 +223,19 @@ def _frame_from_normal(normal: np.ndarray, roll: float) -> np.ndarray:
 
 
 def solve_grasp(
-    mesh: trimesh.Trimesh, rng: np.random.Generator, sdf: SignedDistance | None = None, attempts: int = 24
+    mesh: trimesh.Trimesh,
+    rng: np.random.Generator,
+    sdf: SignedDistance | None = None,
+    attempts: int = APPROACH_ATTEMPTS,
+    free_grasps: Callable[[HandGrasp], int] | None = None,
 ) -> HandGrasp:
     """Pose the hand on ``mesh``: try several approach directions, keep the best plausible grasp.
 
     Plausible = at least three fingers (thumb included) touch, nothing penetrates more than 3 mm, and
-    the hand covers at most 35 % of the surface so a gripper can still take the object.
+    the hand leaves the object free for a gripper: with ``free_grasps`` (the count of the robot's
+    candidate grasps this hand leaves clear), at least ``MIN_FREE_GRASPS`` robot grasps remain (a hand
+    that blocks every grasp makes a scene no robot can solve); without it, the hand covers at most 35 %
+    of the surface. Coverage above 35 % lowers the score either way.
     """
     sdf = sdf or SignedDistance(mesh)
     surface = mesh.sample(400, seed=int(rng.integers(2**31)))
@@ -207,13 +243,17 @@ def solve_grasp(
     scale = float(rng.uniform(0.85, 1.15))
     palm = palm_points(scale)
     radius = float(np.linalg.norm(mesh.extents)) / 2 + 0.05
+    bonus = FREE_BONUS if free_grasps is not None else 0.0
+    open_fingers = sample_segments(finger_segments(side, scale, np.zeros(5))).reshape(-1, 3)
+    # the fingers at every curl step, in the hand frame (the same for every approach)
+    segs = np.stack([finger_segments(side, scale, np.full(5, c)) for c in CURL_STEPS])  # (C,5,3,2,3)
+    curled = sample_segments(segs).reshape(-1, 3)
     best, best_score = None, -np.inf
     for _ in range(attempts):
         approach = unit_vector(rng.random(2))  # from the object centre towards the palm
         rot = _frame_from_normal(-approach, float(rng.uniform(0, 2 * np.pi)))
         # (1) slide the open hand in along -approach until palm or straight fingers come within 4 mm.
         offsets = np.linspace(radius, 0.0, 80)
-        open_fingers = sample_segments(finger_segments(side, scale, np.zeros(5))).reshape(-1, 3)
         pts = (np.concatenate([palm, open_fingers]) @ rot.T)[None] + offsets[:, None, None] * approach
         margin = np.concatenate([np.zeros(len(palm)), np.full(len(open_fingers), FINGER_RADIUS * scale)])
         dmin = (sdf(pts) - margin).min(axis=1)
@@ -222,8 +262,7 @@ def solve_grasp(
             continue
         T = make_pose(rot, offsets[hit[0]] * approach)
         # (2) curl each finger until it touches, never past the penetration tolerance.
-        segs = np.stack([finger_segments(side, scale, np.full(5, c)) for c in CURL_STEPS])  # (C,5,3,2,3)
-        d = sdf(transform_points(T, sample_segments(segs).reshape(-1, 3)).reshape(len(CURL_STEPS), 5, -1, 3))
+        d = sdf(transform_points(T, curled).reshape(len(CURL_STEPS), 5, -1, 3))
         d = d - FINGER_RADIUS * scale
         curls, touches, rejected = np.zeros(5), np.zeros(5, bool), False
         for f in range(5):
@@ -245,21 +284,66 @@ def solve_grasp(
         near = np.linalg.norm(surface[:, None] - world_hand[None], axis=-1).min(axis=1) < 0.02
         covered = float(near.mean())
         score = touching + 2 * thumb_touch - 10 * max(0.0, covered - MAX_COVERAGE)
+        # the count of free robot grasps, when given, says directly what the coverage cap stands for
+        plausible = touching >= 3 and thumb_touch and (free_grasps is not None or covered <= MAX_COVERAGE)
+        if score + bonus * plausible <= best_score:
+            continue  # cannot beat the best even if it leaves every robot grasp free
+        curl_tuple = tuple(float(c) for c in curls)
+        grasp = HandGrasp(side, scale, curl_tuple, tuple(map(tuple, T)), touching, covered)
+        if free_grasps is not None and plausible:  # the count is the costly part: plausible poses only
+            free = free_grasps(grasp)
+            grasp = replace(grasp, free_grasps=free)
+            score += bonus * min(free, MIN_FREE_GRASPS) / MIN_FREE_GRASPS
+            plausible = free >= MIN_FREE_GRASPS
         if score > best_score:
-            best_score = score
-            best = HandGrasp(
-                side, scale, tuple(float(c) for c in curls), tuple(map(tuple, T)), touching, covered
-            )
-        if touching >= 3 and thumb_touch and covered <= MAX_COVERAGE:
+            best, best_score = grasp, score
+        if plausible:
             break
     if best is None:
         raise RuntimeError("no approach direction gives a hand pose without deep penetration")
     return best
 
 
+def _hand_grasp_from_json(text: str) -> HandGrasp:
+    fields = json.loads(text)
+    fields["curls"] = tuple(float(c) for c in fields["curls"])
+    fields["pose_in_object"] = tuple(tuple(float(x) for x in row) for row in fields["pose_in_object"])
+    return HandGrasp(**fields)
+
+
+def _count_free_robot_grasps(object_id: int) -> Callable[[HandGrasp], int]:
+    from ..demos.grasps import filter_against_hand, object_grasps  # the robot's grasps, cached per object
+
+    grasps = object_grasps(object_id)
+    return lambda hand: len(filter_against_hand(grasps, hand))
+
+
 @functools.lru_cache(maxsize=4096)
 def object_hand_grasp(object_id: int, grasp_index: int) -> HandGrasp:
-    """Grasp ``grasp_index`` of the object's hand-grasp set (as DexGraspNet gives a set per object)."""
+    """Grasp ``grasp_index`` of the object's hand-grasp set (as DexGraspNet gives a set per object),
+    solved once and cached on disk by mesh content, since it counts the robot grasps it leaves free."""
+    from .objects.collision import cache_dir, mesh_hash
     from .objects.library import object_mesh, object_rng
 
-    return solve_grasp(object_mesh(object_id), object_rng(object_id, f"hand-grasp-{grasp_index}"))
+    mesh = object_mesh(object_id)
+    path = cache_dir() / "hand_grasps" / f"{mesh_hash(mesh)}_v{HAND_GRASP_VERSION}_{grasp_index}.json"
+    if path.exists():
+        try:
+            return _hand_grasp_from_json(path.read_text())
+        except (ValueError, TypeError, KeyError) as exc:  # a damaged cache file: solve it again
+            log.warning("%s is not a cached hand grasp (%s); solving it again", path, exc)
+    rng = object_rng(object_id, f"hand-grasp-{grasp_index}")
+    grasp = solve_grasp(mesh, rng, free_grasps=_count_free_robot_grasps(object_id))
+    if grasp.free_grasps < MIN_FREE_GRASPS:  # make_scene moves on to the next hand grasp
+        log.info(
+            "object %d, hand grasp %d: the best hand pose leaves %d robot grasps free (< %d)",
+            object_id,
+            grasp_index,
+            grasp.free_grasps,
+            MIN_FREE_GRASPS,
+        )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.stem}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(asdict(grasp)))
+    os.replace(tmp, path)
+    return grasp
