@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from genh2r_plugin.scenes import SPLITS, make_scene
+from genh2r_plugin.scenes import SPLITS, make_scene, t0_trajectory
 from genh2r_plugin.scenes.objects.library import object_ids, object_split
 from genh2r_plugin.scenes.trajectories import (
     ACTIVE_HIGH,
@@ -73,7 +73,7 @@ def test_test_objects_never_appear_in_train():
 
 def test_t0_trajectory_follows_the_spec():
     for i in range(30):
-        traj = make_scene("t0_train", i).trajectory
+        traj = t0_trajectory("t0_train", i)  # make_scene's trajectory, without solving the hand grasp
         seg0 = traj.segments[0]
         assert np.all(np.array(seg0.p0) >= START_LOW) and np.all(np.array(seg0.p0) <= START_HIGH)
         assert traj.duration == pytest.approx(T0_DURATION)
@@ -94,7 +94,7 @@ def test_t0_trajectory_follows_the_spec():
 
 
 def test_angular_speed_matches_omega():
-    traj = make_scene("t0_train", 5).trajectory
+    traj = t0_trajectory("t0_train", 5)
     seg = traj.segments[0]
     t0, t1 = seg.t_start + 0.1, seg.t_start + 0.3
     r0, r1 = object_pose_at(traj, t0)[:3, :3], object_pose_at(traj, t1)[:3, :3]

@@ -103,14 +103,15 @@ def t0_trajectory(split: str, index: int):
 
 def _object_and_hand(ids, first: int, grasp_index: int) -> tuple[int, HandGrasp]:
     """The drawn object and hand grasp, or, when that hand leaves the robot fewer than
-    ``MIN_FREE_GRASPS`` grasps, the object's next hand grasp, then the next object's: every scene
-    can be solved by some robot grasp (as the paper's scenes keep only grasps a robot can take over)."""
+    ``MIN_FREE_GRASPS`` grasps, the next object's hand grasp of the same index (an object whose drawn
+    grasp blocks the robot is usually one the hand engulfs whatever the grasp, so the next object is
+    the cheaper search): every scene can be solved by some robot grasp, as the paper's scenes keep only
+    hand grasps a robot can take the object from."""
     for k in range(len(ids)):
         object_id = int(ids[(first + k) % len(ids)])
-        for j in range(HAND_GRASPS_PER_OBJECT):
-            hand = object_hand_grasp(object_id, (grasp_index + j) % HAND_GRASPS_PER_OBJECT)
-            if hand.free_grasps >= MIN_FREE_GRASPS:
-                return object_id, hand
+        hand = object_hand_grasp(object_id, grasp_index)
+        if hand.free_grasps >= MIN_FREE_GRASPS:
+            return object_id, hand
     raise RuntimeError(f"no object among {len(ids)} has a hand grasp leaving {MIN_FREE_GRASPS} robot grasps")
 
 
