@@ -96,7 +96,6 @@ class HandoverPlanner:
         self.env, self.cfg = env.unwrapped, config
         self.ik = ArmIK(env)
         self.points = RobotPoints(env, self.ik)
-        self.lower, self.upper = self.ik.lower, self.ik.upper
         self.reset()
 
     def reset(self) -> None:
@@ -180,7 +179,7 @@ class HandoverPlanner:
         grasp, q_pre = choice
         self.grasp_in_object = np.linalg.inv(obj_pose) @ grasp
         path, _ = optimize_path(
-            self.points, q_now[:7], q_pre[:7], self._obstacles(obj_pose), self.lower, self.upper
+            self.points, q_now[:7], q_pre[:7], self._obstacles(obj_pose), self.ik.lower, self.ik.upper
         )
         self.waypoints = list(resample_path(path, self.cfg.resample_step))
 
