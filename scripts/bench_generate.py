@@ -42,7 +42,7 @@ def time_split(split: str, planner: str, scenes: list[int]) -> dict:
     import genh2r_plugin  # noqa: F401
     from genh2r_plugin.demos import ik as ik_mod
     from genh2r_plugin.demos import planners as planners_mod
-    from genh2r_plugin.demos.writer import FPS, dataset_features, frame_from_step
+    from genh2r_plugin.demos.writer import FPS, add_object_motions, dataset_features, frame_from_step
     from genh2r_plugin.sim.scripted import ScriptedHandover
 
     torch.set_num_threads(1)
@@ -77,7 +77,7 @@ def time_split(split: str, planner: str, scenes: list[int]) -> dict:
                 break
         if bool(info["success"]):
             t0 = time.perf_counter()
-            for f in frames:
+            for f in add_object_motions(frames):  # the tracker's motions count as writing
                 ds.add_frame(f)
             ds.save_episode()
             timers.t["writing"] = timers.t.get("writing", 0.0) + time.perf_counter() - t0

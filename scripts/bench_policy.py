@@ -5,7 +5,8 @@
 Inference runs on 1 CPU thread over real wrist clouds (one simulated episode of the scripted reference
 on simple_test scene 4), through the policy's own pre-processor, with the ICP flow included; the split
 between ICP and the network is measured separately. Training (forward, backward, Adam step) runs on 2
-CPU threads with the past frames that the flow needs. Where CUDA is present, both run there too.
+CPU threads, with the flow from the demonstrations' stored motions and from the past frames; LeRobot's
+loading cost per sample is measured for both. Where CUDA is present, both run there too.
 Prints a table and writes JSON. Compare ratios measured in one run: these shared machines are noisy.
 """
 
@@ -23,11 +24,11 @@ import torch
 
 
 def record_episode(split: str, index: int) -> list[dict]:
-    """(pointcloud int16 (N, 4), state (16,)) per control step of the scripted reference."""
+    """The dataset frames (as ``genh2r-generate`` writes them) of the scripted reference's episode."""
     import gymnasium as gym
 
     import genh2r_plugin  # noqa: F401
-    from genh2r_plugin.observation import policy_observation
+    from genh2r_plugin.demos.writer import add_object_motions, frame_from_step
     from genh2r_plugin.sim.scripted import ScriptedHandover
 
     env = gym.make("GenH2R-Handover-v0", split=split, camera="raycast")
@@ -35,12 +36,13 @@ def record_episode(split: str, index: int) -> list[dict]:
     expert = ScriptedHandover(env)
     frames = []
     for _ in range(100):
-        frames.append(policy_observation(env, obs))
-        obs, _, term, trunc, info = env.step(expert.act())
+        action = expert.act()
+        frames.append(frame_from_step(env, obs, info, action))
+        obs, _, term, trunc, info = env.step(action)
         if bool(term[0] or trunc[0]):
             break
     env.close()
-    return frames
+    return add_object_motions(frames)
 
 
 def make_policy(device: str, **flags):
@@ -73,8 +75,8 @@ def bench_inference(frames: list[dict], device: str, repeats: int, **flags) -> d
     batches = [
         pre(
             {
-                "observation.pointcloud": torch.from_numpy(f["pointcloud"]),
-                "observation.state": torch.from_numpy(f["agent_pos"]),
+                "observation.pointcloud": torch.from_numpy(f["observation.pointcloud"]),
+                "observation.state": torch.from_numpy(f["observation.state"]),
             }
         )
         for f in frames
@@ -90,9 +92,7 @@ def bench_inference(frames: list[dict], device: str, repeats: int, **flags) -> d
         icp_time[0] += time.perf_counter() - t
         return out
 
-    import genh2r_plugin.policies.genh2r.modeling_genh2r as modeling
-
-    modeling.icp = timed_icp
+    flow.icp = timed_icp
     lat, icp = [], []
     try:
         for _ in range(repeats):
@@ -106,7 +106,7 @@ def bench_inference(frames: list[dict], device: str, repeats: int, **flags) -> d
                 lat.append(time.perf_counter() - t)
                 icp.append(icp_time[0])
     finally:
-        modeling.icp = original
+        flow.icp = original
     lat, icp = (
         np.array(lat[len(batches) :] or lat) * 1e3,
         np.array(icp[len(batches) :] or icp) * 1e3,
@@ -121,40 +121,45 @@ def bench_inference(frames: list[dict], device: str, repeats: int, **flags) -> d
     }
 
 
-def bench_training(
-    frames: list[dict], device: str, batch_size: int, steps: int, cached: bool = False
-) -> dict:
-    """Training steps/s. ``cached``: the flow's ICP motions of every frame were computed in an earlier epoch
-    (the policy keeps them by frame index), as from the second epoch on."""
-    policy, pre = make_policy(device)
+TRAINING_MODES = {  # label: (policy flags, the flow's ICP motions computed in an earlier epoch)
+    "stored motions": ({}, False),
+    "past frames, first epoch": ({"flow_from_dataset": False}, False),
+    "past frames, flow cached": ({"flow_from_dataset": False}, True),
+}
+
+
+def bench_training(frames: list[dict], device: str, batch_size: int, steps: int, mode: str) -> dict:
+    """Training steps/s of one of ``TRAINING_MODES``: the flow from the demonstrations' stored motions
+    (the default), or from the past frames by ICP (in the first epoch, or cached by frame index as from
+    the second epoch on)."""
+    flags, cached = TRAINING_MODES[mode]
+    policy, pre = make_policy(device, **flags)
     opt = policy.config.get_optimizer_preset().build(policy.parameters())
     n = len(frames)
     rng = np.random.default_rng(0)
+    history = policy.config.uses_history
+
+    def stack(key: str, rows: np.ndarray) -> torch.Tensor:
+        if not history:
+            return torch.from_numpy(np.stack([frames[j][key] for j in rows]))
+        hist = np.clip(rows[:, None] + np.arange(-3, 1)[None], 0, n - 1)
+        return torch.from_numpy(np.stack([[frames[j][key] for j in r] for r in hist]))
 
     def batch(rows: np.ndarray) -> dict:
-        """Frames ``rows`` with their 3 past frames, as LeRobot's dataloader gives them."""
-        hist = np.clip(rows[:, None] + np.arange(-3, 1)[None], 0, n - 1)
-        action = np.zeros((len(rows), 7), np.float32)
-        action[:, 6] = 1
-        future = np.tile(np.array([0, 0, 0.3, 1, 0, 0, 0], np.float32), (len(rows), 3, 1))
-        index = {"index": torch.from_numpy(rows)} if cached else {}
-        return pre(
-            {
-                **index,
-                "observation.pointcloud": torch.from_numpy(
-                    np.stack([[frames[j]["pointcloud"] for j in r] for r in hist])
-                ),
-                "observation.state": torch.from_numpy(
-                    np.stack([[frames[j]["agent_pos"] for j in r] for r in hist])
-                ),
-                "observation.environment_state": torch.from_numpy(
-                    np.stack([[frames[j]["environment_state"] for j in r] for r in hist])
-                ),
-                "observation.pointcloud_is_pad": torch.from_numpy(rows[:, None] + np.arange(-3, 1)[None] < 0),
-                "action": torch.from_numpy(action),
-                "future_object_poses": torch.from_numpy(future),
-            }
-        )
+        """Frames ``rows`` (with their 3 past frames where the flow needs them), as LeRobot gives them."""
+        out = {
+            key: stack(key, rows)
+            for key in ("observation.pointcloud", "observation.state", "observation.environment_state")
+        }
+        if history:
+            out["observation.pointcloud_is_pad"] = torch.from_numpy(
+                rows[:, None] + np.arange(-3, 1)[None] < 0
+            )
+        if cached:
+            out["index"] = torch.from_numpy(rows)
+        for key in ("action", "future_object_poses", "past_object_motion"):
+            out[key] = torch.from_numpy(np.stack([frames[j][key] for j in rows]))
+        return pre(out)
 
     policy.train()
     if cached:  # one untimed pass over every frame fills the policy's motion cache
@@ -187,6 +192,34 @@ def bench_training(
     if device == "cuda":
         out["peak_gpu_mib"] = torch.cuda.max_memory_allocated() / 2**20
     return out
+
+
+def bench_loading(frames: list[dict], past_frames: bool, samples: int = 200) -> dict:
+    """LeRobot's loading cost per training sample, from a LeRobotDataset written with the recorded
+    frames: the current frame alone (the flow's motions stored), or with its 3 past frames."""
+    import tempfile
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from genh2r_plugin.demos.writer import FPS, dataset_features
+
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) / "ds"
+        ds = LeRobotDataset.create("local/bench_loading", fps=FPS, features=dataset_features(), root=root)
+        for f in frames:
+            ds.add_frame(dict(f))
+        ds.save_episode()
+        ds.finalize()
+        keys = ("observation.pointcloud", "observation.state", "observation.environment_state")
+        delta = {k: [i / FPS for i in range(-3, 1)] for k in keys} if past_frames else None
+        back = LeRobotDataset("local/bench_loading", root=root, delta_timestamps=delta)
+        rows = np.random.default_rng(0).integers(0, len(back), samples)
+        back[0]
+        t = time.perf_counter()
+        for i in rows:
+            back[int(i)]
+        per = (time.perf_counter() - t) / samples
+    return {"ms_per_sample": per * 1e3, "samples": samples, "past_frames": past_frames}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -225,12 +258,15 @@ def main(argv: list[str] | None = None) -> None:
         )
     results["inference_peak_rss_mib"] = proc.memory_info().rss / 2**20
     torch.set_num_threads(2)
-    for cached in (False, True):
-        r = bench_training(frames, "cpu", args.batch_size, args.train_steps, cached=cached)
-        label = "flow cached" if cached else "first epoch"
-        results[f"training_cpu_2threads_{label.replace(' ', '_')}"] = r
+    for label in TRAINING_MODES:
+        r = bench_training(frames, "cpu", args.batch_size, args.train_steps, label)
+        results[f"training_cpu_2threads_{label.replace(', ', '_').replace(' ', '_')}"] = r
         rate = f"{r['samples_per_s']:.0f} samples/s (batch {r['batch_size']}, {r['step_ms']:.0f} ms/step)"
         rows.append(("training", label, "cpu x2", rate))
+    for label, past in (("stored motions", False), ("past frames", True)):
+        r = bench_loading(frames, past)
+        results[f"loading_{label.replace(' ', '_')}"] = r
+        rows.append(("loading", label, "cpu x1", f"{r['ms_per_sample']:.1f} ms/sample (LeRobotDataset)"))
     results["peak_rss_mib"] = psutil.Process().memory_info().rss / 2**20
     results["rss_growth_mib"] = (proc.memory_info().rss - rss0) / 2**20
     import resource
@@ -242,7 +278,7 @@ def main(argv: list[str] | None = None) -> None:
         results["inference_cuda"] = r
         rows.append(("inference", "full", "cuda", f"p50 {r['p50_ms']:.1f} ms, p90 {r['p90_ms']:.1f} ms"))
         for bs in (args.batch_size, 256):
-            r = bench_training(frames, "cuda", bs, args.train_steps)
+            r = bench_training(frames, "cuda", bs, args.train_steps, "stored motions")
             results[f"training_cuda_bs{bs}"] = r
             rows.append(
                 (

@@ -66,6 +66,13 @@ def _batch(b: int = 4, frames: int = 4) -> dict:
     }
 
 
+def _still(b: int) -> torch.Tensor:
+    """Stored object motions (B, 3, 7) of an object that did not move."""
+    motion = torch.zeros(b, 3, 7)
+    motion[..., 3] = 1
+    return motion
+
+
 def _single_frame(batch: dict) -> dict:
     return {k: v[:, -1] for k, v in batch.items() if k in ("observation.pointcloud", "observation.state")}
 
@@ -78,19 +85,22 @@ def _single_frame(batch: dict) -> dict:
         ({"use_prediction": False}, 5 + 9),
         ({"use_flow": False, "use_prediction": False}, 5),
         ({"use_flow": False, "frame_stacking": True}, 5 + 4),
+        ({"flow_from_dataset": False}, 5 + 9),
     ],
-    ids=["full", "no_flow", "no_prediction", "neither", "frame_stacking"],
+    ids=["full", "no_flow", "no_prediction", "neither", "frame_stacking", "flow_from_past_frames"],
 )
 def test_every_ablation_trains_and_acts(flags, feature_dim):
     torch.manual_seed(0)
     cfg = _config(**flags)
     assert cfg.point_feature_dim == feature_dim
-    assert (cfg.observation_delta_indices is not None) == (cfg.use_flow or cfg.frame_stacking)
+    loads_past = cfg.frame_stacking or (cfg.use_flow and not cfg.flow_from_dataset)
+    assert (cfg.observation_delta_indices is not None) == loads_past == cfg.uses_history
     policy = GenH2RPolicy(cfg)
     assert (policy.prediction_head is None) == (not cfg.use_prediction)
     batch = _batch()
     if not cfg.uses_history:
         batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in batch.items()}
+        batch["past_object_motion"] = _still(len(batch["action"]))
     policy.train()
     loss, logs = policy.forward(batch)
     assert loss.ndim == 0 and torch.isfinite(loss)
@@ -174,7 +184,7 @@ def test_occluded_object_keeps_the_last_cloud_that_saw_it():
     blind = {k: v.clone() for k, v in frame.items()}
     blind["observation.pointcloud"][..., 3] = 0  # nothing of the object visible now
     blind["observation.state"][..., 9] += 0.01  # and the gripper moved 1 cm along world x
-    seen = policy._with_last_seen(
+    seen = policy._tracker.see(
         blind["observation.pointcloud"], flow.pose_to_matrix(blind["observation.state"][..., -7:])
     )
     assert int((seen[..., 3] > 0).sum()) == N
@@ -183,8 +193,7 @@ def test_occluded_object_keeps_the_last_cloud_that_saw_it():
 
 
 def test_chained_motion_matches_direct_icp():
-    cfg = _config()
-    policy = GenH2RPolicy(cfg)
+    tracker = flow.ObjectMotionTracker()
     tcp = _rigid([0, 0, 0], [0.5, 0, 1.0])[None]
     base = _object_cloud(512, seed=5)
     step = _rigid([0.02, 0.03, 0], [0.01, 0, 0.005])
@@ -196,12 +205,41 @@ def test_chained_motion_matches_direct_icp():
         clouds.append(pc)
         pose = step @ pose
     for pc in clouds[:3]:
-        policy._chained_motion(pc, tcp)
-        policy._history.append((pc, tcp))
-    chained = policy._chained_motion(clouds[3], tcp)[0]  # oldest first: 3, 2, 1 steps of motion
+        tracker.update(pc, tcp)
+    chained = tracker.update(clouds[3], tcp)[0]  # oldest first: 3, 2, 1 steps of motion
     world = tcp[0] @ step @ torch.linalg.inv(tcp[0])  # the step was applied in the (fixed) gripper frame
     for k, expected in enumerate([world @ world @ world, world @ world, world]):
         assert torch.allclose(chained[k], expected, atol=2e-3)
+
+
+def test_training_on_stored_motions_needs_them_and_the_settings_they_were_made_with():
+    policy = GenH2RPolicy(_config())
+    batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch().items()}
+    with pytest.raises(ValueError, match="past_object_motion.*flow_from_dataset=false"):
+        policy.forward(batch)
+    with pytest.raises(ValueError, match="history=3.*flow_from_dataset=false"):
+        _config(history=5)
+    with pytest.raises(ValueError, match="flow_from_dataset=false"):
+        _config(icp_iterations=20)
+    assert _config(history=5, flow_from_dataset=False).observation_delta_indices == [-5, -4, -3, -2, -1, 0]
+
+
+def test_stored_motions_move_the_flow_features():
+    """A stored motion reaches the network: each point's past coordinates are moved back by it."""
+    policy = GenH2RPolicy(_config())
+    batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch(b=2).items()}
+    moved = _still(2)
+    moved[1, :, 0] = 0.05  # the second sample's object moved 5 cm along world x since each past frame
+    batch["past_object_motion"] = moved
+    captured = {}
+    policy.encoder.register_forward_pre_hook(lambda m, args: captured.update(features=args[1]))
+    policy.eval()
+    policy.forward(batch)
+    f = captured["features"]
+    xyz = batch["observation.pointcloud"][..., :3]
+    assert torch.allclose(f[0, :, 5:8], xyz[0], atol=1e-6)  # still: the past position is the current one
+    shift = (f[1, :, 5:8] - xyz[1]).mean(0)  # the tcp is the identity rotation here: world = ego axes
+    assert torch.allclose(shift, torch.tensor([-0.05, 0, 0]), atol=1e-5)
 
 
 def test_processor_turns_stored_millimetres_into_metres_and_one_hot():
@@ -218,7 +256,7 @@ def test_processor_turns_stored_millimetres_into_metres_and_one_hot():
 
 def test_training_reuses_the_flow_of_frames_it_has_seen():
     torch.manual_seed(0)
-    policy = GenH2RPolicy(_config())
+    policy = GenH2RPolicy(_config(flow_from_dataset=False))
     batch = {**_batch(), "index": torch.arange(4)}
     policy.train()
     first, _ = policy.forward(batch)

@@ -71,7 +71,9 @@ LeRobot plugin, a reimplementation of GenH2R, CVPR 2024), on procedural objects 
 - **Frames** (one per 0.13 s control step): `observation.pointcloud` int16 (1024, 4) (xyz in the
   end-effector frame in mm, label 0 none / 1 object / 2 hand), `observation.state` (9 joints + TCP pose),
   `observation.environment_state` (privileged object and hand poses), `action` (egocentric delta pose +
-  gripper), `future_object_poses` (the object's next 3 poses in the current end-effector frame).
+  gripper), `future_object_poses` (the object's next 3 poses in the current end-effector frame),
+  `past_object_motion` (the object's world motion from each of the 3 previous frames, found by the genh2r
+  policy's ICP tracker from the clouds alone: its flow input, stored so training loads one frame).
 - **Use**: `lerobot-train --dataset.repo_id=... --policy.type=genh2r` (or act, diffusion), then
   `lerobot-eval --policy.path=... --env.type=genh2r`.
 """

@@ -152,7 +152,7 @@ def run_episode(
     from ..sim.rules import Outcome
     from ..sim.scripted import ScriptedHandover
     from .planners import HandoverPlanner, PlannerConfig
-    from .writer import frame_from_step
+    from .writer import add_object_motions, frame_from_step
 
     torch.set_num_threads(1)
     key = (split, camera, num_points)
@@ -178,6 +178,7 @@ def run_episode(
         if term or trunc:
             break
     outcome = Outcome(int(info["outcome"])).label
+    add_object_motions(frames)
     return EpisodeRecord(
         index, outcome, float(info["outcome_time"]), steps, time.perf_counter() - t0, frames, dart is not None
     )

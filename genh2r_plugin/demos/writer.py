@@ -6,6 +6,10 @@ One episode per scene, one frame per control step (fps = 1 / 0.13 s). Per frame:
 - ``action``: float32 (7,) -- the egocentric delta and the gripper command (``genh2r_plugin.geometry``);
 - ``future_object_poses``: float32 (3, 7) -- the object's pose at the next 3 control steps, in the
   current end-effector frame (the target of the policy's forecasting head);
+- ``past_object_motion``: float32 (3, 7) -- the object's world motion from each of the 3 previous frames
+  to now, oldest first, as the genh2r policy's ICP tracker sees it from the clouds (not privileged: the
+  same computation the policy runs online, stored so that training needs neither the past clouds nor
+  ICP);
 - ``scene_index``: int64 (1,) -- which scene of the split the episode replays.
 """
 
@@ -15,6 +19,7 @@ import numpy as np
 
 from ..geometry import invert_pose
 from ..observation import POSE_NAMES, policy_observation, pose_vector
+from ..policies.genh2r.flow import MOTION_HISTORY, episode_object_motions
 
 CONTROL_DT = 0.13
 FPS = 1.0 / CONTROL_DT
@@ -45,6 +50,7 @@ def dataset_features(num_points: int = 1024) -> dict:
             "names": ["dx", "dy", "dz", "rx", "ry", "rz", "gripper"],
         },
         "future_object_poses": {"dtype": "float32", "shape": (3, 7), "names": pose},
+        "past_object_motion": {"dtype": "float32", "shape": (MOTION_HISTORY, 7), "names": pose},
         "scene_index": {"dtype": "int64", "shape": (1,), "names": None},
     }
 
@@ -64,3 +70,14 @@ def frame_from_step(env, obs: dict, info: dict, action: np.ndarray) -> dict:
         "scene_index": np.array([u.scene_specs[0].index], np.int64),
         "task": TASK,
     }
+
+
+def add_object_motions(frames: list[dict]) -> list[dict]:
+    """Fill every frame's ``past_object_motion`` from the episode's clouds (the tracker runs in order)."""
+    motions = episode_object_motions(
+        np.stack([f["observation.pointcloud"] for f in frames]),
+        np.stack([f["observation.state"][-7:] for f in frames]),
+    )
+    for f, m in zip(frames, motions, strict=True):
+        f["past_object_motion"] = m
+    return frames

@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim.optimizers import AdamConfig
 
+from .flow import ICP_SETTINGS, MOTION_HISTORY
+
 OBS_POINTCLOUD = "observation.pointcloud"
 
 
@@ -26,6 +28,9 @@ class GenH2RConfig(PreTrainedConfig):
     num_points: int = 1024
     history: int = 3  # n past frames for the flow (or the stack)
     use_flow: bool = True
+    # train on the object motions stored with the demonstrations (``past_object_motion``: the run-time
+    # tracker's, computed once at generation) instead of loading the past clouds and running ICP on them
+    flow_from_dataset: bool = True
     use_prediction: bool = True
     frame_stacking: bool = False
     num_future: int = 3  # future object poses the prediction head forecasts
@@ -78,12 +83,26 @@ class GenH2RConfig(PreTrainedConfig):
             raise ValueError(f"policy.history must be >= 1, got {self.history}")
         if self.use_flow and self.frame_stacking:
             raise ValueError("policy.use_flow and policy.frame_stacking are alternatives; set one of them")
+        icp = {
+            "iterations": self.icp_iterations,
+            "num_points": self.icp_points,
+            "max_correspondence": self.icp_max_correspondence,
+            "min_points": self.min_object_points,
+        }
+        if self.use_flow and self.flow_from_dataset and (self.history, icp) != (MOTION_HISTORY, ICP_SETTINGS):
+            raise ValueError(
+                f"the demonstrations' stored motions use history={MOTION_HISTORY} and ICP {ICP_SETTINGS}; "
+                f"got history={self.history} and ICP {icp}: set --policy.flow_from_dataset=false to "
+                "compute the flow from the past frames with these settings"
+            )
         if self.prediction_weight < 0:
             raise ValueError(f"policy.prediction_weight must be >= 0, got {self.prediction_weight}")
 
     @property
     def uses_history(self) -> bool:
-        return self.use_flow or self.frame_stacking
+        """Whether a training batch carries the past frames: for frame stacking, and for the flow
+        unless it comes stored with the demonstrations."""
+        return self.frame_stacking or (self.use_flow and not self.flow_from_dataset)
 
     @property
     def point_feature_dim(self) -> int:

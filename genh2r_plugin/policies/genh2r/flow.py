@@ -8,8 +8,11 @@ Plain torch, batched over the batch and the past frames, on CPU or CUDA.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
+
+from ...geometry import matrix_to_quat
 
 
 def quat_to_matrix(q: Tensor) -> Tensor:
@@ -174,3 +177,81 @@ def coordinates_in_past(points: Tensor, tcp: Tensor, motion: Tensor) -> Tensor:
     ego_back = invert(tcp)[:, None] @ invert(motion) @ tcp[:, None]
     past = transform(ego_back, points[:, None].expand(-1, n, -1, -1))  # (B, n, N, 3)
     return past.permute(0, 2, 1, 3).reshape(points.shape[0], points.shape[1], 3 * n)
+
+
+# The tracker's settings that the demonstrations' stored motions (``past_object_motion``) are computed
+# with; a policy that changes any of them computes its flow from the past frames instead.
+MOTION_HISTORY = 3
+ICP_SETTINGS = {"iterations": 10, "num_points": 256, "max_correspondence": 0.05, "min_points": 16}
+
+
+class ObjectMotionTracker:
+    """The object's motion from each of the last ``history`` frames to now, online, as the policy runs.
+
+    One ICP per step: the newest frame-to-frame motion (started from the previous one: constant
+    velocity) composed with the ones kept from earlier steps. While the object is occluded (fewer than
+    ``min_points`` object points) the last cloud that saw it, moved into the current end-effector frame,
+    stands in for the current one. The demonstrations store the same motions (``past_object_motion``),
+    so training sees exactly what the policy computes at run time.
+    """
+
+    def __init__(self, history: int = MOTION_HISTORY, **icp_settings):
+        self.history = history
+        self.icp_settings = {**ICP_SETTINGS, **icp_settings}
+        self.reset()
+
+    def reset(self) -> None:
+        self.last_seen: tuple[Tensor, Tensor] | None = None  # (cloud, tcp) that last saw the object
+        self.previous: tuple[Tensor, Tensor] | None = None  # the previous step's (cloud, tcp)
+        self.steps: list[Tensor] = []  # frame-to-frame motions, newest last
+
+    def see(self, pc: Tensor, tcp: Tensor) -> Tensor:
+        """The current cloud (B, N, C; channel 3 > 0 on object points, ego frame), or the last one that
+        saw the object moved into the current frame where the object is occluded now."""
+        visible = (pc[..., 3] > 0).sum(-1) >= self.icp_settings["min_points"]
+        if self.last_seen is None or len(self.last_seen[0]) != len(pc):
+            self.last_seen = (pc, tcp)
+            return pc
+        old_pc, old_tcp = self.last_seen
+        moved = torch.cat([transform(invert(tcp) @ old_tcp, old_pc[..., :3]), old_pc[..., 3:]], -1)
+        seen = torch.where(visible[:, None, None], pc, moved)
+        keep_tcp = torch.where(visible[:, None, None], tcp, old_tcp)
+        self.last_seen = (torch.where(visible[:, None, None], pc, old_pc), keep_tcp)
+        return seen
+
+    def update(self, seen: Tensor, tcp: Tensor) -> Tensor:
+        """Add the step's (seen) cloud and TCP pose; the motions (B, history, 4, 4), oldest first."""
+        n, b = self.history, len(seen)
+        eye = torch.eye(4, dtype=seen.dtype, device=seen.device).expand(b, 4, 4)
+        if self.previous is not None and len(self.previous[0]) == b:
+            prev, prev_tcp = self.previous
+            init = self.steps[-1] if self.steps else None
+            prev_world, now_world = transform(prev_tcp, prev[..., :3]), transform(tcp, seen[..., :3])
+            step = icp(
+                prev_world, prev[..., 3] > 0, now_world, seen[..., 3] > 0, init=init, **self.icp_settings
+            )
+            self.steps = [*self.steps[-(n - 1) :], step] if n > 1 else [step]
+        self.previous = (seen, tcp)
+        chained, out = eye, []
+        for step in reversed(self.steps):  # newest first: T(t-k -> t) = m_t ... m_(t-k+1)
+            chained = chained @ step
+            out.append(chained)
+        out += [out[-1] if out else eye] * (n - len(out))  # frames before the episode: as the oldest one
+        return torch.stack(out[::-1], 1)
+
+
+def episode_object_motions(pointclouds: np.ndarray, tcp_poses: np.ndarray, **tracker_settings) -> np.ndarray:
+    """The tracker's motions for every frame of one recorded episode: (T, history, 7) xyz + wxyz.
+
+    ``pointclouds`` (T, N, 4) as stored (xyz in mm, label 1 on the object), ``tcp_poses`` (T, 7) world.
+    """
+    tracker = ObjectMotionTracker(**tracker_settings)
+    pc = torch.as_tensor(np.asarray(pointclouds))
+    pc = torch.cat([pc[..., :3].float() / 1000.0, (pc[..., 3:4] == 1).float()], -1)
+    tcp = pose_to_matrix(torch.as_tensor(np.asarray(tcp_poses), dtype=torch.float32))
+    out = np.zeros((len(pc), tracker.history, 7), np.float32)
+    for t in range(len(pc)):
+        seen = tracker.see(pc[t : t + 1], tcp[t : t + 1])
+        for k, m in enumerate(tracker.update(seen, tcp[t : t + 1])[0].double().numpy()):
+            out[t, k] = np.concatenate([m[:3, 3], matrix_to_quat(m[:3, :3])])
+    return out

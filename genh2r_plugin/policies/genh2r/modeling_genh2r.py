@@ -21,16 +21,16 @@ from torch import Tensor, nn
 from ...post_grasp import GRIPPER_OPEN, PostGrasp
 from .configuration_genh2r import OBS_POINTCLOUD, GenH2RConfig
 from .flow import (
+    ObjectMotionTracker,
     coordinates_in_past,
     delta_to_matrix,
-    icp,
     invert,
     object_motion,
     pose_to_matrix,
     transform,
 )
 from .pointnet2 import PointNet2Encoder
-from .processor_genh2r import FUTURE_OBJECT_POSES
+from .processor_genh2r import FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION
 
 # Control points of the Panda gripper in its TCP frame (z approach, y finger axis): wrist, palm centre,
 # the two finger bases and the two fingertips.
@@ -91,10 +91,9 @@ class GenH2RPolicy(PreTrainedPolicy):
 
     def reset(self):
         """Called at every episode start: forget the past frames, the last seen object, the grasp."""
-        self._history: deque[tuple[Tensor, Tensor]] = deque(maxlen=self.config.history)
-        self._last_seen: tuple[Tensor, Tensor] | None = None
+        self._history: deque[tuple[Tensor, Tensor]] = deque(maxlen=self.config.history)  # frame stacking
+        self._tracker = ObjectMotionTracker(self.config.history, **self._icp_kwargs)
         self._grasp_step: np.ndarray | None = None
-        self._steps: deque[Tensor] = deque(maxlen=self.config.history)  # frame-to-frame object motions
         if not hasattr(self, "_motion_cache"):
             self._motion_cache: dict[int, Tensor] = {}  # training: dataset frame index -> motions
 
@@ -119,6 +118,14 @@ class GenH2RPolicy(PreTrainedPolicy):
         else:
             cur, cur_tcp, past, past_tcp, flow = pc, pose_to_matrix(state[..., -7:]), None, None, None
             env_state = batch[OBS_ENV_STATE] if cfg.use_prediction else None
+            if cfg.use_flow:  # the tracker's motions, stored with the demonstrations
+                if PAST_OBJECT_MOTION not in batch:
+                    raise ValueError(
+                        f"the dataset has no {PAST_OBJECT_MOTION!r} (demonstrations written before it "
+                        "existed): generate them again, or set --policy.flow_from_dataset=false to "
+                        "compute the flow with ICP from the past frames"
+                    )
+                flow = pose_to_matrix(batch[PAST_OBJECT_MOTION].to(cur.device, cur.dtype))
         delta, motion = self._network(cur, cur_tcp, past, past_tcp, flow)
 
         expert = batch[ACTION].reshape(len(cur), -1)
@@ -159,15 +166,15 @@ class GenH2RPolicy(PreTrainedPolicy):
         in_region = self._closing_region_count(pc) >= cfg.grasp_min_points
         self._grasp_step[(self._grasp_step < 0) & in_region.cpu().numpy()] = 0
 
-        seen = self._with_last_seen(pc, tcp)
+        seen = self._tracker.see(pc, tcp)
         past = past_tcp = flow = None
-        if cfg.uses_history:
+        if cfg.use_flow:
+            flow = self._tracker.update(seen, tcp)
+        elif cfg.frame_stacking:
             frames = list(self._history)
             frames = [(seen, tcp)] * (cfg.history - len(frames)) + frames  # pad with the current frame
             past = torch.stack([f[0] for f in frames], 1)
             past_tcp = torch.stack([f[1] for f in frames], 1)
-            if cfg.use_flow:
-                flow = self._chained_motion(seen, tcp)
             self._history.append((seen, tcp))
         delta, _ = self._network(seen, tcp, past, past_tcp, flow)
 
@@ -216,25 +223,6 @@ class GenH2RPolicy(PreTrainedPolicy):
             max_correspondence=cfg.icp_max_correspondence,
             min_points=cfg.min_object_points,
         )
-
-    def _chained_motion(self, pc: Tensor, tcp: Tensor) -> Tensor:
-        """Past -> now object motions (B, n, 4, 4), oldest first, from one ICP per step: the newest
-        frame-to-frame motion composed with the ones kept from earlier steps (same motions as matching
-        each past frame directly, for a fraction of the time)."""
-        n, b = self.config.history, len(pc)
-        eye = torch.eye(4, dtype=pc.dtype, device=pc.device).expand(b, 4, 4)
-        if self._history:
-            prev, prev_tcp = self._history[-1]
-            init = self._steps[-1] if self._steps else None  # constant-velocity start
-            prev_world, now_world = transform(prev_tcp, prev[..., :3]), transform(tcp, pc[..., :3])
-            step = icp(prev_world, prev[..., 3] > 0, now_world, pc[..., 3] > 0, init=init, **self._icp_kwargs)
-            self._steps.append(step)
-        chained, out = eye, []
-        for step in reversed(list(self._steps)[-n:]):  # newest first: T(t-k -> t) = m_t ... m_(t-k+1)
-            chained = chained @ step
-            out.append(chained)
-        out += [out[-1] if out else eye] * (n - len(out))  # frames before the episode: as the oldest one
-        return torch.stack(out[::-1], 1)
 
     def _network(
         self, pc: Tensor, tcp: Tensor, past: Tensor | None, past_tcp: Tensor | None, motion: Tensor | None
@@ -290,18 +278,3 @@ class GenH2RPolicy(PreTrainedPolicy):
             & (x.abs() < cfg.closing_region_half_x)
         )
         return inside.sum(-1)
-
-    def _with_last_seen(self, pc: Tensor, tcp: Tensor) -> Tensor:
-        """The current cloud, or the last one that saw the object (moved into the current frame) when the
-        object is occluded now."""
-        visible = (pc[..., 3] > 0).sum(-1) >= self.config.min_object_points
-        if self._last_seen is not None and len(self._last_seen[0]) == len(pc):
-            old_pc, old_tcp = self._last_seen
-            moved = torch.cat([transform(invert(tcp) @ old_tcp, old_pc[..., :3]), old_pc[..., 3:]], -1)
-            pc = torch.where(visible[:, None, None], pc, moved)
-            old_tcp = torch.where(visible[:, None, None], tcp, old_tcp)
-            keep_pc = torch.where(visible[:, None, None], pc, old_pc)
-            self._last_seen = (keep_pc, old_tcp)
-        else:
-            self._last_seen = (pc, tcp)
-        return pc

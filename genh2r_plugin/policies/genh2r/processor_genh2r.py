@@ -3,7 +3,8 @@
 ``GenH2RPointCloudProcessorStep`` turns the stored cloud (N, 4: xyz in mm + label, int from the dataset,
 float from the env) into the network's layout (N, 5: xyz in metres + one-hot object/hand). Everything
 else is LeRobot's: rename, batch, device, (identity) normalisation. The training pipeline also carries
-the dataset's ``future_object_poses`` (not an observation: it is the forecasting loss's target).
+the dataset's ``future_object_poses`` (the forecasting loss's target) and ``past_object_motion`` (the
+tracker's motions, the flow's input at training): neither is an observation the env gives.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from lerobot.processor.pipeline import TransitionKey
 from .configuration_genh2r import OBS_POINTCLOUD, GenH2RConfig
 
 FUTURE_OBJECT_POSES = "future_object_poses"
+PAST_OBJECT_MOTION = "past_object_motion"
+TRAINING_TARGETS = (FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION)  # dataset columns that are not observations
 
 
 @ProcessorStepRegistry.register(name="genh2r_pointcloud_processor")
@@ -67,12 +70,15 @@ class GenH2RPointCloudProcessorStep(ObservationProcessorStep):
 
 
 def _batch_to_transition_with_targets(batch: dict[str, Any]):
-    """LeRobot's converter, keeping the forecasting target that it would otherwise drop."""
+    """LeRobot's converter, keeping the training-only columns (the forecasting target, the stored object
+    motions) that it would otherwise drop."""
     transition = batch_to_transition(batch)
-    if FUTURE_OBJECT_POSES in batch:
-        extra = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
-        extra[FUTURE_OBJECT_POSES] = batch[FUTURE_OBJECT_POSES]
-        transition[TransitionKey.COMPLEMENTARY_DATA] = extra
+    kept = {k: batch[k] for k in TRAINING_TARGETS if k in batch}
+    if kept:
+        transition[TransitionKey.COMPLEMENTARY_DATA] = {
+            **(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}),
+            **kept,
+        }
     return transition
 
 
