@@ -19,7 +19,8 @@ import numpy as np
 
 from ..geometry import invert_pose
 from ..observation import POSE_NAMES, policy_observation, pose_vector
-from ..policies.genh2r.flow import MOTION_HISTORY, episode_object_motions
+from ..policies.genh2r.flow import MOTION_HISTORY, ObjectMotionTracker, pose_to_matrix
+from ..policies.genh2r.processor_genh2r import GenH2RPointCloudProcessorStep
 
 CONTROL_DT = 0.13
 FPS = 1.0 / CONTROL_DT
@@ -73,11 +74,16 @@ def frame_from_step(env, obs: dict, info: dict, action: np.ndarray) -> dict:
 
 
 def add_object_motions(frames: list[dict]) -> list[dict]:
-    """Fill every frame's ``past_object_motion`` from the episode's clouds (the tracker runs in order)."""
-    motions = episode_object_motions(
-        np.stack([f["observation.pointcloud"] for f in frames]),
-        np.stack([f["observation.state"][-7:] for f in frames]),
-    )
-    for f, m in zip(frames, motions, strict=True):
-        f["past_object_motion"] = m
+    """Fill every frame's ``past_object_motion``: the policy's tracker run over the episode's clouds in
+    order, each cloud in the layout the policy gets it (the processor's mm -> metres, one-hot labels)."""
+    import torch
+
+    tracker = ObjectMotionTracker()
+    to_network = GenH2RPointCloudProcessorStep()
+    for f in frames:
+        pc = to_network.observation({to_network.key: torch.from_numpy(f["observation.pointcloud"])})
+        pc = pc[to_network.key]
+        tcp = pose_to_matrix(torch.from_numpy(f["observation.state"][-7:]))[None]
+        motions = tracker.update(tracker.see(pc, tcp), tcp)[0].double().numpy()
+        f["past_object_motion"] = np.stack([pose_vector(m) for m in motions]).astype(np.float32)
     return frames

@@ -83,12 +83,7 @@ class GenH2RConfig(PreTrainedConfig):
             raise ValueError(f"policy.history must be >= 1, got {self.history}")
         if self.use_flow and self.frame_stacking:
             raise ValueError("policy.use_flow and policy.frame_stacking are alternatives; set one of them")
-        icp = {
-            "iterations": self.icp_iterations,
-            "num_points": self.icp_points,
-            "max_correspondence": self.icp_max_correspondence,
-            "min_points": self.min_object_points,
-        }
+        icp = self.icp_settings
         if self.use_flow and self.flow_from_dataset and (self.history, icp) != (MOTION_HISTORY, ICP_SETTINGS):
             raise ValueError(
                 f"the demonstrations' stored motions use history={MOTION_HISTORY} and ICP {ICP_SETTINGS}; "
@@ -97,6 +92,16 @@ class GenH2RConfig(PreTrainedConfig):
             )
         if self.prediction_weight < 0:
             raise ValueError(f"policy.prediction_weight must be >= 0, got {self.prediction_weight}")
+
+    @property
+    def icp_settings(self) -> dict:
+        """The tracker's ICP keyword arguments (``flow.icp``)."""
+        return {
+            "iterations": self.icp_iterations,
+            "num_points": self.icp_points,
+            "max_correspondence": self.icp_max_correspondence,
+            "min_points": self.min_object_points,
+        }
 
     @property
     def uses_history(self) -> bool:

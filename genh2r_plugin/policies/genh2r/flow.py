@@ -8,11 +8,8 @@ Plain torch, batched over the batch and the past frames, on CPU or CUDA.
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from torch import Tensor
-
-from ...geometry import matrix_to_quat
 
 
 def quat_to_matrix(q: Tensor) -> Tensor:
@@ -238,20 +235,3 @@ class ObjectMotionTracker:
             out.append(chained)
         out += [out[-1] if out else eye] * (n - len(out))  # frames before the episode: as the oldest one
         return torch.stack(out[::-1], 1)
-
-
-def episode_object_motions(pointclouds: np.ndarray, tcp_poses: np.ndarray, **tracker_settings) -> np.ndarray:
-    """The tracker's motions for every frame of one recorded episode: (T, history, 7) xyz + wxyz.
-
-    ``pointclouds`` (T, N, 4) as stored (xyz in mm, label 1 on the object), ``tcp_poses`` (T, 7) world.
-    """
-    tracker = ObjectMotionTracker(**tracker_settings)
-    pc = torch.as_tensor(np.asarray(pointclouds))
-    pc = torch.cat([pc[..., :3].float() / 1000.0, (pc[..., 3:4] == 1).float()], -1)
-    tcp = pose_to_matrix(torch.as_tensor(np.asarray(tcp_poses), dtype=torch.float32))
-    out = np.zeros((len(pc), tracker.history, 7), np.float32)
-    for t in range(len(pc)):
-        seen = tracker.see(pc[t : t + 1], tcp[t : t + 1])
-        for k, m in enumerate(tracker.update(seen, tcp[t : t + 1])[0].double().numpy()):
-            out[t, k] = np.concatenate([m[:3, 3], matrix_to_quat(m[:3, :3])])
-    return out

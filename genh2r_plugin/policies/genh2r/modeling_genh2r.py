@@ -92,7 +92,7 @@ class GenH2RPolicy(PreTrainedPolicy):
     def reset(self):
         """Called at every episode start: forget the past frames, the last seen object, the grasp."""
         self._history: deque[tuple[Tensor, Tensor]] = deque(maxlen=self.config.history)  # frame stacking
-        self._tracker = ObjectMotionTracker(self.config.history, **self._icp_kwargs)
+        self._tracker = ObjectMotionTracker(self.config.history, **self.config.icp_settings)
         self._grasp_step: np.ndarray | None = None
         if not hasattr(self, "_motion_cache"):
             self._motion_cache: dict[int, Tensor] = {}  # training: dataset frame index -> motions
@@ -199,7 +199,7 @@ class GenH2RPolicy(PreTrainedPolicy):
                 p[..., :3],
                 p[..., 3] > 0,
                 past_tcp[rows],
-                **self._icp_kwargs,
+                **self.config.icp_settings,
             )
 
         keys = None if index is None else [int(i) for i in torch.as_tensor(index).reshape(-1).tolist()]
@@ -213,16 +213,6 @@ class GenH2RPolicy(PreTrainedPolicy):
             if len(self._motion_cache) < MOTION_CACHE_FRAMES:
                 self._motion_cache.update({k: v.cpu() for k, v in fresh.items()})
         return torch.stack([fresh[k] if k in fresh else self._motion_cache[k].to(cur.device) for k in keys])
-
-    @property
-    def _icp_kwargs(self) -> dict:
-        cfg = self.config
-        return dict(
-            iterations=cfg.icp_iterations,
-            num_points=cfg.icp_points,
-            max_correspondence=cfg.icp_max_correspondence,
-            min_points=cfg.min_object_points,
-        )
 
     def _network(
         self, pc: Tensor, tcp: Tensor, past: Tensor | None, past_tcp: Tensor | None, motion: Tensor | None
