@@ -171,7 +171,7 @@ def plan_runs(scale: Scale) -> list[Run]:
             f"LeRobot {label} from landmark demonstrations",
             name,
             "landmark",
-            tuple(_baseline_args(name)),
+            tuple(_baseline_args(name, scale.steps)),
             seed,
             eval_args=tuple(_baseline_eval_args(name)),
         )
@@ -225,8 +225,11 @@ class Pipeline:
             (out / sub).mkdir(parents=True, exist_ok=True)
 
     def stage(self, name: str, args: list[str], output: Path | None = None) -> None:
-        """Run one command, unless its marker and its ``output`` are there from before."""
+        """Run one command, unless its marker (with the same settings) and its ``output`` are there."""
         marker = self.out / "stages" / f"{name}.json"
+        if marker.exists() and not self.unchanged(name, args):
+            log.info("stage %-32s done before with other settings: running it again", name)
+            marker.unlink()
         if marker.exists() and (output is None or output.exists()):
             log.info("stage %-32s done before, skipped", name)
             return
@@ -242,6 +245,17 @@ class Pipeline:
         done = {"command": args, "wall_s": time.time() - t0, "commit": _commit()}
         marker.write_text(json.dumps(done, indent=1))
         log.info("stage %-32s done in %.0f s", name, time.time() - t0)
+
+    def unchanged(self, name: str, args: list[str]) -> bool:
+        """Whether stage ``name`` is recorded with the settings of ``args`` (or not recorded at all)."""
+        marker = self.out / "stages" / f"{name}.json"
+        if not marker.exists():
+            return True
+        recorded = json.loads(marker.read_text()).get("command")
+        return recorded is None or _settings(recorded) == _settings(args)
+
+    def forget(self, name: str) -> None:
+        (self.out / "stages" / f"{name}.json").unlink(missing_ok=True)
 
     def generate(
         self,
@@ -285,6 +299,20 @@ class Pipeline:
         seed: int = 1000,
         episodes: list[int] | None = None,
     ) -> Path:
+        args, model = self.train_command(name, dataset, policy_args, steps, batch_size, seed, episodes)
+        self.stage(f"train_{name}", args, model)
+        return model
+
+    def train_command(
+        self,
+        name: str,
+        dataset: Path,
+        policy_args: list[str],
+        steps: int,
+        batch_size: int,
+        seed: int = 1000,
+        episodes: list[int] | None = None,
+    ) -> tuple[list[str], Path]:
         out = self.out / "train" / name
         args = [
             str(self.bin / "lerobot-train"),
@@ -304,9 +332,7 @@ class Pipeline:
         ]
         if episodes is not None:
             args.append(f"--dataset.episodes=[{','.join(map(str, episodes))}]")
-        model = out / "checkpoints" / "last" / "pretrained_model"
-        self.stage(f"train_{name}", args, model)
-        return model
+        return args, out / "checkpoints" / "last" / "pretrained_model"
 
     def evaluate(
         self, name: str, model: Path, split: str, episodes: int, extra: tuple[str, ...] = (), video_size=256
@@ -350,7 +376,25 @@ def run(
             p.generate(f"expert_{split}_{planner}", split, planner, scale.expert_eval_episodes, root, True)
     write_results(out, scale, state)
     for r in plan_runs(scale):
-        if all(_eval_metrics(out, name) is not None for _, name in _evaluations(scale, r)):
+        evaluations = _evaluations(scale, r)
+        recorded_episodes = _recorded_episodes(
+            out, r.name
+        )  # a data-fraction run's, to compare like with like
+        args, _ = p.train_command(
+            r.name,
+            _demo_root(p, scale, r.demos),
+            list(r.policy_args),
+            scale.steps,
+            scale.batch_size,
+            r.seed,
+            recorded_episodes,
+        )
+        if not p.unchanged(f"train_{r.name}", args):  # e.g. a baseline's settings changed since the record
+            log.info("run %-34s recorded with other settings: training and evaluating again", r.name)
+            for _, name in evaluations:
+                p.forget(f"eval_{name}")
+                (out / "eval" / name / "genh2r_metrics.json").unlink(missing_ok=True)
+        elif all(_eval_metrics(out, name) is not None for _, name in evaluations):
             log.info("run %-34s evaluated before, skipped", r.name)
             continue  # nothing to train for (a resumed record keeps results, not checkpoints)
         data = _demos(p, scale, r.demos)
@@ -374,12 +418,43 @@ def _evaluations(scale: Scale, r: Run) -> list[tuple[str, str]]:
     return [(split, f"{r.name}_{split}") for split in splits]
 
 
+def _settings(command: list[str]) -> list[str]:
+    """What decides a stage's result: its command less the executable, paths and parallelism."""
+    ignored = ("--root", "--workers", "--output_dir=", "--dataset.root=", "--policy.path=", "--num_workers=")
+    ignored += ("--eval.batch_size=", "--ray-address", "--policy.device=")
+    kept, skip_next = [], False
+    for a in command[1:]:
+        if skip_next:
+            skip_next = False
+            continue
+        if a.startswith(ignored):
+            skip_next = "=" not in a  # "--root DIR" takes the next argument with it
+            continue
+        kept.append(a)
+    return sorted(kept)
+
+
+def _recorded_episodes(out: Path, name: str) -> list[int] | None:
+    """The --dataset.episodes a recorded training used (a data-fraction run), so that settings compare."""
+    marker = out / "stages" / f"train_{name}.json"
+    if not marker.exists():
+        return None
+    for a in json.loads(marker.read_text())["command"]:
+        if a.startswith("--dataset.episodes="):
+            return json.loads(a.split("=", 1)[1])
+    return None
+
+
+def _demo_root(p: Pipeline, scale: Scale, key: str) -> Path:
+    return p.out / "data" / f"{scale.demo_split}_{key}"
+
+
 def _demos(p: Pipeline, scale: Scale, key: str) -> Path:
     """The training demonstrations ``key`` (a planner, or landmark_no_endpoints), generated on first use."""
     planner, extra = key, ("--dart-fraction", str(scale.dart_fraction))
     if key == "landmark_no_endpoints":
         planner, extra = "landmark", (*extra, "--endpoints", "none")
-    data = p.out / "data" / f"{scale.demo_split}_{key}"
+    data = _demo_root(p, scale, key)
     p.generate(f"demos_{key}", scale.demo_split, planner, scale.demo_scenes, data, False, extra)
     return data
 
@@ -389,13 +464,24 @@ def _commit() -> str:
     return subprocess.run(git, capture_output=True, text=True, cwd=Path(__file__).parent).stdout.strip()
 
 
-def _baseline_args(name: str) -> list[str]:
+def _baseline_args(name: str, steps: int) -> list[str]:
+    """LeRobot's ACT and diffusion, sized for two 7-to-14-dimensional state vectors (no images here).
+
+    Their defaults are for 50 Hz bimanual image policies on a GPU. On 2 CPU cores ACT's 40M parameters
+    take 2.6 s a step of 32 and the diffusion U-Net's 17M 2.6 s; at a quarter of the width they take 1.2
+    and 0.8 s (``lerobot-train``, 30 and 20 steps, one run). ACT's learning rate 1e-5 is for fine-tuning
+    with a pretrained backbone: 1e-4 here, diffusion's own. Diffusion warms up over 500 steps by
+    default, longer than a small run: a tenth of the steps here.
+    """
     if name == "act":
         return [
             "--policy.type=act",
             "--policy.chunk_size=10",
             "--policy.n_action_steps=1",
             "--policy.temporal_ensemble_coeff=0.01",
+            "--policy.dim_model=256",
+            "--policy.dim_feedforward=1024",
+            "--policy.optimizer_lr=1e-4",
         ]
     if name == "diffusion":
         return [
@@ -403,9 +489,8 @@ def _baseline_args(name: str) -> list[str]:
             "--policy.n_obs_steps=2",
             "--policy.horizon=16",
             "--policy.n_action_steps=4",
-            # LeRobot's default U-Net (512, 1024, 2048: 249M parameters) takes 9 s a step of 32 on 2 CPU
-            # cores; this one has 16x fewer parameters (no images here: the input is two state vectors)
-            "--policy.down_dims=[128,256,512]",
+            "--policy.down_dims=[64,128,256]",
+            f"--policy.scheduler_warmup_steps={min(500, max(1, steps // 10))}",
         ]
     raise ValueError(f"unknown baseline {name!r}; allowed: act, diffusion")
 

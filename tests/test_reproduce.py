@@ -31,6 +31,26 @@ def test_stages_run_once_and_resume(tmp_path):
     assert not (tmp_path / "stages" / "broken.json").exists()  # a failed stage runs again next time
 
 
+def test_a_stage_runs_again_when_its_settings_change_not_its_paths(tmp_path):
+    p = Pipeline(tmp_path, workers=1, device="cpu", ray_address=None)
+    counter = tmp_path / "count.txt"
+    script = (
+        f"import pathlib; f = pathlib.Path({str(counter)!r}); "
+        "f.write_text(str(int(f.read_text() if f.exists() else 0) + 1))"
+    )
+    cmd = [sys.executable, "-c", script, "--steps=300", f"--output_dir={tmp_path}/a", "--root", "x"]
+    p.stage("train", cmd)
+    moved = [sys.executable, "-c", script, "--steps=300", "--output_dir=elsewhere/a", "--root", "y"]
+    assert p.unchanged("train", moved)  # another machine's paths: the same stage
+    p.stage("train", moved)
+    assert counter.read_text() == "1"
+    changed = [sys.executable, "-c", script, "--steps=600", f"--output_dir={tmp_path}/a", "--root", "x"]
+    assert not p.unchanged("train", changed)
+    p.stage("train", changed)
+    assert counter.read_text() == "2"
+    assert "--steps=600" in json.loads((tmp_path / "stages" / "train.json").read_text())["command"]
+
+
 def test_scales_are_ordered():
     sizes = [SCALES[k].demo_scenes for k in ("tiny", "small", "medium", "paper")]
     assert sizes == sorted(sizes) and SCALES["paper"].demo_scenes == 1_000_000

@@ -190,3 +190,33 @@ def test_the_same_scene_and_actions_give_the_same_episode(simple_env):
         runs.append((np.stack(clouds), np.stack(qpos)))
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+def test_the_robot_is_maniskills_panda_with_a_lighter_camera_mesh(tmp_path, monkeypatch):
+    """Only the wrist camera's visual mesh differs: same links, joints, inertias and collision shapes."""
+    import xml.etree.ElementTree as ET
+
+    import trimesh
+
+    from genh2r_plugin.sim import assets
+
+    monkeypatch.setenv("GENH2R_CACHE", str(tmp_path))
+    light = ET.parse(assets.light_panda_urdf()).getroot()
+    stock = ET.parse(assets.PANDA_URDF).getroot()
+
+    def strip(root):
+        files = [m.attrib.pop("filename") for m in root.iter("mesh")]
+        return ET.tostring(root), files
+
+    light_xml, light_files = strip(light)
+    stock_xml, stock_files = strip(stock)
+    assert light_xml == stock_xml
+    changed = [(a, b) for a, b in zip(light_files, stock_files) if a != str(assets.PANDA_URDF.parent / b)]
+    assert [b for _, b in changed] == [assets.CAMERA_MESH]
+    camera = trimesh.load(changed[0][0], force="mesh")
+    assert len(camera.faces) <= assets.CAMERA_MESH_TRIANGLES
+    original = trimesh.load(assets.PANDA_URDF.parent / assets.CAMERA_MESH, force="mesh")
+    assert np.allclose(camera.bounds, original.bounds, atol=2e-3)  # the same camera, in fewer triangles
+    assert (tmp_path / "robot" / "panda_v3_light_4000.srdf").read_text() == assets.PANDA_URDF.with_suffix(
+        ".srdf"
+    ).read_text()

@@ -24,6 +24,7 @@ from mani_skill.utils.geometry.rotation_conversions import (
 from mani_skill.utils.structs import Pose
 
 from ..geometry import MAX_DELTA_POS, MAX_DELTA_ROT
+from .assets import light_panda_urdf
 
 CONTROL_MODE = "pd_ee_ego_delta_pose"
 
@@ -61,6 +62,7 @@ class GenH2RPanda(PandaWristCam):
     """The wrist-camera Panda, plus the egocentric controller as control mode ``pd_ee_ego_delta_pose``."""
 
     uid = "genh2r_panda"
+    urdf_path = property(lambda self: light_panda_urdf())  # the same robot, 576k -> 155k render triangles
     wrist_camera_enabled = True
     wrist_camera_size = 128
 
