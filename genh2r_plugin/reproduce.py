@@ -300,6 +300,9 @@ class Pipeline:
         episodes: list[int] | None = None,
     ) -> Path:
         args, model = self.train_command(name, dataset, policy_args, steps, batch_size, seed, episodes)
+        marker = self.out / "stages" / f"train_{name}.json"
+        if not (marker.exists() and self.unchanged(f"train_{name}", args) and model.exists()):
+            shutil.rmtree(self.out / "train" / name, ignore_errors=True)  # lerobot-train refuses to overwrite
         self.stage(f"train_{name}", args, model)
         return model
 
