@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .demos import EXPERT_VERSION
+
 log = logging.getLogger("genh2r.reproduce")
 
 RESULT_FILES = (
@@ -224,7 +226,7 @@ class Pipeline:
         for sub in ("stages", "logs"):
             (out / sub).mkdir(parents=True, exist_ok=True)
 
-    def stage(self, name: str, args: list[str], output: Path | None = None) -> None:
+    def stage(self, name: str, args: list[str], output: Path | None = None, meta: dict | None = None) -> None:
         """Run one command, unless its marker (with the same settings) and its ``output`` are there."""
         marker = self.out / "stages" / f"{name}.json"
         if marker.exists() and not self.unchanged(name, args):
@@ -242,7 +244,7 @@ class Pipeline:
             rc = subprocess.run(args, stdout=f, stderr=subprocess.STDOUT, env=env).returncode
         if rc != 0:
             raise RuntimeError(f"stage {name} failed (exit {rc}); see {self.out / 'logs' / f'{name}.log'}")
-        done = {"command": args, "wall_s": time.time() - t0, "commit": _commit()}
+        done = {"command": args, "wall_s": time.time() - t0, "commit": _commit(), **(meta or {})}
         marker.write_text(json.dumps(done, indent=1))
         log.info("stage %-32s done in %.0f s", name, time.time() - t0)
 
@@ -287,7 +289,7 @@ class Pipeline:
             args.append("--keep-failures")
         if self.ray_address:
             args += ["--ray-address", self.ray_address]
-        self.stage(name, args, root / "meta" / "genh2r_episodes.json")
+        self.stage(name, args, root / "meta" / "genh2r_episodes.json", {"expert_version": EXPERT_VERSION})
 
     def train(
         self,
@@ -372,6 +374,7 @@ def run(
 ) -> dict:
     scale = SCALES[scale_name]
     p = Pipeline(out, workers, device, ray_address)
+    _check_expert_version(out)
     state = {"scale": scale_name, "command": command, "publish": publish}
     for split in scale.eval_splits:  # the experts themselves, on the evaluation scenes
         for planner in scale.planners:
@@ -419,6 +422,19 @@ def _evaluations(scale: Scale, r: Run) -> list[tuple[str, str]]:
     """(split, evaluation name) of run ``r``: every split for the main table, the first for the others."""
     splits = scale.eval_splits if r.table == "main" else scale.eval_splits[:1]
     return [(split, f"{r.name}_{split}") for split in splits]
+
+
+def _check_expert_version(out: Path) -> None:
+    """Refuse to continue a run whose demonstrations came from experts of another version."""
+    for marker in sorted((out / "stages").glob("*.json")):
+        if marker.name.startswith(("demos_", "expert_")):
+            version = json.loads(marker.read_text()).get("expert_version", 1)  # 1: before versions
+            if version != EXPERT_VERSION:
+                raise RuntimeError(
+                    f"{marker}: expert_version is {version}, but this code's experts are version "
+                    f"{EXPERT_VERSION}, and every row of the tables depends on them: start a new run "
+                    "(another --out, without --resume-from)"
+                )
 
 
 def _settings(command: list[str]) -> list[str]:

@@ -83,6 +83,8 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
 
 
 def _write(out: Path, rows: list[dict]) -> None:
+    from genh2r_plugin.demos import EXPERT_VERSION
+
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
     ).stdout.strip()
@@ -92,7 +94,9 @@ def _write(out: Path, rows: list[dict]) -> None:
         f"Produced by `scripts/expert_table.py` (written at commit `{commit}`, {time.strftime('%Y-%m-%d')};",
         f"{sum(r['core_hours'] for r in rows):.1f} core-hours of episodes). Scenes 0..N-1 of each split (a",
         "row with fewer scenes than asked is a run still in progress); privileged experts; landmark with",
-        "the forecaster's endpoints. S and AS in percent, T in seconds; s / episode: one worker's wall time.",
+        "the forecaster's endpoints (experts version "
+        f"{EXPERT_VERSION}, `genh2r_plugin.demos.EXPERT_VERSION`). S and AS in percent, T in seconds;",
+        "s / episode: one worker's wall time.",
         "",
         "| split | planner | scenes | S | T | AS | hand contact | drop | timeout | s / episode |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -106,7 +110,8 @@ def _write(out: Path, rows: list[dict]) -> None:
         )
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n")
-    out.with_suffix(".json").write_text(json.dumps({"commit": commit, "rows": rows}, indent=2))
+    record = {"commit": commit, "expert_version": EXPERT_VERSION, "rows": rows}
+    out.with_suffix(".json").write_text(json.dumps(record, indent=2))
 
 
 if __name__ == "__main__":

@@ -10,8 +10,17 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from genh2r_plugin.demos import EXPERT_VERSION
 from genh2r_plugin.demos.card import EPISODES_FILE, push_dataset
-from genh2r_plugin.demos.generate import Dart, GenerateConfig, dart_for_scene, generate, run_episode, sidecar
+from genh2r_plugin.demos.generate import (
+    Dart,
+    ExpertVersionError,
+    GenerateConfig,
+    dart_for_scene,
+    generate,
+    run_episode,
+    sidecar,
+)
 
 
 def _scenes(root) -> list[int]:
@@ -56,6 +65,18 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
     ds = LeRobotDataset("local/scripted", root=root)
     assert ds.num_episodes == len(kept) == second["kept_episodes"]
     assert second["metrics"]["counts"]["success"] == len(kept)
+    # episodes of other experts are never added to it: a clear error, and nothing written is lost
+    assert state["expert_version"] == second["expert_version"] == EXPERT_VERSION
+    state["expert_version"] = EXPERT_VERSION - 1
+    (sidecar(root) / "generation_state.json").write_text(json.dumps(state))
+    cfg = GenerateConfig(
+        "simple_test", "scripted", num_scenes=9, start=3, root=root, repo_id="local/scripted"
+    )
+    with pytest.raises(
+        ExpertVersionError, match=r"generation_state.json: expert_version is 1, .* new --root"
+    ):
+        generate(cfg)
+    assert LeRobotDataset("local/scripted", root=root).num_episodes == len(kept)
 
 
 @pytest.mark.parametrize(

@@ -89,3 +89,46 @@ def test_box_obstacle_gradient_is_the_distance_slope():
         [(box.distance(pts + eps * e) - box.distance(pts - eps * e)) / (2 * eps) for e in np.eye(3)], 1
     )
     assert np.percentile(np.linalg.norm(g - fd, axis=1), 99) < 1e-4
+
+
+def test_a_grasp_whose_arm_would_touch_the_hand_is_skipped(t0_env):
+    from genh2r_plugin.demos.planners import select_grasp
+    from genh2r_plugin.scenes.trajectories import object_pose_at
+
+    t0_env.reset(options={"scene_index": 0})
+    u = t0_env.unwrapped
+    spec, ik = u.scene_specs[0], ArmIK(t0_env)
+    q0 = u.agent.robot.get_qpos()[0].numpy().astype(np.float64)
+    args = (object_pose_at(spec.trajectory, 0.0), spec.object_id, spec.hand, u.tcp_world_pose(0), ik, q0, 0.1)
+    first_grasp, first_q = select_grasp(*args)
+
+    def clear_of(q, fingers=True):  # the nearest candidate's stand-off touches the hand; no other one
+        return 0.0 if np.allclose(q[:7], first_q[:7]) else 1.0
+
+    grasp, q = select_grasp(*args, clear_of=clear_of, min_clearance=0.015)
+    assert not np.allclose(grasp, first_grasp) and clear_of(q) == 1.0
+    assert select_grasp(*args, clear_of=lambda q, fingers=True: 0.0, min_clearance=0.015) is None
+    # none clear enough: the clearest one, if it clears a third of the margin
+    clearest = first_grasp
+    grasp, q = select_grasp(
+        *args,
+        clear_of=lambda q, fingers=True: 0.01 if np.allclose(q[:7], first_q[:7]) else 0.004,
+        min_clearance=0.015,
+    )
+    assert np.allclose(grasp, clearest)
+
+
+def test_the_planner_stops_following_a_plan_that_the_hand_has_moved_into(t0_env, monkeypatch):
+    from genh2r_plugin.demos import planners
+
+    t0_env.reset(options={"scene_index": 0})
+    planner = HandoverPlanner(t0_env, PlannerConfig("landmark"))
+    planner.act()
+    assert planner.waypoints and planner.grasp_in_object is not None
+    # nothing reachable now, and the remaining path comes within 1.5 cm of where the hand will be
+    monkeypatch.setattr(planners, "select_grasp", lambda *a, **k: None)
+    monkeypatch.setattr(planner, "_hand_clearance", lambda obj_pose: lambda q, fingers=True: 0.005)
+    planner.grasp_in_object = None  # as if the current grasp went out of reach
+    planner._plan()
+    assert planner.waypoints == [] and planner.grasp_in_object is None
+    np.testing.assert_array_equal(planner.act(), [0, 0, 0, 0, 0, 0, 1.0])  # it waits, gripper open

@@ -173,3 +173,17 @@ def test_a_run_resumes_from_a_published_record_on_another_machine(tmp_path):
     assert not ran.exists()  # recorded with its output: skipped
     with pytest.raises(FileNotFoundError, match="not a reproduce record"):
         resume_from_record(tmp_path, out)
+
+
+def test_a_run_whose_demonstrations_came_from_other_experts_is_refused(tmp_path):
+    from genh2r_plugin.demos import EXPERT_VERSION
+    from genh2r_plugin.reproduce import run
+
+    (tmp_path / "stages").mkdir()
+    marker = tmp_path / "stages" / "demos_landmark.json"
+    marker.write_text(json.dumps({"command": ["genh2r-generate"], "wall_s": 1}))  # written before versions
+    with pytest.raises(RuntimeError, match=r"demos_landmark.json: expert_version is 1, but .* version"):
+        run("tiny", tmp_path)
+    marker.write_text(json.dumps({"command": ["x"], "wall_s": 1, "expert_version": EXPERT_VERSION + 1}))
+    with pytest.raises(RuntimeError, match="start a new run"):
+        run("tiny", tmp_path)

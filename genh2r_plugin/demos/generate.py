@@ -256,6 +256,23 @@ def _recover_interrupted(root: Path) -> None:
     _write_state(root, state)
 
 
+class ExpertVersionError(ValueError):
+    """A dataset started by experts of another version (``planners.EXPERT_VERSION``)."""
+
+
+def _check_expert_version(root: Path, state: dict) -> None:
+    """Refuse to add episodes from these experts to a dataset started by experts of another version."""
+    from . import EXPERT_VERSION
+
+    started = bool(state["attempts"]) or (root / "meta" / "info.json").exists()
+    version = state.setdefault("expert_version", 1 if started else EXPERT_VERSION)  # 1: before versions
+    if version != EXPERT_VERSION:
+        raise ExpertVersionError(
+            f"{sidecar(root) / STATE_FILE}: expert_version is {version}, but this code's experts are version "
+            f"{EXPERT_VERSION}; one dataset must not mix them: generate into a new --root"
+        )
+
+
 def _write_state(root: Path, state: dict) -> None:
     tmp = sidecar(root) / f"{STATE_FILE}.tmp"
     tmp.write_text(json.dumps(state, indent=1, sort_keys=True))
@@ -303,6 +320,7 @@ def generate(cfg: GenerateConfig) -> dict:
     sidecar(cfg.root).mkdir(exist_ok=True)
     _recover_interrupted(cfg.root)
     done, state = _done_scenes(cfg.root)
+    _check_expert_version(cfg.root, state)
     state.setdefault("config", {k: str(v) for k, v in asdict(cfg).items()})
     state["format"] = STATE_FORMAT
     _write_state(cfg.root, state)  # from now on, an interruption is recognised as one
@@ -389,6 +407,7 @@ def _report(cfg: GenerateConfig, state: dict, wall: float) -> dict:
         "scenes": len(attempts),
         "wall_s_this_run": wall,
         "kept_episodes": sum(v["outcome"] == "success" or cfg.keep_failures for v in attempts.values()),
+        "expert_version": state["expert_version"],
         "metrics": metrics.to_dict() if metrics else None,
         "summary": metrics.summary() if metrics else "",
     }
@@ -447,7 +466,11 @@ def main(argv: list[str] | None = None) -> None:
         cfg.validate()
     except ValueError as exc:
         p.error(str(exc))
-    print(json.dumps(generate(cfg), indent=2))
+    try:
+        report = generate(cfg)
+    except ExpertVersionError as exc:
+        p.error(str(exc))
+    print(json.dumps(report, indent=2))
 
 
 if __name__ == "__main__":

@@ -76,12 +76,13 @@ class RobotPoints:
         rng = np.random.default_rng(seed)
         hand = u.agent.robot.links_map["panda_hand"]
         hand_pose = hand._objs[0].entity_pose.to_transformation_matrix()
-        link_idx, local = [], []
+        link_idx, local, finger = [], [], []
         for link in u.agent.robot.links:
             mesh = get_component_mesh(link._objs[0], to_world_frame=False)
             if mesh is None or link.name in ("panda_link0",):
                 continue  # the base never moves
             pts = mesh.sample(per_link, seed=int(rng.integers(2**31)))
+            finger.append(np.full(len(pts), "finger" in link.name))
             if link.name in names:
                 link_idx.append(np.full(len(pts), names.index(link.name)))
                 local.append(pts)
@@ -90,6 +91,7 @@ class RobotPoints:
                 link_idx.append(np.full(len(pts), names.index("panda_hand")))
                 local.append(pts @ T[:3, :3].T + T[:3, 3])
         self.link_idx = np.concatenate(link_idx)
+        self.finger = np.concatenate(finger)  # the points on the two fingers
         self.local = np.concatenate(local)
         self.links = np.unique(self.link_idx)
 

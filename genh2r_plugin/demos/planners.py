@@ -18,6 +18,7 @@ along the approach axis and carries the object to the goal in 3 cm steps.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -28,11 +29,13 @@ from ..scenes.hand import hand_mesh
 from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
 from ..sim.rules import GOAL_CENTER
+from . import EXPERT_VERSION  # noqa: F401  (re-exported: the experts' version)
 from .grasps import scene_grasps
 from .ik import ArmIK
-from .optimizer import Obstacle, RobotPoints, mesh_obstacle, optimize_path, resample_path
+from .optimizer import Obstacle, RobotPoints, clearance, mesh_obstacle, optimize_path, resample_path
 
 PLANNERS = ("destination", "dense", "landmark")
+
 ENDPOINTS = ("forecast", "true", "none")
 CONTROL_DT = 0.13
 
@@ -43,6 +46,9 @@ class PlannerConfig:
     period: int = 5  # control steps between replans (0.65 s), landmark only
     standoff: float = 0.1  # pre-grasp distance behind the grasp along the approach axis, metres
     limit_margin: float = 0.2  # radians an IK solution keeps from every joint limit
+    # metres the arm keeps from the person's hand at the stand-off and (less the fingers) at the grasp;
+    # 0: not checked
+    hand_clearance: float = 0.015
     resample_step: float = 0.08  # joint-space distance between executed waypoints (supp. eq. 2)
     # landmark foresight is capped at the next endpoint: from the forecaster (the paper's), the scene's
     # true segment ends, or none (the "w/o endpoints" ablation)
@@ -68,8 +74,17 @@ def select_grasp(
     standoff: float,
     max_tries: int = 40,
     limit_margin: float = 0.0,
+    clear_of: Callable[..., float] | None = None,
+    min_clearance: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """(grasp pose, IK solution) of the nearest reachable candidate grasp for the object at ``obj_pose``."""
+    """(grasp pose, IK solution) of the nearest reachable candidate grasp for the object at ``obj_pose``.
+
+    ``clear_of(q, fingers)`` is the arm's clearance (m) at configuration ``q`` from the person's hand: a
+    candidate is passed over if the whole arm at its stand-off, or the arm less the fingers at the grasp,
+    comes closer than ``min_clearance``; if every candidate does, the clearest one above a third of it
+    is taken. (At the grasp the fingers are near the hand by design; the grasp filter keeps them 6 mm
+    clear with their exact shapes.)
+    """
     grasps = scene_grasps(object_id, hand_grasp)
     if len(grasps) == 0:
         return None
@@ -82,11 +97,22 @@ def select_grasp(
         return None
     rot = np.arccos(np.clip((np.einsum("nij,ij->n", world[:, :3, :3], tcp_pose[:3, :3]) - 1) / 2, -1, 1))
     dist = np.linalg.norm(world[:, :3, 3] - tcp_pose[:3, 3], axis=1) + 0.1 * rot
+    best, best_clear = None, min_clearance / 3  # none clear enough: the clearest above a third of it
     for k in np.argsort(dist)[:max_tries]:
         q_pre = ik.solve(world[k] @ make_pose(translation=[0, 0, -standoff]), q0, limit_margin=limit_margin)
-        if q_pre is not None and ik.solve(world[k], q_pre, limit_margin=limit_margin) is not None:
+        if q_pre is None:
+            continue
+        q_grasp = ik.solve(world[k], q_pre, limit_margin=limit_margin)
+        if q_grasp is None:
+            continue
+        if clear_of is None:
             return world[k], q_pre
-    return None
+        clear = min(clear_of(q_pre), clear_of(q_grasp, fingers=False))
+        if clear >= min_clearance:
+            return world[k], q_pre
+        if clear > best_clear:
+            best, best_clear = (world[k], q_pre), clear
+    return best
 
 
 class HandoverPlanner:
@@ -118,6 +144,18 @@ class HandoverPlanner:
             replace(hand, pose=obj_pose @ spec.hand.T_obj_hand),
             replace(obj, pose=obj_pose),
         ]
+
+    def _hand_clearance(self, obj_pose: np.ndarray) -> Callable[..., float] | None:
+        """The arm's clearance at a configuration from the hand holding the object at ``obj_pose``."""
+        if self.cfg.hand_clearance <= 0:
+            return None
+        hand, cutoff = self._obstacles(obj_pose)[1], 2 * self.cfg.hand_clearance
+
+        def clear_of(q: np.ndarray, fingers: bool = True) -> float:
+            pts = self.points.world(q[:7])
+            return float(clearance([hand], pts if fingers else pts[~self.points.finger], cutoff)[0].min())
+
+        return clear_of
 
     def _endpoints(self) -> tuple[float, ...]:
         traj = self.env.scene_specs[0].trajectory
@@ -156,12 +194,13 @@ class HandoverPlanner:
         obj_pose = object_pose_at(spec.trajectory, self._target_time())
         q_now = env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
         tcp = env.tcp_world_pose(0)
-        choice = None
-        if self.grasp_in_object is not None:  # keep the current grasp while it stays reachable
+        choice, clear_of = None, self._hand_clearance(obj_pose)
+        if self.grasp_in_object is not None:  # keep the current grasp while it stays reachable and clear
             grasp = obj_pose @ self.grasp_in_object
             pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
             q_pre = self.ik.solve(pre, q_now, limit_margin=self.cfg.limit_margin)
-            choice = (grasp, q_pre) if q_pre is not None else None
+            if q_pre is not None and (clear_of is None or clear_of(q_pre) >= self.cfg.hand_clearance):
+                choice = (grasp, q_pre)
         if choice is None:
             choice = select_grasp(
                 obj_pose,
@@ -172,10 +211,14 @@ class HandoverPlanner:
                 q_now,
                 self.cfg.standoff,
                 limit_margin=self.cfg.limit_margin,
+                clear_of=clear_of,
+                min_clearance=self.cfg.hand_clearance,
             )
         self.plan_count += 1
-        if choice is None:
-            return  # keep the previous plan (or wait) when no candidate is reachable
+        if choice is None:  # keep the previous plan while it stays clear of the hand, else wait
+            if clear_of is not None and any(clear_of(q) < self.cfg.hand_clearance for q in self.waypoints):
+                self.grasp_in_object, self.waypoints = None, []
+            return
         grasp, q_pre = choice
         self.grasp_in_object = np.linalg.inv(obj_pose) @ grasp
         path, _ = optimize_path(
