@@ -108,14 +108,15 @@ def test_a_grasp_whose_arm_would_touch_the_hand_is_skipped(t0_env):
     grasp, q = select_grasp(*args, clear_of=clear_of, min_clearance=0.015)
     assert not np.allclose(grasp, first_grasp) and clear_of(q) == 1.0
     assert select_grasp(*args, clear_of=lambda q, fingers=True: 0.0, min_clearance=0.015) is None
-    # none clear enough: the clearest one, if it clears a third of the margin
-    clearest = first_grasp
-    grasp, q = select_grasp(
-        *args,
-        clear_of=lambda q, fingers=True: 0.01 if np.allclose(q[:7], first_q[:7]) else 0.004,
-        min_clearance=0.015,
-    )
-    assert np.allclose(grasp, clearest)
+    # none clear enough: the clearest one, if it clears a third of the margin (the first candidate here)
+    calls = []
+
+    def first_is_clearest(q, fingers=True):  # called for the stand-off and the grasp of each candidate
+        calls.append(q)
+        return 0.01 if len(calls) <= 2 else 0.004
+
+    grasp, q = select_grasp(*args, clear_of=first_is_clearest, min_clearance=0.015)
+    assert np.allclose(grasp, first_grasp) and len(calls) > 2  # every candidate was tried first
 
 
 def test_the_planner_stops_following_a_plan_that_the_hand_has_moved_into(t0_env, monkeypatch):
