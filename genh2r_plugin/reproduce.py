@@ -226,8 +226,18 @@ class Pipeline:
         for sub in ("stages", "logs"):
             (out / sub).mkdir(parents=True, exist_ok=True)
 
-    def stage(self, name: str, args: list[str], output: Path | None = None, meta: dict | None = None) -> None:
-        """Run one command, unless its marker (with the same settings) and its ``output`` are there."""
+    def stage(
+        self,
+        name: str,
+        args: list[str],
+        output: Path | None = None,
+        meta: dict | None = None,
+        clean: Path | None = None,
+    ) -> None:
+        """Run one command, unless its marker (with the same settings) and its ``output`` are there.
+
+        ``clean``: a folder emptied before the command runs (lerobot-train refuses to overwrite one).
+        """
         marker = self.out / "stages" / f"{name}.json"
         if marker.exists() and not self.unchanged(name, args):
             log.info("stage %-32s done before with other settings: running it again", name)
@@ -238,6 +248,8 @@ class Pipeline:
         if marker.exists():  # e.g. resumed from a record, which keeps the results, not the checkpoints
             log.info("stage %-32s done before, but %s is gone: running it again", name, output)
         log.info("stage %-32s running: %s", name, " ".join(args))
+        if clean is not None:
+            shutil.rmtree(clean, ignore_errors=True)
         t0 = time.time()
         env = {**os.environ, "HF_HUB_OFFLINE": os.environ.get("HF_HUB_OFFLINE", "1")}
         with (self.out / "logs" / f"{name}.log").open("w") as f:
@@ -291,21 +303,10 @@ class Pipeline:
             args += ["--ray-address", self.ray_address]
         self.stage(name, args, root / "meta" / "genh2r_episodes.json", {"expert_version": EXPERT_VERSION})
 
-    def train(
-        self,
-        name: str,
-        dataset: Path,
-        policy_args: list[str],
-        steps: int,
-        batch_size: int,
-        seed: int = 1000,
-        episodes: list[int] | None = None,
-    ) -> Path:
-        args, model = self.train_command(name, dataset, policy_args, steps, batch_size, seed, episodes)
-        marker = self.out / "stages" / f"train_{name}.json"
-        if not (marker.exists() and self.unchanged(f"train_{name}", args) and model.exists()):
-            shutil.rmtree(self.out / "train" / name, ignore_errors=True)  # lerobot-train refuses to overwrite
-        self.stage(f"train_{name}", args, model)
+    def train(self, name: str, command: tuple[list[str], Path]) -> Path:
+        """Run a ``train_command``; returns the trained model's folder."""
+        args, model = command
+        self.stage(f"train_{name}", args, model, clean=self.out / "train" / name)
         return model
 
     def train_command(
@@ -383,9 +384,8 @@ def run(
     write_results(out, scale, state)
     for r in plan_runs(scale):
         evaluations = _evaluations(scale, r)
-        recorded_episodes = _recorded_episodes(
-            out, r.name
-        )  # a data-fraction run's, to compare like with like
+        # a data-fraction run's recorded episodes, to compare like with like
+        recorded_episodes = _recorded_episodes(out, r.name)
         args, _ = p.train_command(
             r.name,
             _demo_root(p, scale, r.demos),
@@ -408,8 +408,13 @@ def run(
         if r.data_fraction < 1.0:
             total = json.loads((data / "meta" / "info.json").read_text())["total_episodes"]
             episodes = list(range(max(1, round(r.data_fraction * total))))
-        model = p.train(r.name, data, list(r.policy_args), scale.steps, scale.batch_size, r.seed, episodes)
-        for split, name in _evaluations(scale, r):
+        model = p.train(
+            r.name,
+            p.train_command(
+                r.name, data, list(r.policy_args), scale.steps, scale.batch_size, r.seed, episodes
+            ),
+        )
+        for split, name in evaluations:
             n = scale.eval_episodes
             if r.policy == "diffusion" and scale.diffusion_eval_episodes:
                 n = min(n, scale.diffusion_eval_episodes)

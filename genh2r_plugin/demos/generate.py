@@ -257,7 +257,7 @@ def _recover_interrupted(root: Path) -> None:
 
 
 class ExpertVersionError(ValueError):
-    """A dataset started by experts of another version (``planners.EXPERT_VERSION``)."""
+    """A dataset started by experts of another version (``genh2r_plugin.demos.EXPERT_VERSION``)."""
 
 
 def _check_expert_version(root: Path, state: dict) -> None:

@@ -29,13 +29,11 @@ from ..scenes.hand import hand_mesh
 from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
 from ..sim.rules import GOAL_CENTER
-from . import EXPERT_VERSION  # noqa: F401  (re-exported: the experts' version)
 from .grasps import scene_grasps
 from .ik import ArmIK
 from .optimizer import Obstacle, RobotPoints, clearance, mesh_obstacle, optimize_path, resample_path
 
 PLANNERS = ("destination", "dense", "landmark")
-
 ENDPOINTS = ("forecast", "true", "none")
 CONTROL_DT = 0.13
 

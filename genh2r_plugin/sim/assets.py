@@ -35,7 +35,7 @@ def mesh_files(mesh: trimesh.Trimesh, convex: bool) -> tuple[str, tuple[str, ...
 
 
 def _atomic_export(mesh: trimesh.Trimesh, path: Path) -> None:
-    tmp = path.with_name(path.stem + f".tmp{np.random.default_rng().integers(1 << 30)}.obj")
+    tmp = path.with_name(path.stem + f".tmp{np.random.default_rng().integers(1 << 30)}{path.suffix}")
     mesh.export(tmp)
     tmp.replace(path)
 
@@ -70,10 +70,7 @@ def light_panda_urdf() -> str:
 
         mesh = o3d.io.read_triangle_mesh(str(PANDA_URDF.parent / CAMERA_MESH))
         mesh = mesh.simplify_quadric_decimation(target_number_of_triangles=CAMERA_MESH_TRIANGLES)
-        mesh.compute_triangle_normals()
-        tmp = camera.with_name(f"{camera.stem}.tmp{np.random.default_rng().integers(1 << 30)}.stl")
-        o3d.io.write_triangle_mesh(str(tmp), mesh)
-        tmp.replace(camera)
+        _atomic_export(trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.triangles)), camera)
     text = PANDA_URDF.read_text().replace(f'filename="{CAMERA_MESH}"', f'filename="{camera}"')
     text = re.sub(r'filename="(?!/)([^"]+)"', lambda m: f'filename="{PANDA_URDF.parent / m.group(1)}"', text)
     srdf = PANDA_URDF.with_suffix(".srdf").read_text()  # SAPIEN reads <name>.srdf beside the URDF
