@@ -388,7 +388,7 @@ def run(
         recorded_episodes = _recorded_episodes(out, r.name)
         args, _ = p.train_command(
             r.name,
-            _demo_root(p, scale, r.demos),
+            _demo_root(p, scale, r.demos, state_only=r.policy != "genh2r"),
             list(r.policy_args),
             scale.steps,
             scale.batch_size,
@@ -404,6 +404,8 @@ def run(
             log.info("run %-34s evaluated before, skipped", r.name)
             continue  # nothing to train for (a resumed record keeps results, not checkpoints)
         data = _demos(p, scale, r.demos)
+        if r.policy != "genh2r":
+            data = _state_only_demos(p, data)
         episodes = None
         if r.data_fraction < 1.0:
             total = json.loads((data / "meta" / "info.json").read_text())["total_episodes"]
@@ -446,6 +448,8 @@ def _settings(command: list[str]) -> list[str]:
     """What decides a stage's result: its command less the executable, paths and parallelism."""
     ignored = ("--root", "--workers", "--output_dir=", "--dataset.root=", "--policy.path=", "--num_workers=")
     ignored += ("--eval.batch_size=", "--ray-address", "--policy.device=")
+    # a local dataset's repo id is its folder's name: a path (a Hub dataset's is kept)
+    ignored += ("--dataset.repo_id=local/",)
     kept, skip_next = [], False
     for a in command[1:]:
         if skip_next:
@@ -469,8 +473,41 @@ def _recorded_episodes(out: Path, name: str) -> list[int] | None:
     return None
 
 
-def _demo_root(p: Pipeline, scale: Scale, key: str) -> Path:
-    return p.out / "data" / f"{scale.demo_split}_{key}"
+def _demo_root(p: Pipeline, scale: Scale, key: str, state_only: bool = False) -> Path:
+    return p.out / "data" / f"{scale.demo_split}_{key}{STATE_ONLY_SUFFIX if state_only else ''}"
+
+
+STATE_ONLY_SUFFIX = "_state"
+# what only genh2r reads: LeRobot's ACT and diffusion read observation.state and environment_state
+POINT_CLOUD_FEATURES = ("observation.pointcloud", "future_object_poses", "past_object_motion")
+
+
+def _state_only_demos(p: Pipeline, data: Path) -> Path:
+    """A copy of ``data`` without the point cloud, written by ``lerobot-edit-dataset``, for the baselines.
+
+    LeRobot's reader converts every column of every frame a sample queries, so the 1024 x 4 point cloud
+    came along with each of the 16 action frames of a diffusion sample: 203 ms a sample with it against
+    16 ms without (``observation.state``, ``environment_state`` and a 16-step action chunk).
+    """
+    out = data.with_name(data.name + STATE_ONLY_SUFFIX)
+    name = f"state_only_{data.name}"
+    source = json.loads((data / "meta" / "info.json").read_text())
+    source = {k: source[k] for k in ("total_episodes", "total_frames")}
+    marker = p.out / "stages" / f"{name}.json"
+    if marker.exists() and json.loads(marker.read_text()).get("source") != source:
+        log.info("stage %-32s made from other demonstrations: running it again", name)
+        p.forget(name)
+    args = [
+        str(p.bin / "lerobot-edit-dataset"),
+        f"--repo_id=local/{data.name}",
+        f"--root={data}",
+        f"--new_repo_id=local/{out.name}",
+        f"--new_root={out}",
+        "--operation.type=remove_feature",
+        f"--operation.feature_names={json.dumps(list(POINT_CLOUD_FEATURES))}",
+    ]
+    p.stage(name, args, out / "meta" / "info.json", {"source": source}, clean=out)
+    return out
 
 
 def _demos(p: Pipeline, scale: Scale, key: str) -> Path:

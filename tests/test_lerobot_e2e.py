@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from genh2r_plugin.reproduce import POINT_CLOUD_FEATURES, Pipeline, _state_only_demos
+
 BIN = Path(sys.executable).parent  # the console scripts of the environment running the tests
 
 
@@ -55,7 +57,7 @@ def _train(dataset: Path, out: Path, policy_args: list[str]) -> Path:
     _run(
         [
             str(BIN / "lerobot-train"),
-            "--dataset.repo_id=local/genh2r_tiny",
+            f"--dataset.repo_id=local/{dataset.name}",
             f"--dataset.root={dataset}",
             *policy_args,
             "--policy.device=cpu",
@@ -142,8 +144,16 @@ def _push_model_up_to_the_network(model: Path, monkeypatch) -> None:
 
 
 def test_act_trains_on_the_same_dataset_and_evaluates_on_the_same_env(tiny_dataset, tmp_path):
+    # as genh2r-reproduce trains the baselines: on a copy without the point cloud they do not read
+    state_only = _state_only_demos(Pipeline(tmp_path, 1, "cpu", None), tiny_dataset)
+    info = json.loads((state_only / "meta" / "info.json").read_text())
+    assert not set(POINT_CLOUD_FEATURES) & set(info["features"])
+    assert {"observation.state", "observation.environment_state", "action"} <= set(info["features"])
+    source = json.loads((tiny_dataset / "meta" / "info.json").read_text())
+    for key in ("total_episodes", "total_frames"):
+        assert info[key] == source[key]
     model = _train(
-        tiny_dataset,
+        state_only,
         tmp_path / "act",
         ["--policy.type=act", "--policy.chunk_size=10", "--policy.n_action_steps=10"],
     )

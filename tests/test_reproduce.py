@@ -42,6 +42,8 @@ def test_a_stage_runs_again_when_its_settings_change_not_its_paths(tmp_path):
     p.stage("train", cmd)
     moved = [sys.executable, "-c", script, "--steps=300", "--output_dir=elsewhere/a", "--root", "y"]
     assert p.unchanged("train", moved)  # another machine's paths: the same stage
+    assert p.unchanged("train", [*moved, "--dataset.repo_id=local/b"])  # a local dataset's name: a path
+    assert not p.unchanged("train", [*moved, "--dataset.repo_id=lerobot/pusht"])  # a Hub dataset
     p.stage("train", moved)
     assert counter.read_text() == "1"
     changed = [sys.executable, "-c", script, "--steps=600", f"--output_dir={tmp_path}/a", "--root", "x"]
