@@ -23,15 +23,20 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(..., 4) wxyz quaternion to (..., 3, 3) rotation matrix."""
     q = np.asarray(q, dtype=np.float64)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
+    # one quaternion (most calls, several per control step) in Python floats: 10x faster than array ops
+    w, x, y, z = q.tolist() if q.ndim == 1 else np.moveaxis(q, -1, 0)
+    rows = (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
+        (2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
+        (2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)),
     )
+    if q.ndim == 1:
+        return np.array(rows)
+    m = np.empty(q.shape[:-1] + (3, 3))
+    for i, row in enumerate(rows):
+        for j, v in enumerate(row):
+            m[..., i, j] = v
+    return m
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:

@@ -42,6 +42,26 @@ def test_optimizer_moves_the_arm_around_an_obstacle(simple_env):
     np.testing.assert_allclose(path[-1], q1)
 
 
+def test_robot_points_follow_forward_kinematics_and_their_jacobian_is_the_slope(simple_env):
+    simple_env.reset(options={"scene_index": 4})
+    ik = ArmIK(simple_env)
+    points = RobotPoints(simple_env, ik)
+    q = simple_env.unwrapped.agent.robot.get_qpos()[0].numpy().astype(np.float64)[:7] + 0.1
+    pts, jac = points.world(q, jacobian=True)
+    np.testing.assert_array_equal(pts, points.world(q))
+    # the hand's points move rigidly with the TCP (the hand and the TCP are fixed to each other)
+    hand = points.link_idx == ik.link_names.index("panda_hand")
+    tcp0, tcp1 = ik.fk(q), ik.fk(q + 0.05)
+    moved = (tcp1 @ np.linalg.inv(tcp0))[:3] @ np.c_[pts[hand], np.ones(hand.sum())].T
+    np.testing.assert_allclose(moved.T, points.world(q + 0.05)[hand], atol=1e-9)
+    eps = 1e-3  # link poses come out of SAPIEN in float32: a smaller step measures its rounding
+    for j in range(7):
+        dq = np.zeros(7)
+        dq[j] = eps
+        slope = (points.world(q + dq) - points.world(q - dq)) / (2 * eps)
+        np.testing.assert_allclose(jac[:, :, j], slope, atol=2e-4)
+
+
 @pytest.mark.parametrize("kind", ["landmark", "destination"])
 def test_planner_takes_the_object_on_an_easy_scene(simple_env, kind):
     simple_env.reset(options={"scene_index": 4})

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import sapien
 
-from ..geometry import invert_pose, matrix_to_quat, pose_from_pq
+from ..geometry import invert_pose, matrix_to_quat, pose_from_pq, quat_to_matrix
 
 
 class ArmIK:
@@ -25,7 +25,8 @@ class ArmIK:
         limits = u.agent.robot.get_qlimits()[0].cpu().numpy()
         self.lower, self.upper = limits[:7, 0], limits[:7, 1]
         base = u.agent.robot.pose
-        self._base_inv = invert_pose(pose_from_pq(base.p[0].cpu().numpy(), base.q[0].cpu().numpy()))
+        self._base = pose_from_pq(base.p[0].cpu().numpy(), base.q[0].cpu().numpy())
+        self._base_inv = invert_pose(self._base)
 
     def solve(
         self, target_world: np.ndarray, q0: np.ndarray, max_iterations: int = 100, limit_margin: float = 0.0
@@ -57,38 +58,33 @@ class ArmIK:
         full[: len(q)] = q
         self._pmodel.compute_forward_kinematics(full[self._active] if len(self._active) == 9 else full)
         p = self._pmodel.get_link_pose(self._link)
-        return invert_pose(self._base_inv) @ pose_from_pq(
-            np.asarray(p.p, np.float64), np.asarray(p.q, np.float64)
-        )
+        return self._base @ pose_from_pq(np.asarray(p.p, np.float64), np.asarray(p.q, np.float64))
 
     @property
     def base_position(self) -> np.ndarray:
-        return invert_pose(self._base_inv)[:3, 3]
+        return self._base[:3, 3]
 
     @property
     def link_names(self) -> list[str]:
         return list(self._link_names)
 
-    def link_poses(self, q: np.ndarray, links) -> dict[int, np.ndarray]:
-        """World poses of Pinocchio links ``links`` at arm joints ``q`` (7)."""
+    def link_poses(self, q: np.ndarray, links: np.ndarray) -> np.ndarray:
+        """World poses (L, 4, 4) of Pinocchio links ``links`` at arm joints ``q`` (7), in that order."""
         full = np.zeros(9)
         full[:7] = q[:7]
         self._pmodel.compute_forward_kinematics(full)
-        base = invert_pose(self._base_inv)
-        out = {}
-        for k in links:
-            p = self._pmodel.get_link_pose(int(k))
-            out[int(k)] = base @ pose_from_pq(np.asarray(p.p, np.float64), np.asarray(p.q, np.float64))
-        return out
+        poses = [self._pmodel.get_link_pose(int(k)) for k in links]
+        local = np.zeros((len(poses), 4, 4))
+        local[:, :3, :3] = quat_to_matrix(np.array([x.q for x in poses], np.float64))
+        local[:, :3, 3] = np.array([x.p for x in poses], np.float64)
+        local[:, 3, 3] = 1.0
+        return self._base @ local
 
-    def link_jacobians(self, q: np.ndarray, links) -> dict[int, np.ndarray]:
-        """World-frame spatial Jacobians (6, 9) of the links at ``q`` (rotated from the base frame)."""
+    def link_jacobians(self, q: np.ndarray, links: np.ndarray) -> np.ndarray:
+        """World-frame spatial Jacobians (L, 6, 9) of the links at ``q`` (rotated from the base frame)."""
         full = np.zeros(9)
         full[:7] = q[:7]
         self._pmodel.compute_full_jacobian(full)
-        R = invert_pose(self._base_inv)[:3, :3]
-        out = {}
-        for k in links:
-            J = np.asarray(self._pmodel.get_link_jacobian(int(k), local=False))
-            out[int(k)] = np.concatenate([R @ J[:3], R @ J[3:]])
-        return out
+        J = np.stack([np.asarray(self._pmodel.get_link_jacobian(int(k), local=False)) for k in links])
+        R = self._base[:3, :3]
+        return np.concatenate([R @ J[:, :3], R @ J[:, 3:]], axis=1)

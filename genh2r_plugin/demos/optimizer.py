@@ -94,26 +94,24 @@ class RobotPoints:
         self.finger = np.concatenate(finger)  # the points on the two fingers
         self.local = np.concatenate(local)
         self.links = np.unique(self.link_idx)
+        self._slot = np.searchsorted(self.links, self.link_idx)  # each point's row in link_poses
 
     def world(self, q: np.ndarray, jacobian: bool = False):
         """World points (P, 3), and with ``jacobian`` their (P, 3, 7) derivatives w.r.t. the arm joints."""
-        poses = self.ik.link_poses(q, self.links)
-        pts = np.empty_like(self.local)
-        for k in self.links:
-            m = self.link_idx == k
-            T = poses[k]
-            pts[m] = self.local[m] @ T[:3, :3].T + T[:3, 3]
+        T = self.ik.link_poses(q, self.links)[self._slot]  # each point's link pose (P, 4, 4)
+        pts = np.einsum("pij,pj->pi", T[:, :3, :3], self.local) + T[:, :3, 3]
         if not jacobian:
             return pts
-        jac = np.empty((len(pts), 3, 7))
-        base = self.ik.base_position
-        for k, J in self.ik.link_jacobians(q, self.links).items():
-            m = self.link_idx == k
-            p = pts[m] - base  # the Jacobian's linear part is the velocity at the base origin
-            # velocity of a point p on the link: v + w x p (world-frame spatial Jacobian)
-            jv, jw = J[:3, :7], J[3:, :7]
-            jac[m] = jv[None] - np.cross(p[:, :, None], jw[None], axisa=1, axisb=1, axisc=1)
-        return pts, jac
+        J = self.ik.link_jacobians(q, self.links)[self._slot, :, :7]
+        # velocity of a point p on the link: v + w x p (world-frame spatial Jacobian, linear part at the
+        # base origin), for each joint's column w
+        p = pts - self.ik.base_position
+        w = J[:, 3:]
+        px, py, pz = p[:, 0, None], p[:, 1, None], p[:, 2, None]
+        w_cross_p = np.stack(
+            [w[:, 1] * pz - w[:, 2] * py, w[:, 2] * px - w[:, 0] * pz, w[:, 0] * py - w[:, 1] * px], 1
+        )
+        return pts, J[:, :3] + w_cross_p
 
 
 def clearance(obstacles: list[Obstacle], pts: np.ndarray, cutoff: float) -> tuple[np.ndarray, np.ndarray]:
@@ -155,14 +153,14 @@ def optimize_path(
     for _ in range(iterations):
         g_smooth = A @ xi + K.T @ e
         g_coll = np.zeros_like(xi)
-        world = [points.world(xi[t], jacobian=True) for t in range(n)]
-        d, grad = clearance(obstacles, np.concatenate([p for p, _ in world]), margin)
+        pts = np.concatenate([points.world(xi[t]) for t in range(n)])
+        d, grad = clearance(obstacles, pts, margin)
         min_clear = float(d.min())
         for t, (d_t, g_t) in enumerate(zip(np.split(d, n), np.split(grad, n))):
             active = d_t < margin
-            if active.any():
+            if active.any():  # the Jacobian only where a point is within the margin
                 w = (margin - d_t[active])[:, None] * -g_t[active]  # push along the outward normal
-                g_coll[t] = -np.einsum("pi,pij->j", w, world[t][1][active])
+                g_coll[t] = -np.einsum("pi,pij->j", w, points.world(xi[t], jacobian=True)[1][active])
         xi = np.clip(xi - step * A_inv @ (0.05 * g_smooth + collision_weight * g_coll) / n, lower, upper)
         if min_clear > margin:
             break
