@@ -189,6 +189,8 @@ def plan_runs(scale: Scale) -> list[Run]:
     runs = main_rows(first)
     if scale.ablations:
         for i, (method, args, demos) in enumerate(ABLATIONS):
+            if demos == "landmark_no_endpoints" and not _has_endpoints(scale.demo_split):
+                continue  # nothing to leave out: the demonstrations would be the landmark ones
             runs.append(
                 Run(
                     f"ablation{i}_s{first}",
@@ -217,6 +219,13 @@ def plan_runs(scale: Scale) -> list[Run]:
     for seed in scale.seeds[1:]:
         runs += main_rows(seed)
     return runs
+
+
+def _has_endpoints(split: str) -> bool:
+    """Whether the split's trajectories have segments to cut: a ``simple`` one is a single straight reach,
+    so the forecaster finds no endpoint and the landmark planner plans the same without endpoints (the
+    small run's two demonstration sets were equal action for action)."""
+    return not split.startswith("simple")
 
 
 class Pipeline:
@@ -726,6 +735,17 @@ def _markdown(results: dict) -> str:
             "",
             *_table(_first_seed(base) + t["ablation"], splits[:1]),
             "",
+            *(
+                []
+                if _has_endpoints(s["demo_split"])
+                else [
+                    f"No w/o-endpoints row: every `{s['demo_split']}` trajectory is one straight reach, so "
+                    "there is no endpoint to leave out (the forecaster cuts none, and the landmark "
+                    "demonstrations planned without endpoints are the same, action for action). It is an "
+                    "ablation for `t0` (scales `medium` and `paper`).",
+                    "",
+                ]
+            ),
             "![ablations](results_ablation_curves.png)",
             "",
         ]

@@ -66,7 +66,9 @@ def test_runs_put_one_seed_of_every_row_first():
     first_other_seed = next(i for i, r in enumerate(runs) if r.seed != 1000)
     assert {r.table for r in runs[:first_other_seed]} == {"main", "ablation", "data"}
     assert all(r.table == "main" for r in runs[first_other_seed:])
-    assert sum(r.demos == "landmark_no_endpoints" for r in runs) == 1
+    # simple trajectories are one segment: no endpoints to leave out there; t0 has them
+    assert not any(r.demos == "landmark_no_endpoints" for r in runs)
+    assert sum(r.demos == "landmark_no_endpoints" for r in plan_runs(SCALES["medium"])) == 1
     stacking = next(r for r in runs if "frame stacking" in r.method)
     assert "--policy.use_flow=false" in stacking.policy_args  # the config refuses flow + stacking
 
@@ -189,3 +191,14 @@ def test_a_run_whose_demonstrations_came_from_other_experts_is_refused(tmp_path)
     marker.write_text(json.dumps({"command": ["x"], "wall_s": 1, "expert_version": EXPERT_VERSION + 1}))
     with pytest.raises(RuntimeError, match="start a new run"):
         run("tiny", tmp_path)
+
+
+def test_only_t0_trajectories_have_endpoints_to_leave_out():
+    from genh2r_plugin.reproduce import _has_endpoints
+    from genh2r_plugin.scenes import make_scene
+
+    for i in range(5):  # one straight reach: its only endpoint is its end
+        traj = make_scene("simple_train", i).trajectory
+        assert traj.endpoint_times == (traj.duration,)
+    assert any(len(make_scene("t0_train", i).trajectory.endpoint_times) > 1 for i in range(5))
+    assert not _has_endpoints("simple_train") and _has_endpoints("t0_train")
