@@ -440,6 +440,12 @@ def _evaluations(scale: Scale, r: Run) -> list[tuple[str, str]]:
     return [(split, f"{r.name}_{split}") for split in splits]
 
 
+def _all_evaluated(out: Path, scale: Scale) -> bool:
+    """Whether every evaluation the plan of ``scale`` asks for is there (then a report is a finished one)."""
+    runs = plan_runs(scale)
+    return all(_eval_metrics(out, name) is not None for r in runs for _, name in _evaluations(scale, r))
+
+
 def _check_expert_version(out: Path) -> None:
     """Refuse to continue a run whose demonstrations came from experts of another version."""
     for marker in sorted((out / "stages").glob("*.json")):
@@ -942,7 +948,7 @@ def main(argv: list[str] | None = None) -> None:
         previous = out / "results.json"
         command = json.loads(previous.read_text())["command"] if previous.exists() else command
         state = {"scale": a.scale, "command": command, "publish": a.publish}
-        write_results(out, SCALES[a.scale], state)
+        write_results(out, SCALES[a.scale], state, finished=_all_evaluated(out, SCALES[a.scale]))
     else:
         run(a.scale, out, a.workers, a.device, a.ray_address, a.publish, command)
     print((out / "results.md").read_text())

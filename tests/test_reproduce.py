@@ -138,6 +138,15 @@ def test_results_tables_from_the_stages_done(tmp_path):
     assert "| genh2r w/o flow | 0.0 | - | 0.0 | 0.0 | 50.0 | 50.0 | 1 × 2 |" in md
     assert "(first seed) | 50.0 | 6.50 | 25.0 |" in md  # the ablation table compares like with like
     assert "partial" in md and "the paper's" in md and "at commits `unknown` (1)" in md
+    assert "No w/o-endpoints row" in md  # a simple split has no endpoints to leave out
+    from genh2r_plugin.reproduce import _all_evaluated, _evaluations
+
+    assert not _all_evaluated(out, scale)  # ACT, the other ablations and the data row are missing
+    for r in plan_runs(scale):
+        for _, name in _evaluations(scale, r):
+            if not (out / "eval" / name).exists():
+                _fake_eval(out, name, [("timeout", 13.0), ("timeout", 13.0)])
+    assert _all_evaluated(out, scale)
     for name in ("results.md", "results.json", "results_success_curves.png", "results_ablation_curves.png"):
         assert (publish / name).stat().st_size > 0
     gif = publish / "results_episodes.gif"
