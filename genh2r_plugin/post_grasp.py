@@ -13,6 +13,14 @@ import numpy as np
 from .geometry import bounded_action, make_pose
 
 GRIPPER_OPEN, GRIPPER_CLOSE = 1.0, -1.0
+# The TCP's orientation at the Panda's rest configuration, approach axis 0.5 rad forward of straight down:
+# the goal is well inside the arm's workspace for it, which it is not for many grasps' orientations
+# (the differential-IK controller stalled 15-40 cm short of the goal, holding the object, until timeout)
+CARRY_ROTATION = (
+    (0.0, 1.0, 0.0),
+    (float(np.cos(0.5)), 0.0, float(np.sin(0.5))),
+    (float(np.sin(0.5)), 0.0, -float(np.cos(0.5))),
+)
 
 
 @dataclass(frozen=True)
@@ -21,12 +29,42 @@ class PostGrasp:
     retreat_steps: int = 3  # 9 cm back along the approach axis, away from the person's hand
     carry_step: float = 0.03  # metres per control step toward the goal
     goal: tuple[float, float, float] = (0.61, -0.2, 1.25)
+    carry_rotation: tuple[tuple[float, float, float], ...] | None = CARRY_ROTATION  # None: keep the grasp's
+    # the carry steps sideways while its straight line to the goal passes this close to the person's hand
+    # (where the robot took the object from the far side, the line went through the hand)
+    detour_radius: float = 0.15
 
-    def action(self, tcp_pose: np.ndarray, k: int) -> np.ndarray:
-        """The 7D action for the ``k``-th control step (from 0) after the grasp was reached."""
+    def action(self, tcp_pose: np.ndarray, k: int, hand_center: np.ndarray | None = None) -> np.ndarray:
+        """The 7D action for the ``k``-th control step (from 0) after the grasp was reached; ``hand_center``:
+        where the person's hand was seen at the grasp (world frame), if it was."""
         if k < self.close_steps:
             return np.array([0, 0, 0, 0, 0, 0, GRIPPER_CLOSE], np.float32)
         if k < self.close_steps + self.retreat_steps:
             return np.array([0, 0, -self.carry_step, 0, 0, 0, GRIPPER_CLOSE], np.float32)
-        goal = make_pose(tcp_pose[:3, :3], np.asarray(self.goal, float))
+        target, sideways = np.asarray(self.goal, float), None
+        if hand_center is not None and self.detour_radius > 0:
+            sideways = self._sideways(tcp_pose[:3, 3], target, np.asarray(hand_center, float))
+        if sideways is not None:  # around the hand first, in the grasp's orientation
+            goal = make_pose(tcp_pose[:3, :3], tcp_pose[:3, 3] + self.carry_step * sideways)
+        else:
+            rotation = tcp_pose[:3, :3] if self.carry_rotation is None else np.asarray(self.carry_rotation)
+            goal = make_pose(rotation, target)  # turned at most 30 degrees a step
         return bounded_action(tcp_pose, goal, GRIPPER_CLOSE, max_pos=self.carry_step)
+
+    def _sideways(self, p: np.ndarray, goal: np.ndarray, hand: np.ndarray) -> np.ndarray | None:
+        """A unit step away from the hand, across the way to the goal, while that way passes the hand within
+        ``detour_radius``; None when it is clear."""
+        way = goal - p
+        length = float(np.linalg.norm(way))
+        if length < 1e-6:
+            return None
+        u = way / length
+        t = float((hand - p) @ u)
+        if not 0.0 < t < length:
+            return None  # the hand is behind, or beyond the goal
+        off = p + t * u - hand  # from the hand to the nearest point of the way
+        if np.linalg.norm(off) >= self.detour_radius:
+            return None
+        if np.linalg.norm(off) < 1e-6:  # straight through the hand's centre: go over it
+            off = np.array([0.0, 0.0, 1.0]) - u[2] * u
+        return off / np.linalg.norm(off)

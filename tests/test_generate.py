@@ -73,7 +73,8 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
         "simple_test", "scripted", num_scenes=9, start=3, root=root, repo_id="local/scripted"
     )
     with pytest.raises(
-        ExpertVersionError, match=r"generation_state.json: expert_version is 1, .* new --root"
+        ExpertVersionError,
+        match=rf"generation_state.json: expert_version is {EXPERT_VERSION - 1}, .* new --root",
     ):
         generate(cfg)
     assert LeRobotDataset("local/scripted", root=root).num_episodes == len(kept)

@@ -3,6 +3,8 @@ the landmark and destination experts take an object from the hand on an easy sce
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -153,3 +155,26 @@ def test_the_planner_stops_following_a_plan_that_the_hand_has_moved_into(t0_env,
     planner._plan()
     assert planner.waypoints == [] and planner.grasp_in_object is None
     np.testing.assert_array_equal(planner.act(), [0, 0, 0, 0, 0, 0, 1.0])  # it waits, gripper open
+
+
+def test_the_planner_backs_away_when_the_hand_will_be_where_the_arm_goes_next(t0_env, monkeypatch):
+    t0_env.reset(options={"scene_index": 0})
+    planner = HandoverPlanner(t0_env, PlannerConfig("landmark"))
+    planner.act()
+    assert planner.waypoints
+    tcp = t0_env.unwrapped.tcp_world_pose(0)
+    # the hand, one step from now, right where the TCP's next waypoint is (3 cm ahead of it)
+    ahead = planner.ik.fk(planner.waypoints[0])[:3, 3]
+    ahead = tcp[:3, 3] + 0.03 * (ahead - tcp[:3, 3]) / max(np.linalg.norm(ahead - tcp[:3, 3]), 1e-9)
+    box = Obstacle(None, make_pose(translation=ahead), box_half=np.array([0.02, 0.02, 0.02]))
+    monkeypatch.setattr(planner, "_hand_next_step", lambda: box)
+    action = planner.act()
+    assert planner.guard_count == 1 and planner.waypoints == [] and planner.replan_now
+    move = tcp[:3, :3] @ action[:3]  # the action's translation, in the world frame
+    assert np.linalg.norm(move) > 0.01 and move @ (tcp[:3, 3] - ahead) > 0  # away from the hand
+    assert action[6] == 1.0  # the gripper stays open
+    monkeypatch.setattr(
+        planner, "_hand_next_step", lambda: replace(box, pose=make_pose(translation=[9, 9, 9]))
+    )
+    planner.act()  # the hand has gone: it plans again at once and follows the new path
+    assert not planner.replan_now and planner.waypoints and planner.guard_count == 1

@@ -177,6 +177,24 @@ def test_grasp_rule_closes_then_retreats_and_carries():
     assert policy.select_action(_single_frame(_batch(b=2)))[1, 6] == 1  # reset forgets the grasp
 
 
+def test_the_carry_goes_around_the_hand_the_policy_last_saw():
+    cfg = _config()
+    policy = GenH2RPolicy(cfg)
+    frame = _single_frame(_batch(b=2))
+    pc = frame["observation.pointcloud"].clone()
+    pc[:, :60, :3] = torch.tensor([0.0, 0.0, 0.085])  # both grasp at once
+    way = np.array([0.11, -0.2, 0.25]) / np.linalg.norm([0.11, -0.2, 0.25])  # TCP (identity) -> goal
+    side = np.cross(way, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    pc[1, 60:90, :3] = torch.tensor(0.15 * way + 0.05 * side, dtype=torch.float32)  # env 1 sees a hand there
+    pc[1, 60:90, 3], pc[1, 60:90, 4] = 0, 1
+    frame["observation.pointcloud"] = pc
+    steps = [policy.select_action(frame) for _ in range(cfg.close_steps + cfg.retreat_steps + 1)]
+    carry_plain, carry_around = steps[-1][0, :3].numpy(), steps[-1][1, :3].numpy()
+    assert carry_plain @ way == pytest.approx(cfg.carry_step, abs=1e-5)  # no hand seen: to the goal
+    np.testing.assert_allclose(carry_around, -cfg.carry_step * side, atol=1e-5)  # away from the hand
+
+
 def test_occluded_object_keeps_the_last_cloud_that_saw_it():
     policy = GenH2RPolicy(_config())
     frame = _single_frame(_batch(b=1))

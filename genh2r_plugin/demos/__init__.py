@@ -2,5 +2,7 @@
 
 # Raised whenever what the experts do changes, so that demonstrations of two versions are never mixed in
 # one dataset or one results table. 2: the whole arm keeps clear of the person's hand at the chosen
-# grasp, and a plan the hand has moved into is dropped.
-EXPERT_VERSION = 2
+# grasp, and a plan the hand has moved into is dropped. 3: a reach step that would bring the arm within
+# 1 cm of where the hand will be backs away instead; the post-grasp carry turns to the arm's rest
+# orientation and goes around the hand.
+EXPERT_VERSION = 3

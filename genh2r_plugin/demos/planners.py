@@ -13,7 +13,9 @@ for and how often:
 
 The path is resampled to a constant joint-space step and executed as egocentric end-effector actions;
 once at the grasp the shared ``post_grasp.PostGrasp`` script closes the gripper (0.52 s), backs out 9 cm
-along the approach axis and carries the object to the goal in 3 cm steps.
+along the approach axis and carries the object to the goal in 3 cm steps, around the person's hand.
+Every reach step is checked against where the hand will be one step later: if the arm's next
+configuration would come within ``step_clearance`` of it, the TCP backs away and the expert replans.
 """
 
 from __future__ import annotations
@@ -47,6 +49,10 @@ class PlannerConfig:
     # metres the arm keeps from the person's hand at the stand-off and (less the fingers) at the grasp;
     # 0: not checked
     hand_clearance: float = 0.015
+    # every reach step: if the arm's next configuration would come within this of where the hand will be
+    # one step later, back the TCP away from the hand by ``back_away`` instead, and replan (0: off)
+    step_clearance: float = 0.01
+    back_away: float = 0.03
     resample_step: float = 0.08  # joint-space distance between executed waypoints (supp. eq. 2)
     # landmark foresight is capped at the next endpoint: from the forecaster (the paper's), the scene's
     # true segment ends, or none (the "w/o endpoints" ablation)
@@ -124,7 +130,8 @@ class HandoverPlanner:
 
     def reset(self) -> None:
         self.phase, self.step, self.waypoints, self.grasp_in_object = "reach", 0, [], None
-        self.plan_count, self.counter = 0, 0
+        self.plan_count, self.counter, self.guard_count, self.replan_now = 0, 0, 0, False
+        self.hand_center = None
         self.endpoints = self._endpoints() if self.cfg.kind == "landmark" else ()
         self._meshes = None  # the scene's hand and object obstacles, built on the first plan
 
@@ -224,14 +231,45 @@ class HandoverPlanner:
         )
         self.waypoints = list(resample_path(path, self.cfg.resample_step))
 
+    def _hand_next_step(self) -> Obstacle:
+        """The hand where it will be at the next control step (privileged: the person's trajectory)."""
+        env, spec = self.env, self.env.scene_specs[0]
+        t = float(env._human_t[0]) + (0.0 if env._stopped[0] else CONTROL_DT)
+        obj_pose = object_pose_at(spec.trajectory, min(t, spec.trajectory.duration))
+        return self._obstacles(obj_pose)[1]
+
+    def _guard(self, tcp: np.ndarray) -> np.ndarray | None:
+        """An action that backs the TCP away from the hand when the arm's next configuration would come
+        within ``step_clearance`` of it; None when the next step is clear."""
+        if self.cfg.step_clearance <= 0:
+            return None
+        q = self.env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)[:7]
+        q_next = self.waypoints[0][:7] if self.waypoints else q
+        hand = self._hand_next_step()
+        d, g = clearance([hand], self.points.world(q_next), 2 * self.cfg.step_clearance)
+        if d.min() >= self.cfg.step_clearance:
+            return None
+        d, g = clearance([hand], self.points.world(q), 4 * self.cfg.step_clearance)
+        away = g[np.argmin(d)]  # the hand's outward normal at the arm's nearest point
+        self.waypoints, self.replan_now = [], True
+        self.guard_count += 1
+        target = make_pose(
+            tcp[:3, :3], tcp[:3, 3] + self.cfg.back_away * away / max(np.linalg.norm(away), 1e-9)
+        )
+        return bounded_action(tcp, target, 1.0)
+
     # -- the action
     def act(self) -> np.ndarray:
         env = self.env
         tcp = env.tcp_world_pose(0)
         self.step += 1
         if self.phase == "reach":
-            if self._due():
+            if self._due() or self.replan_now:
+                self.replan_now = False
                 self._plan()
+            guard = self._guard(tcp)
+            if guard is not None:
+                return guard
             if self.grasp_in_object is None:
                 return np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)
             grasp = env.object_world_pose(0) @ self.grasp_in_object
@@ -248,7 +286,13 @@ class HandoverPlanner:
             self.counter += 1
             if np.linalg.norm(tcp[:3, 3] - grasp[:3, 3]) < 0.01 or self.counter > 8:
                 self.phase, self.counter = "post_grasp", 0
+                self.hand_center = self._hand_center()
             else:
                 return bounded_action(tcp, grasp, 1.0, max_pos=0.03)
         self.counter += 1
-        return self.cfg.post_grasp.action(tcp, self.counter - 1)
+        return self.cfg.post_grasp.action(tcp, self.counter - 1, self.hand_center)
+
+    def _hand_center(self) -> np.ndarray:
+        """The centre of the person's hand now (world; privileged: the policy uses the hand points it saw)."""
+        center = hand_mesh(self.env.scene_specs[0].hand).centroid
+        return (self.env.hand_world_pose(0) @ np.append(center, 1.0))[:3]

@@ -32,6 +32,7 @@ from .flow import (
 from .pointnet2 import PointNet2Encoder
 from .processor_genh2r import FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION
 
+MIN_HAND_POINTS = 10  # fewer hand points in a frame leave the last seen hand centre as it was
 # Control points of the Panda gripper in its TCP frame (z approach, y finger axis): wrist, palm centre,
 # the two finger bases and the two fingertips.
 MOTION_CACHE_FRAMES = 2_000_000  # about 400 MB of cached training motions at most
@@ -94,6 +95,7 @@ class GenH2RPolicy(PreTrainedPolicy):
         self._history: deque[tuple[Tensor, Tensor]] = deque(maxlen=self.config.history)  # frame stacking
         self._tracker = ObjectMotionTracker(self.config.history, **self.config.icp_settings)
         self._grasp_step: np.ndarray | None = None
+        self._hand_seen: list[np.ndarray | None] = []  # per env: the last seen hand points' centre, world
         if not hasattr(self, "_motion_cache"):
             self._motion_cache: dict[int, Tensor] = {}  # training: dataset frame index -> motions
 
@@ -163,6 +165,8 @@ class GenH2RPolicy(PreTrainedPolicy):
         b = len(pc)
         if self._grasp_step is None or len(self._grasp_step) != b:
             self._grasp_step = np.full(b, -1)
+            self._hand_seen = [None] * b
+        self._remember_hand(pc, tcp)
         in_region = self._closing_region_count(pc) >= cfg.grasp_min_points
         self._grasp_step[(self._grasp_step < 0) & in_region.cpu().numpy()] = 0
 
@@ -181,7 +185,8 @@ class GenH2RPolicy(PreTrainedPolicy):
         action = torch.cat([delta, torch.full_like(delta[:, :1], GRIPPER_OPEN)], -1)
         tcp_np = tcp.cpu().numpy().astype(np.float64)
         for i in np.flatnonzero(self._grasp_step >= 0):  # the grasp rule: close, retreat, carry (open loop)
-            action[i] = torch.from_numpy(self.post_grasp.action(tcp_np[i], int(self._grasp_step[i])))
+            step = self.post_grasp.action(tcp_np[i], int(self._grasp_step[i]), self._hand_seen[i])
+            action[i] = torch.from_numpy(step)
             self._grasp_step[i] += 1
         return action
 
@@ -256,6 +261,14 @@ class GenH2RPolicy(PreTrainedPolicy):
             .sum(-1)
             .mean(-1)
         )
+
+    def _remember_hand(self, pc: Tensor, tcp: Tensor) -> None:
+        """Keep where each env last saw the person's hand (the centre of its hand points, world frame):
+        the post-grasp carry goes around it, as the experts' does around the hand they know."""
+        hand = pc[..., 4] > 0
+        for i in np.flatnonzero((hand.sum(-1) >= MIN_HAND_POINTS).cpu().numpy()):
+            center = pc[i, hand[i], :3].double().mean(0).cpu().numpy()
+            self._hand_seen[i] = (tcp[i].double().cpu().numpy() @ np.append(center, 1.0))[:3]
 
     def _closing_region_count(self, pc: Tensor) -> Tensor:
         cfg = self.config
