@@ -397,7 +397,7 @@ def run(
         recorded_episodes = _recorded_episodes(out, r.name)
         args, _ = p.train_command(
             r.name,
-            _demo_root(p, scale, r.demos, state_only=r.policy != "genh2r"),
+            _demo_root(p, scale, r.demos),  # (a baseline's state-only copy compares the same: paths)
             list(r.policy_args),
             scale.steps,
             scale.batch_size,
@@ -488,11 +488,10 @@ def _recorded_episodes(out: Path, name: str) -> list[int] | None:
     return None
 
 
-def _demo_root(p: Pipeline, scale: Scale, key: str, state_only: bool = False) -> Path:
-    return p.out / "data" / f"{scale.demo_split}_{key}{STATE_ONLY_SUFFIX if state_only else ''}"
+def _demo_root(p: Pipeline, scale: Scale, key: str) -> Path:
+    return p.out / "data" / f"{scale.demo_split}_{key}"
 
 
-STATE_ONLY_SUFFIX = "_state"
 # what only genh2r reads: LeRobot's ACT and diffusion read observation.state and environment_state
 POINT_CLOUD_FEATURES = ("observation.pointcloud", "future_object_poses", "past_object_motion")
 
@@ -504,7 +503,7 @@ def _state_only_demos(p: Pipeline, data: Path) -> Path:
     came along with each of the 16 action frames of a diffusion sample: 203 ms a sample with it against
     16 ms without (``observation.state``, ``environment_state`` and a 16-step action chunk).
     """
-    out = data.with_name(data.name + STATE_ONLY_SUFFIX)
+    out = data.with_name(f"{data.name}_state")
     name = f"state_only_{data.name}"
     source = json.loads((data / "meta" / "info.json").read_text())
     source = {k: source[k] for k in ("total_episodes", "total_frames")}
