@@ -11,11 +11,12 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from genh2r_plugin.demos import EXPERT_VERSION
-from genh2r_plugin.demos.card import EPISODES_FILE, push_dataset
+from genh2r_plugin.demos.card import EPISODES_FILE, push_dataset, scene_ranges
 from genh2r_plugin.demos.generate import (
     Dart,
     ExpertVersionError,
     GenerateConfig,
+    RecipeMismatchError,
     dart_for_scene,
     generate,
     run_episode,
@@ -65,6 +66,12 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
     ds = LeRobotDataset("local/scripted", root=root)
     assert ds.num_episodes == len(kept) == second["kept_episodes"]
     assert second["metrics"]["counts"]["success"] == len(kept)
+    assert "scenes\n  3..10." in (root / "README.md").read_text()  # the card covers both runs
+    # a resume with another recipe would mix two kinds of episode: a clear error, nothing lost
+    other = GenerateConfig("simple_test", "scripted", 9, root=root, repo_id="local/scripted", num_points=512)
+    with pytest.raises(RecipeMismatchError, match=r"generation_state.json: config.num_points is '1024'"):
+        generate(other)
+    assert LeRobotDataset("local/scripted", root=root).num_episodes == len(kept)
     # episodes of other experts are never added to it: a clear error, and nothing written is lost
     assert state["expert_version"] == second["expert_version"] == EXPERT_VERSION
     state["expert_version"] = EXPERT_VERSION - 1
@@ -111,6 +118,11 @@ def test_bad_options_fail_before_any_work(tmp_path, args, message):
     )
     assert out.returncode == 2 and message in out.stderr
     assert not (tmp_path / "d").exists()
+
+
+def test_scene_ranges_name_every_attempted_scene_once():
+    assert scene_ranges([8, 0, 1, 2, 7, 2]) == "0..2, 7..8"
+    assert scene_ranges([5]) == "5..5"
 
 
 def test_dart_noise_perturbs_the_executed_actions_and_records_the_expert_labels():

@@ -40,6 +40,17 @@ def episode_metadata(state: dict, kept_scenes: list[int], split: str, planner: s
     return out
 
 
+def scene_ranges(scenes: list[int]) -> str:
+    """``[0, 1, 2, 7, 8]`` as ``"0..2, 7..8"``: the scenes attempted over every run into a dataset."""
+    runs: list[list[int]] = []
+    for s in sorted(set(scenes)):
+        if runs and s == runs[-1][1] + 1:
+            runs[-1][1] = s
+        else:
+            runs.append([s, s])
+    return ", ".join(f"{a}..{b}" for a, b in runs)
+
+
 def write_episode_metadata(root: Path, records: list[dict]) -> None:
     path = Path(root) / "meta" / EPISODES_FILE
     tmp = path.with_suffix(".json.tmp")
@@ -58,13 +69,20 @@ def card_kwargs(config: dict, report: dict) -> dict:
         cmd += f" --endpoints {config.get('endpoints', 'forecast')}"
     if float(config.get("dart_fraction", 0)) > 0:
         cmd += f" --dart-fraction {config['dart_fraction']}"
+    for name, default in (("camera", "raycast"), ("num_points", "1024")):
+        if str(config.get(name, default)) != default:
+            cmd += f" --{name.replace('_', '-')} {config[name]}"
+    if str(config.get("keep_failures", False)) == "True":
+        cmd += " --keep-failures"
+    start, count = int(config["start"]), int(config["num_scenes"])
+    scenes = config.get("scenes") or f"{start}..{start + count - 1}"
     description = f"""Human-to-robot handover demonstrations from genh2r-lerobot (the `lerobot_policy_genh2r`
 LeRobot plugin, a reimplementation of GenH2R, CVPR 2024), on procedural objects and a procedural hand.
 
 - **How it was generated**: `{cmd}`
 - **Expert**: `{config["planner"]}` (privileged: object and hand poses, the future trajectory, sampled
   antipodal grasps, seeded IK, joint-space trajectory optimisation), split `{config["split"]}`, scenes
-  {config["start"]}..{int(config["start"]) + int(config["num_scenes"]) - 1}. Only successful episodes
+  {scenes}. Only successful episodes
   are kept unless `--keep-failures`; every attempt is in `meta/{EPISODES_FILE}` (kept episodes) and the
   generation report.
 - **Expert results on these scenes**: {report.get("summary") or "n/a"}

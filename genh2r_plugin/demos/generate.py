@@ -21,7 +21,7 @@ import os
 import shutil
 import time
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +33,20 @@ log = logging.getLogger("genh2r.generate")
 EXPERTS = ("destination", "dense", "landmark", "scripted")
 STATE_FILE = "generation_state.json"
 STATE_FORMAT = 2  # with checkpoints (demos/checkpoint.py)
+# The options that decide what an episode holds: a resumed run must use the recorded ones, or the dataset
+# would mix episodes of two recipes. The rest (scene range, workers, checkpoints, Ray, Hub) may change.
+RECIPE_FIELDS = (
+    "split",
+    "planner",
+    "camera",
+    "num_points",
+    "keep_failures",
+    "dart_fraction",
+    "dart_steps",
+    "dart_translation",
+    "dart_rotation",
+    "endpoints",
+)
 
 
 @dataclass(frozen=True)
@@ -142,8 +156,10 @@ def run_episode(
     num_points: int,
     dart: Dart | None = None,
     endpoints: str = "forecast",
+    keep_failures: bool = True,
 ) -> EpisodeRecord:
-    """Simulate one expert episode (in a worker) and return its frames and outcome."""
+    """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
+    (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back)."""
     import gymnasium as gym
     import torch
 
@@ -178,7 +194,10 @@ def run_episode(
         if term or trunc:
             break
     outcome = Outcome(int(info["outcome"])).label
-    add_object_motions(frames)
+    if outcome == "success" or keep_failures:
+        add_object_motions(frames)
+    else:
+        frames = []
     return EpisodeRecord(
         index, outcome, float(info["outcome_time"]), steps, time.perf_counter() - t0, frames, dart is not None
     )
@@ -260,6 +279,27 @@ class ExpertVersionError(ValueError):
     """A dataset started by experts of another version (``genh2r_plugin.demos.EXPERT_VERSION``)."""
 
 
+class RecipeMismatchError(ValueError):
+    """A resumed run whose options would change what the dataset's episodes hold (``RECIPE_FIELDS``)."""
+
+
+def _record_config(root: Path, state: dict, cfg: GenerateConfig) -> None:
+    """Record this run's options; on a resume, refuse any recipe option that differs from the recorded one."""
+    current = {f.name: str(getattr(cfg, f.name)) for f in fields(cfg)}
+    recorded = state.get("config")
+    if recorded is not None:
+        defaults = {f.name: str(f.default) for f in fields(cfg)}
+        for name in RECIPE_FIELDS:
+            was = recorded.get(name, defaults[name])  # a field added since: the old runs had its default
+            if was != current[name]:
+                raise RecipeMismatchError(
+                    f"{sidecar(root) / STATE_FILE}: config.{name} is {was!r} for the episodes already in "
+                    f"{root}, got {current[name]!r}; resume with {name} = {was!r}, or generate into a new "
+                    "--root"
+                )
+    state["config"] = current  # the scene range, workers and so on of the latest run
+
+
 def _check_expert_version(root: Path, state: dict) -> None:
     """Refuse to add episodes from these experts to a dataset started by experts of another version."""
     from . import EXPERT_VERSION
@@ -281,7 +321,16 @@ def _write_state(root: Path, state: dict) -> None:
 
 def _episode_results(cfg: GenerateConfig, todo: list[int]):
     args = [
-        (cfg.split, i, cfg.planner, cfg.camera, cfg.num_points, dart_for_scene(cfg, i), cfg.endpoints)
+        (
+            cfg.split,
+            i,
+            cfg.planner,
+            cfg.camera,
+            cfg.num_points,
+            dart_for_scene(cfg, i),
+            cfg.endpoints,
+            cfg.keep_failures,
+        )
         for i in todo
     ]
     if cfg.ray_address:
@@ -321,7 +370,7 @@ def generate(cfg: GenerateConfig) -> dict:
     _recover_interrupted(cfg.root)
     done, state = _done_scenes(cfg.root)
     _check_expert_version(cfg.root, state)
-    state.setdefault("config", {k: str(v) for k, v in asdict(cfg).items()})
+    _record_config(cfg.root, state, cfg)
     state["format"] = STATE_FORMAT
     _write_state(cfg.root, state)  # from now on, an interruption is recognised as one
     todo = [i for i in range(cfg.start, cfg.start + cfg.num_scenes) if i not in done]
@@ -376,7 +425,7 @@ def generate(cfg: GenerateConfig) -> dict:
         if cfg.push_to_hub:
             from .card import push_dataset
 
-            push_dataset(cfg.root, cfg.repo_id, state["config"], report)
+            push_dataset(cfg.root, cfg.repo_id, _card_config(state), report)
     return report
 
 
@@ -390,7 +439,13 @@ def _write_card_and_metadata(cfg: GenerateConfig, state: dict, report: dict) -> 
     scenes = np.asarray(ds.hf_dataset["scene_index"]).reshape(-1)
     kept = [int(scenes[np.flatnonzero(episodes == e)[0]]) for e in range(ds.num_episodes)]
     write_episode_metadata(cfg.root, episode_metadata(state, kept, cfg.split, cfg.planner))
-    write_card(cfg.root, cfg.repo_id, state["config"], report)
+    write_card(cfg.root, cfg.repo_id, _card_config(state), report)
+
+
+def _card_config(state: dict) -> dict:
+    from .card import scene_ranges
+
+    return {**state["config"], "scenes": scene_ranges([int(k) for k in state["attempts"]])}
 
 
 def _report(cfg: GenerateConfig, state: dict, wall: float) -> dict:
@@ -468,7 +523,7 @@ def main(argv: list[str] | None = None) -> None:
         p.error(str(exc))
     try:
         report = generate(cfg)
-    except ExpertVersionError as exc:
+    except (ExpertVersionError, RecipeMismatchError) as exc:
         p.error(str(exc))
     print(json.dumps(report, indent=2))
 
