@@ -104,27 +104,36 @@ def time_split(split: str, planner: str, scenes: list[int]) -> dict:
 
 
 def scaling(split: str, planner: str, scenes: int) -> dict:
-    """Wall time of genh2r-generate with 1 and with 2 worker processes on the same scenes."""
-    from genh2r_plugin.demos.generate import GenerateConfig, generate
+    """Wall time of the ``genh2r-generate`` command with 1 and with 2 worker processes on the same scenes.
+
+    Each run is a fresh process, as a user runs it, so both pay the imports. ``episode_s`` sums the
+    workers' own time in episodes; ``episode_s / (workers * wall)`` is the share of the wall time that the
+    cores spent simulating (the rest: start-up, the writer, the last scenes' imbalance).
+    """
+    import subprocess
+    import sys
+
+    from genh2r_plugin.demos.generate import STATE_FILE, sidecar
 
     out = {}
     for workers in (1, 2):
         root = Path(tempfile.mkdtemp()) / "ds"
+        cmd = [sys.executable, "-m", "genh2r_plugin.demos.generate", "--split", split, "--planner", planner]
+        cmd += ["--num-scenes", str(scenes), "--workers", str(workers), "--root", str(root)]
+        cmd += ["--repo-id", "local/bench", "--checkpoint-every", "1000"]
         t0 = time.perf_counter()
-        generate(
-            GenerateConfig(
-                split,
-                planner,
-                num_scenes=scenes,
-                workers=workers,
-                root=root,
-                repo_id="local/bench",
-                checkpoint_every=1000,
-            )
-        )
-        out[workers] = time.perf_counter() - t0
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - t0
+        attempts = json.loads((sidecar(root) / STATE_FILE).read_text())["attempts"].values()
+        episode_s = sum(a["wall_s"] for a in attempts)
+        out[workers] = {"wall_s": wall, "episode_s": episode_s, "busy_share": episode_s / (workers * wall)}
         shutil.rmtree(root.parent, ignore_errors=True)
-    return {"wall_s_1_worker": out[1], "wall_s_2_workers": out[2], "speedup": out[1] / out[2]}
+    return {
+        "wall_s_1_worker": out[1]["wall_s"],
+        "wall_s_2_workers": out[2]["wall_s"],
+        "speedup": out[1]["wall_s"] / out[2]["wall_s"],
+        "runs": out,
+    }
 
 
 def main() -> None:
@@ -161,7 +170,8 @@ def main() -> None:
         s = results["scaling_landmark"]
         print(
             f"\nlandmark, {a.scaling_scenes} scenes: 1 worker {s['wall_s_1_worker']:.1f} s, 2 workers "
-            f"{s['wall_s_2_workers']:.1f} s, speed-up {s['speedup']:.2f}x"
+            f"{s['wall_s_2_workers']:.1f} s, speed-up {s['speedup']:.2f}x; share of the cores in episodes: "
+            f"{s['runs'][1]['busy_share']:.0%} (1 worker), {s['runs'][2]['busy_share']:.0%} (2 workers)"
         )
     print(f"wrote {a.out}")
 
