@@ -43,6 +43,7 @@ from .rules import GOAL_CENTER, HandoverRules, Outcome, Reading
 CONTROL_DT = 0.13
 SIM_FREQ = 200
 SUBSTEPS = 26  # SIM_FREQ * CONTROL_DT
+COLLECT_EVERY = 10  # scene rebuilds between full garbage collections (HandoverEnv._clear)
 CHECK_EVERY = 4  # rules and the reactive stop are checked at 50 Hz (every 20 ms)
 MAX_EPISODE_STEPS = 100  # 13 s
 STOP_DISTANCE = 0.1
@@ -193,6 +194,21 @@ class HandoverEnv(BaseEnv):
         # identical DART episodes diverged after 39 steps). Costs one scene build per reset.
         options["reconfigure"] = True
         return super().reset(seed=seed, options=options)
+
+    def _clear(self):
+        """ManiSkill 3.0.1's ``_clear`` (run before every scene rebuild), with its full garbage collection
+        only every ``COLLECT_EVERY`` rebuilds when nothing is rendered. ManiSkill collects to free GPU render
+        memory; with no renderer the collection was half of a reset (0.26 -> 0.14 s, t0_test). Never
+        collecting let the old scenes' reference cycles pile up (resident memory +14 % over 1,000 resets)."""
+        self._clears = getattr(self, "_clears", 0) + 1
+        if self._render_device is not None or self._clears % COLLECT_EVERY == 0:
+            return super()._clear()
+        self._close_viewer()
+        self.agent = None
+        self._sensors = dict()
+        self._human_render_cameras = dict()
+        self.scene = None
+        self._hidden_objects = []
 
     def _load_scene(self, options: dict):
         builder = self.scene.create_actor_builder()
