@@ -127,6 +127,7 @@ class HandoverEnv(BaseEnv):
         if camera == "raycast" and kwargs.get("render_mode") is None:
             # nothing is rendered: no renderer, which makes each per-episode scene rebuild ~3x cheaper
             kwargs.setdefault("render_backend", "none")
+        self._clears = 0  # scene rebuilds so far (_clear); the first happens inside BaseEnv.__init__
         super().__init__(*args, robot_uids=robot_uids, control_mode=control_mode, **kwargs)
         # HandoverSim's 0.13 s control step is not a whole number of Hz: set the step count directly.
         self._control_freq = 1.0 / CONTROL_DT
@@ -198,9 +199,9 @@ class HandoverEnv(BaseEnv):
     def _clear(self):
         """ManiSkill 3.0.1's ``_clear`` (run before every scene rebuild), with its full garbage collection
         only every ``COLLECT_EVERY`` rebuilds when nothing is rendered. ManiSkill collects to free GPU render
-        memory; with no renderer the collection was half of a reset (0.26 -> 0.14 s, t0_test). Never
+        memory; with no renderer it was about half of a reset (0.27-0.30 -> 0.15 s, t0_test). Never
         collecting let the old scenes' reference cycles pile up (resident memory +14 % over 1,000 resets)."""
-        self._clears = getattr(self, "_clears", 0) + 1
+        self._clears += 1
         if self._render_device is not None or self._clears % COLLECT_EVERY == 0:
             return super()._clear()
         self._close_viewer()

@@ -34,10 +34,10 @@ from .processor_genh2r import FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION
 
 MIN_HAND_POINTS = 10  # fewer hand points in a frame leave the last seen hand centre as it was
 
-# Control points of the Panda gripper in its TCP frame (z approach, y finger axis): wrist, palm centre,
-# the two finger bases and the two fingertips.
 MOTION_CACHE_FRAMES = 2_000_000  # about 400 MB of cached training motions at most
 
+# Control points of the Panda gripper in its TCP frame (z approach, y finger axis): wrist, palm centre,
+# the two finger bases and the two fingertips.
 GRIPPER_POINTS = [
     [0, 0, -0.10],
     [0, 0, -0.05],
