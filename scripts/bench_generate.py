@@ -42,10 +42,17 @@ def time_split(split: str, planner: str, scenes: list[int]) -> dict:
     import genh2r_plugin  # noqa: F401
     from genh2r_plugin.demos import ik as ik_mod
     from genh2r_plugin.demos import planners as planners_mod
-    from genh2r_plugin.demos.writer import FPS, add_object_motions, dataset_features, frame_from_step
+    from genh2r_plugin.demos.writer import (
+        FPS,
+        add_object_motions,
+        dataset_features,
+        frame_from_step,
+        skip_image_embedding_without_images,
+    )
     from genh2r_plugin.sim.scripted import ScriptedHandover
 
     torch.set_num_threads(1)
+    skip_image_embedding_without_images()  # as genh2r-generate does
     timers = Timers()
     ik_mod.ArmIK.solve = timers.wrap("ik", ik_mod.ArmIK.solve)
     planners_mod.optimize_path = timers.wrap("optimisation", planners_mod.optimize_path)

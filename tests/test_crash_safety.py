@@ -16,6 +16,7 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from genh2r_plugin.demos.generate import GenerateConfig, generate, sidecar
+from genh2r_plugin.demos.writer import episode_and_scene_indices
 
 SCENES = list(range(3, 19))  # enough work that every one of the 6 runs is still going when killed
 
@@ -45,7 +46,7 @@ def _command(root) -> list[str]:
 
 def _frames(root, repo_id) -> dict[int, dict[str, np.ndarray]]:
     ds = LeRobotDataset(repo_id, root=root)
-    scenes = np.asarray(ds.hf_dataset["scene_index"]).reshape(-1)
+    scenes = episode_and_scene_indices(ds)[1]
     out = {}
     for key in ("action", "observation.state", "observation.pointcloud"):
         values = np.stack([np.asarray(x) for x in ds.hf_dataset[key]])
@@ -74,8 +75,7 @@ def test_sigkill_at_random_moments_then_resume_gives_the_uninterrupted_dataset(t
 
     ds = LeRobotDataset("local/crash", root=root)
     assert ds.num_episodes == len(SCENES)
-    episodes = np.asarray(ds.hf_dataset["episode_index"]).reshape(-1)
-    scenes = np.asarray(ds.hf_dataset["scene_index"]).reshape(-1)
+    episodes, scenes = episode_and_scene_indices(ds)
     per_episode = [set(scenes[episodes == e].tolist()) for e in range(ds.num_episodes)]
     assert all(len(s) == 1 for s in per_episode)  # one scene per episode
     assert sorted(next(iter(s)) for s in per_episode) == SCENES  # each requested scene exactly once

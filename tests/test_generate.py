@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from genh2r_plugin.demos import EXPERT_VERSION
@@ -22,11 +23,14 @@ from genh2r_plugin.demos.generate import (
     run_episode,
     sidecar,
 )
+from genh2r_plugin.demos.writer import WRIST_IMAGE_KEY, episode_and_scene_indices
+from genh2r_plugin.lerobot_env import GenH2RGymEnv
+from genh2r_plugin.sim.render_check import has_render_device
 
 
 def _scenes(root) -> list[int]:
     ds = LeRobotDataset(root.name, root=root)
-    return sorted(int(x) for x in np.unique(np.asarray(ds.hf_dataset["scene_index"]).reshape(-1)))
+    return sorted(int(x) for x in np.unique(episode_and_scene_indices(ds)[1]))
 
 
 def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
@@ -97,6 +101,8 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
         (["--workers", "0"], "--workers must be >= 1"),
         (["--camera", "lidar"], "unknown camera 'lidar'"),
         (["--dart-fraction", "1.5"], "--dart-fraction must be in [0, 1]"),
+        (["--wrist-rgb", "64"], "--wrist-rgb needs --camera sapien (got 'raycast')"),
+        (["--wrist-rgb", "8", "--camera", "sapien"], "--wrist-rgb must be 0 (no images) or 16..1024"),
     ],
 )
 def test_bad_options_fail_before_any_work(tmp_path, args, message):
@@ -205,8 +211,8 @@ def test_generating_the_same_scenes_twice_gives_identical_frames(tmp_path):
         GenerateConfig("simple_test", "scripted", 4, start=2, root=b, repo_id="local/b", keep_failures=True)
     )
     da, db = LeRobotDataset("local/a", root=a), LeRobotDataset("local/b", root=b)
-    sa = np.asarray(da.hf_dataset["scene_index"]).reshape(-1)
-    sb = np.asarray(db.hf_dataset["scene_index"]).reshape(-1)
+    sa = episode_and_scene_indices(da)[1]
+    sb = episode_and_scene_indices(db)[1]
     for key in ("action", "observation.state", "observation.pointcloud", "future_object_poses"):
         xa = np.stack([np.asarray(x) for x in da.hf_dataset[key]])
         xb = np.stack([np.asarray(x) for x in db.hf_dataset[key]])
@@ -224,3 +230,28 @@ def test_the_sapien_camera_is_refused_before_any_work_where_it_cannot_render(tmp
     with pytest.raises(ValueError, match="camera 'sapien' needs a Vulkan render device"):
         generate(cfg)
     assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.skipif(
+    not has_render_device(), reason="SAPIEN finds no Vulkan render device (run scripts/setup.sh)"
+)
+def test_wrist_images_are_stored_as_the_eval_env_gives_them(tmp_path):
+    """``--wrist-rgb``: each frame holds the wrist camera's image, the one ``lerobot-eval
+    --env.wrist_pixels=true`` gives a policy at the same state, under the same key."""
+    root = tmp_path / "rgb"
+    cfg = GenerateConfig(
+        "simple_test", "scripted", 1, start=4, root=root, repo_id="local/rgb", camera="sapien", wrist_rgb=32
+    )
+    generate(cfg)
+    ds = LeRobotDataset("local/rgb", root=root)
+    assert ds.meta.features[WRIST_IMAGE_KEY]["dtype"] == "image"
+    first, last = ds[0][WRIST_IMAGE_KEY], ds[ds.num_frames - 1][WRIST_IMAGE_KEY]
+    assert first.shape == (3, 32, 32) and float(first.std()) > 0.05  # a rendered view, not a blank frame
+    assert float((first - last).abs().mean()) > 0.02  # the camera moved with the hand
+
+    env = GenH2RGymEnv("simple_test", [4], wrist_pixels=True, wrist_size=32)
+    obs, _ = env.reset(seed=1000)
+    pixels = torch.from_numpy(obs["pixels"]["wrist"]).permute(2, 0, 1).float() / 255
+    env.close()
+    assert float((pixels - first).abs().max()) < 1e-6
+    assert "--wrist-rgb 32" in (root / "README.md").read_text()

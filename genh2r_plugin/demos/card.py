@@ -74,6 +74,16 @@ def card_kwargs(config: dict, report: dict) -> dict:
             cmd += f" --{name.replace('_', '-')} {config[name]}"
     if str(config.get("keep_failures", False)) == "True":
         cmd += " --keep-failures"
+    wrist = int(config.get("wrist_rgb", 0))
+    if wrist:
+        cmd += f" --wrist-rgb {wrist}"
+    images = (
+        f"\n  `observation.images.wrist` uint8 ({wrist}, {wrist}, 3): the wrist camera's RGB, for image "
+        f"policies (evaluate them with `--env.wrist_pixels=true --env.wrist_size={wrist}`)."
+        if wrist
+        else ""
+    )
+    points = config.get("num_points", 1024)
     start, count = int(config["start"]), int(config["num_scenes"])
     scenes = config.get("scenes") or f"{start}..{start + count - 1}"
     description = f"""Human-to-robot handover demonstrations from genh2r-lerobot (the `lerobot_policy_genh2r`
@@ -86,12 +96,12 @@ LeRobot plugin, a reimplementation of GenH2R, CVPR 2024), on procedural objects 
   are kept unless `--keep-failures`; every attempt is in `meta/{EPISODES_FILE}` (kept episodes) and the
   generation report.
 - **Expert results on these scenes**: {report.get("summary") or "n/a"}
-- **Frames** (one per 0.13 s control step): `observation.pointcloud` int16 (1024, 4) (xyz in the
+- **Frames** (one per 0.13 s control step): `observation.pointcloud` int16 ({points}, 4) (xyz in the
   end-effector frame in mm, label 0 none / 1 object / 2 hand), `observation.state` (9 joints + TCP pose),
   `observation.environment_state` (privileged object and hand poses), `action` (egocentric delta pose +
   gripper), `future_object_poses` (the object's next 3 poses in the current end-effector frame),
   `past_object_motion` (the object's world motion from each of the 3 previous frames, found by the genh2r
-  policy's ICP tracker from the clouds alone: its flow input, stored so training loads one frame).
+  policy's ICP tracker from the clouds alone: its flow input, stored so training loads one frame).{images}
 - **Use**: `lerobot-train --dataset.repo_id=... --policy.type=genh2r` (or act, diffusion), then
   `lerobot-eval --policy.path=... --env.type=genh2r`.
 """

@@ -46,6 +46,7 @@ RECIPE_FIELDS = (
     "dart_translation",
     "dart_rotation",
     "endpoints",
+    "wrist_rgb",
 )
 
 
@@ -69,6 +70,7 @@ class GenerateConfig:
     dart_rotation: float = 0.2  # uniform in +-, radians per axis
     push_to_hub: bool = False
     endpoints: str = "forecast"  # landmark's endpoints: forecast | true | none
+    wrist_rgb: int = 0  # > 0: also store the wrist camera's RGB, this many pixels square (camera "sapien")
 
     def validate(self) -> None:
         """Every option is checked before any work starts."""
@@ -99,6 +101,13 @@ class GenerateConfig:
             )
         if self.camera not in CAMERA_BACKENDS:
             raise ValueError(f"unknown camera {self.camera!r}; allowed: {list(CAMERA_BACKENDS)}")
+        if self.wrist_rgb and not 16 <= self.wrist_rgb <= 1024:
+            raise ValueError(f"--wrist-rgb must be 0 (no images) or 16..1024 pixels, got {self.wrist_rgb}")
+        if self.wrist_rgb and self.camera != "sapien":
+            raise ValueError(
+                f"--wrist-rgb needs --camera sapien (got {self.camera!r}): the images and the point cloud "
+                "come from one rendered wrist camera, as in lerobot-eval --env.wrist_pixels=true"
+            )
         if self.camera == "sapien":
             from ..sim.render_check import has_render_device
 
@@ -157,9 +166,11 @@ def run_episode(
     dart: Dart | None = None,
     endpoints: str = "forecast",
     keep_failures: bool = True,
+    wrist_rgb: int = 0,
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
-    (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back)."""
+    (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back). With
+    ``wrist_rgb`` pixels, the wrist camera renders at that size and each frame also holds its RGB."""
     import gymnasium as gym
     import torch
 
@@ -171,10 +182,13 @@ def run_episode(
     from .writer import add_object_motions, frame_from_step
 
     torch.set_num_threads(1)
-    key = (split, camera, num_points)
+    key = (split, camera, num_points, wrist_rgb)
     if key not in _WORKER_ENV:
         _WORKER_ENV.clear()
-        _WORKER_ENV[key] = gym.make("GenH2R-Handover-v0", split=split, camera=camera, num_points=num_points)
+        size = {"camera_size": wrist_rgb} if wrist_rgb else {}  # as GenH2REnv does for --env.wrist_pixels
+        _WORKER_ENV[key] = gym.make(
+            "GenH2R-Handover-v0", split=split, camera=camera, num_points=num_points, **size
+        )
     env = _WORKER_ENV[key]
     t0 = time.perf_counter()
     obs, info = env.reset(options={"scene_index": index})
@@ -187,7 +201,7 @@ def run_episode(
     rng = np.random.default_rng(dart.seed) if dart else None
     while True:
         action = expert.act()
-        frames.append(frame_from_step(env, obs, info, action))  # the label: the expert's action
+        frames.append(frame_from_step(env, obs, info, action, bool(wrist_rgb)))  # label: the expert's action
         executed = action + dart.noise(rng) if dart and steps < dart.steps else action
         obs, _, term, trunc, info = env.step(executed)
         steps += 1
@@ -223,8 +237,10 @@ def _done_scenes(root: Path) -> tuple[set[int], dict]:
     if (root / "meta" / "info.json").exists():
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-        ds = LeRobotDataset(root.name, root=root)
-        done |= {int(x) for x in np.unique(np.asarray(ds.hf_dataset["scene_index"]).reshape(-1))}
+        from .writer import episode_and_scene_indices
+
+        _, scenes = episode_and_scene_indices(LeRobotDataset(root.name, root=root))
+        done |= {int(x) for x in np.unique(scenes)}
     return done, state
 
 
@@ -330,6 +346,7 @@ def _episode_results(cfg: GenerateConfig, todo: list[int]):
             dart_for_scene(cfg, i),
             cfg.endpoints,
             cfg.keep_failures,
+            cfg.wrist_rgb,
         )
         for i in todo
     ]
@@ -362,9 +379,10 @@ def generate(cfg: GenerateConfig) -> dict:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
-    from .writer import FPS, dataset_features
+    from .writer import FPS, dataset_features, skip_image_embedding_without_images
 
     cfg.validate()
+    skip_image_embedding_without_images()
     cfg.root.parent.mkdir(parents=True, exist_ok=True)
     sidecar(cfg.root).mkdir(exist_ok=True)
     _recover_interrupted(cfg.root)
@@ -382,7 +400,7 @@ def generate(cfg: GenerateConfig) -> dict:
         return LeRobotDataset.create(
             cfg.repo_id,
             fps=FPS,
-            features=dataset_features(cfg.num_points),
+            features=dataset_features(cfg.num_points, cfg.wrist_rgb),
             root=cfg.root,
             use_videos=False,
             robot_type="panda",
@@ -433,10 +451,10 @@ def _write_card_and_metadata(cfg: GenerateConfig, state: dict, report: dict) -> 
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from .card import episode_metadata, write_card, write_episode_metadata
+    from .writer import episode_and_scene_indices
 
     ds = LeRobotDataset(cfg.repo_id, root=cfg.root)
-    episodes = np.asarray(ds.hf_dataset["episode_index"]).reshape(-1)
-    scenes = np.asarray(ds.hf_dataset["scene_index"]).reshape(-1)
+    episodes, scenes = episode_and_scene_indices(ds)
     kept = [int(scenes[np.flatnonzero(episodes == e)[0]]) for e in range(ds.num_episodes)]
     write_episode_metadata(cfg.root, episode_metadata(state, kept, cfg.split, cfg.planner))
     write_card(cfg.root, cfg.repo_id, _card_config(state), report)
@@ -495,6 +513,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--dart-translation", type=float, default=0.04)
     p.add_argument("--dart-rotation", type=float, default=0.2)
     p.add_argument("--endpoints", default="forecast", help="landmark endpoints: forecast | true | none")
+    p.add_argument(
+        "--wrist-rgb",
+        type=int,
+        default=0,
+        help="also store the wrist camera's RGB as observation.images.wrist, this many pixels square "
+        "(needs --camera sapien; 0: none)",
+    )
     p.add_argument("--push-to-hub", action="store_true", help="upload with LeRobot's push_to_hub at the end")
     a = p.parse_args(argv)
     cfg = GenerateConfig(
@@ -516,6 +541,7 @@ def main(argv: list[str] | None = None) -> None:
         dart_rotation=a.dart_rotation,
         push_to_hub=a.push_to_hub,
         endpoints=a.endpoints,
+        wrist_rgb=a.wrist_rgb,
     )
     try:
         cfg.validate()

@@ -10,7 +10,9 @@ One episode per scene, one frame per control step (fps = 1 / 0.13 s). Per frame:
   to now, oldest first, as the genh2r policy's ICP tracker sees it from the clouds (not privileged: the
   same computation the policy runs online, stored so that training needs neither the past clouds nor
   ICP);
-- ``scene_index``: int64 (1,) -- which scene of the split the episode replays.
+- ``scene_index``: int64 (1,) -- which scene of the split the episode replays;
+- ``observation.images.wrist`` (only with ``genh2r-generate --wrist-rgb N``): uint8 (N, N, 3), the wrist
+  camera's RGB for image policies, the key ``lerobot-eval --env.wrist_pixels=true`` gives them.
 """
 
 from __future__ import annotations
@@ -25,11 +27,21 @@ from ..policies.genh2r.processor_genh2r import GenH2RPointCloudProcessorStep
 CONTROL_DT = 0.13
 FPS = 1.0 / CONTROL_DT
 TASK = "take the object from the person's hand and bring it to the goal"
+WRIST_IMAGE_KEY = "observation.images.wrist"  # lerobot-eval's name for the env's ``pixels/wrist``
 
 
-def dataset_features(num_points: int = 1024) -> dict:
+def dataset_features(num_points: int = 1024, wrist_rgb: int = 0) -> dict:
+    """LeRobot features of the frames; ``wrist_rgb`` > 0 adds the wrist image (PNG, in the parquet)."""
     pose = POSE_NAMES
+    images = {
+        WRIST_IMAGE_KEY: {
+            "dtype": "image",
+            "shape": (wrist_rgb, wrist_rgb, 3),
+            "names": ["height", "width", "channels"],
+        }
+    }
     return {
+        **(images if wrist_rgb else {}),
         "observation.pointcloud": {
             "dtype": "int16",
             "shape": (num_points, 4),
@@ -56,8 +68,9 @@ def dataset_features(num_points: int = 1024) -> dict:
     }
 
 
-def frame_from_step(env, obs: dict, info: dict, action: np.ndarray) -> dict:
-    """The dataset frame for the observation ``obs`` and the action taken from it."""
+def frame_from_step(env, obs: dict, info: dict, action: np.ndarray, wrist_rgb: bool = False) -> dict:
+    """The dataset frame for the observation ``obs`` and the action taken from it (and, with
+    ``wrist_rgb``, the wrist camera's image of the same state: it is rendered before the step)."""
     u = env.unwrapped
     seen = policy_observation(env, obs)
     tcp_inv = invert_pose(u.tcp_world_pose(0))
@@ -70,6 +83,7 @@ def frame_from_step(env, obs: dict, info: dict, action: np.ndarray) -> dict:
         "future_object_poses": np.stack([pose_vector(tcp_inv @ f) for f in future]).astype(np.float32),
         "scene_index": np.array([u.scene_specs[0].index], np.int64),
         "task": TASK,
+        **({WRIST_IMAGE_KEY: u.wrist_rgb(0)} if wrist_rgb else {}),
     }
 
 
@@ -87,3 +101,34 @@ def add_object_motions(frames: list[dict]) -> list[dict]:
         motions = tracker.update(tracker.see(pc, tcp), tcp)[0].double().numpy()
         f["past_object_motion"] = np.stack([pose_vector(m) for m in motions]).astype(np.float32)
     return frames
+
+
+def episode_and_scene_indices(ds) -> tuple[np.ndarray, np.ndarray]:
+    """Every frame's episode and scene index (1-D int64) of a LeRobotDataset. Only these two columns are
+    read: indexing a column of the full dataset decodes every row, point clouds included (18 s for 100
+    episodes, against 0.01 s)."""
+    columns = ds.hf_dataset.select_columns(["episode_index", "scene_index"]).with_format("numpy")[:]
+    return columns["episode_index"].reshape(-1), columns["scene_index"].reshape(-1)
+
+
+def skip_image_embedding_without_images() -> None:
+    """Make LeRobot's per-episode ``embed_images`` a no-op for datasets that have no image feature.
+
+    LeRobot runs a row-by-row ``datasets.map`` over every saved episode to embed image bytes; without an
+    image feature it changes nothing (``embed_table_storage`` returns the same arrays) but cost 0.25-0.3 s
+    of a t0 landmark episode's ~3 s. Datasets with images (``--wrist-rgb``) still go through it. Idempotent.
+    """
+    from datasets.features.features import require_storage_embed
+    from lerobot.datasets import dataset_writer
+
+    embed = dataset_writer.embed_images
+    if getattr(embed, "_genh2r_skips_without_images", False):
+        return
+
+    def embed_images(dataset):
+        if any(require_storage_embed(f) for f in dataset.features.values()):
+            return embed(dataset)
+        return dataset
+
+    embed_images._genh2r_skips_without_images = True
+    dataset_writer.embed_images = embed_images
