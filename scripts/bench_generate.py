@@ -111,34 +111,42 @@ def time_split(split: str, planner: str, scenes: list[int]) -> dict:
 
 
 def scaling(split: str, planner: str, scenes: int) -> dict:
-    """Wall time of the ``genh2r-generate`` command with 1 and with 2 worker processes on the same scenes.
+    """Wall time of the ``genh2r-generate`` command with 1 and with 2 worker processes, each on the first
+    ``scenes // 3`` and on the first ``scenes`` scenes.
 
-    Each run is a fresh process, as a user runs it, so both pay the imports. ``episode_s`` sums the
-    workers' own time in episodes; ``episode_s / (workers * wall)`` is the share of the wall time that the
-    cores spent simulating (the rest: start-up, the writer, the last scenes' imbalance).
+    Each run is a fresh process, as a user runs it, so every run pays the imports and the workers'
+    start-up. ``speedup`` is the ratio of the walls on ``scenes``; ``marginal_speedup`` the ratio of the
+    extra wall the last two thirds of the scenes cost, i.e. the speed-up of a long run once the start-up
+    is paid. ``busy_share`` = the workers' own time in episodes / (workers x wall).
     """
     import subprocess
     import sys
 
     from genh2r_plugin.demos.generate import STATE_FILE, sidecar
 
-    out = {}
-    for workers in (1, 2):
+    def run(workers: int, count: int) -> dict:
         root = Path(tempfile.mkdtemp()) / "ds"
         cmd = [sys.executable, "-m", "genh2r_plugin.demos.generate", "--split", split, "--planner", planner]
-        cmd += ["--num-scenes", str(scenes), "--workers", str(workers), "--root", str(root)]
+        cmd += ["--num-scenes", str(count), "--workers", str(workers), "--root", str(root)]
         cmd += ["--repo-id", "local/bench", "--checkpoint-every", "1000"]
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         wall = time.perf_counter() - t0
         attempts = json.loads((sidecar(root) / STATE_FILE).read_text())["attempts"].values()
         episode_s = sum(a["wall_s"] for a in attempts)
-        out[workers] = {"wall_s": wall, "episode_s": episode_s, "busy_share": episode_s / (workers * wall)}
         shutil.rmtree(root.parent, ignore_errors=True)
+        return {"wall_s": wall, "episode_s": episode_s, "busy_share": episode_s / (workers * wall)}
+
+    short = max(scenes // 3, 1)
+    out = {w: {"short": run(w, short), "long": run(w, scenes)} for w in (1, 2)}
+    extra = {w: out[w]["long"]["wall_s"] - out[w]["short"]["wall_s"] for w in (1, 2)}
     return {
-        "wall_s_1_worker": out[1]["wall_s"],
-        "wall_s_2_workers": out[2]["wall_s"],
-        "speedup": out[1]["wall_s"] / out[2]["wall_s"],
+        "scenes": scenes,
+        "short_scenes": short,
+        "wall_s_1_worker": out[1]["long"]["wall_s"],
+        "wall_s_2_workers": out[2]["long"]["wall_s"],
+        "speedup": out[1]["long"]["wall_s"] / out[2]["long"]["wall_s"],
+        "marginal_speedup": extra[1] / extra[2],
         "runs": out,
     }
 
@@ -178,7 +186,9 @@ def main() -> None:
         print(
             f"\nlandmark, {a.scaling_scenes} scenes: 1 worker {s['wall_s_1_worker']:.1f} s, 2 workers "
             f"{s['wall_s_2_workers']:.1f} s, speed-up {s['speedup']:.2f}x; share of the cores in episodes: "
-            f"{s['runs'][1]['busy_share']:.0%} (1 worker), {s['runs'][2]['busy_share']:.0%} (2 workers)"
+            f"{s['runs'][1]['long']['busy_share']:.0%} (1 worker), "
+            f"{s['runs'][2]['long']['busy_share']:.0%} (2 workers); the last "
+            f"{a.scaling_scenes - s['short_scenes']} scenes alone: {s['marginal_speedup']:.2f}x"
         )
     print(f"wrote {a.out}")
 

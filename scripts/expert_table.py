@@ -96,7 +96,8 @@ def _write(out: Path, rows: list[dict]) -> None:
         "row with fewer scenes than asked is a run still in progress); privileged experts; landmark with",
         "the forecaster's endpoints (experts version "
         f"{EXPERT_VERSION}, `genh2r_plugin.demos.EXPERT_VERSION`). S and AS in percent, T in seconds;",
-        "s / episode: one worker's wall time.",
+        "s / episode: one worker's wall time as recorded, a timing and not a result (a row run beside",
+        "other work is slower; `scripts/bench_generate.py` measures speed on an idle machine).",
         "",
         "| split | planner | scenes | S | T | AS | hand contact | drop | timeout | s / episode |",
         "|---|---|---|---|---|---|---|---|---|---|",
