@@ -121,9 +121,9 @@ def skip_image_embedding_without_images() -> None:
     from datasets.features.features import require_storage_embed
     from lerobot.datasets import dataset_writer
 
-    embed = dataset_writer.embed_images
-    if getattr(embed, "_genh2r_skips_without_images", False):
-        return
+    embed = getattr(dataset_writer, "embed_images", None)
+    if embed is None or getattr(embed, "_genh2r_skips_without_images", False):
+        return  # a LeRobot without this step, or already installed
 
     def embed_images(dataset):
         if any(require_storage_embed(f) for f in dataset.features.values()):
