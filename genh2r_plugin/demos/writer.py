@@ -115,7 +115,7 @@ def skip_image_embedding_without_images() -> None:
     """Make LeRobot's per-episode ``embed_images`` a no-op for datasets that have no image feature.
 
     LeRobot runs a row-by-row ``datasets.map`` over every saved episode to embed image bytes; without an
-    image feature it changes nothing (``embed_table_storage`` returns the same arrays) but cost 0.25-0.3 s
+    image feature it changes nothing (``embed_table_storage`` returns the same arrays) but cost 0.2-0.3 s
     of a t0 landmark episode's ~3 s. Datasets with images (``--wrist-rgb``) still go through it. Idempotent.
     """
     from datasets.features.features import require_storage_embed
