@@ -69,14 +69,12 @@ def card_kwargs(config: dict, report: dict) -> dict:
         cmd += f" --endpoints {config.get('endpoints', 'forecast')}"
     if float(config.get("dart_fraction", 0)) > 0:
         cmd += f" --dart-fraction {config['dart_fraction']}"
-    for name, default in (("camera", "raycast"), ("num_points", "1024")):
+    for name, default in (("camera", "raycast"), ("num_points", "1024"), ("wrist_rgb", "0")):
         if str(config.get(name, default)) != default:
             cmd += f" --{name.replace('_', '-')} {config[name]}"
     if str(config.get("keep_failures", False)) == "True":
         cmd += " --keep-failures"
     wrist = int(config.get("wrist_rgb", 0))
-    if wrist:
-        cmd += f" --wrist-rgb {wrist}"
     images = (
         f"\n  `observation.images.wrist` uint8 ({wrist}, {wrist}, 3): the wrist camera's RGB, for image "
         f"policies (evaluate them with `--env.wrist_pixels=true --env.wrist_size={wrist}`)."

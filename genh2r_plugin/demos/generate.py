@@ -185,7 +185,7 @@ def run_episode(
     key = (split, camera, num_points, wrist_rgb)
     if key not in _WORKER_ENV:
         _WORKER_ENV.clear()
-        size = {"camera_size": wrist_rgb} if wrist_rgb else {}  # as GenH2REnv does for --env.wrist_pixels
+        size = {"camera_size": wrist_rgb} if wrist_rgb else {}  # as GenH2RGymEnv does for --env.wrist_pixels
         _WORKER_ENV[key] = gym.make(
             "GenH2R-Handover-v0", split=split, camera=camera, num_points=num_points, **size
         )

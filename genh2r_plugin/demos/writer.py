@@ -68,9 +68,9 @@ def dataset_features(num_points: int = 1024, wrist_rgb: int = 0) -> dict:
     }
 
 
-def frame_from_step(env, obs: dict, info: dict, action: np.ndarray, wrist_rgb: bool = False) -> dict:
+def frame_from_step(env, obs: dict, info: dict, action: np.ndarray, wrist_image: bool = False) -> dict:
     """The dataset frame for the observation ``obs`` and the action taken from it (and, with
-    ``wrist_rgb``, the wrist camera's image of the same state: it is rendered before the step)."""
+    ``wrist_image``, the wrist camera's image of the same state: it is rendered before the step)."""
     u = env.unwrapped
     seen = policy_observation(env, obs)
     tcp_inv = invert_pose(u.tcp_world_pose(0))
@@ -83,7 +83,7 @@ def frame_from_step(env, obs: dict, info: dict, action: np.ndarray, wrist_rgb: b
         "future_object_poses": np.stack([pose_vector(tcp_inv @ f) for f in future]).astype(np.float32),
         "scene_index": np.array([u.scene_specs[0].index], np.int64),
         "task": TASK,
-        **({WRIST_IMAGE_KEY: u.wrist_rgb(0)} if wrist_rgb else {}),
+        **({WRIST_IMAGE_KEY: u.wrist_rgb(0)} if wrist_image else {}),
     }
 
 
