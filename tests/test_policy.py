@@ -162,7 +162,7 @@ def test_grasp_rule_closes_then_retreats_and_carries():
     policy = GenH2RPolicy(cfg)
     frame = _single_frame(_batch(b=2))
     pc = frame["observation.pointcloud"].clone()
-    pc[1, :60, :3] = torch.tensor([0.0, 0.0, 0.085])  # 60 object points between the fingers of env 1
+    pc[1, :60, :3] = torch.tensor([0.0, 0.0, -0.02])  # 60 object points between the finger pads of env 1
     frame["observation.pointcloud"] = pc
     steps = [policy.select_action(frame) for _ in range(cfg.close_steps + cfg.retreat_steps + 1)]
     assert all(a[0, 6] == 1 for a in steps)  # env 0 keeps reaching with an open gripper
@@ -182,7 +182,7 @@ def test_the_carry_goes_around_the_hand_the_policy_last_saw():
     policy = GenH2RPolicy(cfg)
     frame = _single_frame(_batch(b=2))
     pc = frame["observation.pointcloud"].clone()
-    pc[:, :60, :3] = torch.tensor([0.0, 0.0, 0.085])  # both grasp at once
+    pc[:, :60, :3] = torch.tensor([0.0, 0.0, -0.02])  # both grasp at once
     way = np.array([0.11, -0.2, 0.25]) / np.linalg.norm([0.11, -0.2, 0.25])  # TCP (identity) -> goal
     side = np.cross(way, [0.0, 0.0, 1.0])
     side /= np.linalg.norm(side)
@@ -294,3 +294,26 @@ def test_the_policy_and_the_experts_carry_to_the_task_goal():
 
     assert np.allclose(GenH2RConfig().goal_position, GOAL_CENTER)
     assert np.allclose(PostGrasp().goal, GOAL_CENTER)
+
+
+@pytest.mark.parametrize("scene", [0, 2])
+def test_grasp_rule_fires_where_the_landmark_expert_closes(scene):
+    """On a real expert episode's clouds (TCP frame) the rule first fires at the frame the expert closes
+    at, or at most 2 frames (a few cm of approach) before it: not while the object is still ahead."""
+    from genh2r_plugin.demos.generate import run_episode
+
+    record = run_episode("simple_test", scene, "landmark", "raycast", 1024)
+    assert record.outcome == "success"
+    policy = GenH2RPolicy(GenH2RConfig(input_features=FEATURES, output_features=ACTION, device="cpu"))
+    to_network = GenH2RPointCloudProcessorStep()
+    key = to_network.key
+    clouds = torch.cat(
+        [
+            to_network.observation({key: torch.from_numpy(f["observation.pointcloud"])})[key]
+            for f in record.frames
+        ]
+    )
+    fires = (policy._closing_region_count(clouds) >= policy.config.grasp_min_points).numpy()
+    close = next(i for i, f in enumerate(record.frames) if f["action"][6] < 0)
+    first = int(np.argmax(fires)) if fires.any() else None
+    assert first is not None and close - 2 <= first <= close, (first, close)
