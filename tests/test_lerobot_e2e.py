@@ -158,3 +158,29 @@ def test_act_trains_on_the_same_dataset_and_evaluates_on_the_same_env(tiny_datas
         ["--policy.type=act", "--policy.chunk_size=10", "--policy.n_action_steps=10"],
     )
     _evaluate(model, tmp_path / "act_eval", batch_size=2)  # two async envs
+
+
+def test_demo_diagnostics_reads_a_generated_dataset(tiny_dataset, tmp_path):
+    """scripts/demo_diagnostics.py on a real dataset: every frame before the close is counted once, and
+    every episode that closes gets a grasp-rule outcome (fired, and when, or never)."""
+    out = tmp_path / "diag.json"
+    _run(
+        [
+            sys.executable,
+            str(Path(__file__).parents[1] / "scripts" / "demo_diagnostics.py"),
+            str(tiny_dataset),
+            "--out",
+            str(out),
+        ],
+        tmp_path / "d.log",
+    )
+    report = json.loads(out.read_text())
+    rows = {r["subset"]: r for r in report["label_noise"]}
+    assert set(rows) == {"clean", "all"}  # generated without DART
+    assert rows["clean"]["frames"] == rows["all"]["frames"] > 0
+    rule = report["grasp_rule"]
+    episodes = json.loads((tiny_dataset / "meta" / "info.json").read_text())["total_episodes"]
+    assert rule["episodes"] == len(rule["offsets"]) == episodes  # every kept (successful) episode closes
+    shares = rule["never_fires"] + rule["fires_more_than_2_frames_early"] + rule["fires_within_2_frames"]
+    assert shares == pytest.approx(1.0)
+    assert all(o is None or o <= 0 for o in rule["offsets"])

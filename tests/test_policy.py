@@ -9,7 +9,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 
 from genh2r_plugin.policies.genh2r import flow
 from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
-from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
+from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy, closing_region_count
 from genh2r_plugin.policies.genh2r.processor_genh2r import GenH2RPointCloudProcessorStep
 from genh2r_plugin.scenes.objects.library import object_mesh
 
@@ -304,7 +304,7 @@ def test_grasp_rule_fires_where_the_landmark_expert_closes(scene):
 
     record = run_episode("simple_test", scene, "landmark", "raycast", 1024)
     assert record.outcome == "success"
-    policy = GenH2RPolicy(GenH2RConfig(input_features=FEATURES, output_features=ACTION, device="cpu"))
+    cfg = GenH2RConfig(input_features=FEATURES, output_features=ACTION, device="cpu")
     to_network = GenH2RPointCloudProcessorStep()
     key = to_network.key
     clouds = torch.cat(
@@ -313,7 +313,7 @@ def test_grasp_rule_fires_where_the_landmark_expert_closes(scene):
             for f in record.frames
         ]
     )
-    fires = (policy._closing_region_count(clouds) >= policy.config.grasp_min_points).numpy()
+    fires = (closing_region_count(clouds, cfg) >= cfg.grasp_min_points).numpy()
     close = next(i for i, f in enumerate(record.frames) if f["action"][6] < 0)
     first = int(np.argmax(fires)) if fires.any() else None
     assert first is not None and close - 2 <= first <= close, (first, close)

@@ -55,6 +55,20 @@ def _mlp(dims: list[int], batch_norm: bool) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def closing_region_count(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
+    """(..., N, 5) network-layout clouds in the TCP frame -> (...) object points between the finger pads:
+    the grasp rule closes the gripper once there are ``cfg.grasp_min_points`` of them."""
+    x, y, z = pc[..., 0], pc[..., 1], pc[..., 2]
+    inside = (
+        (pc[..., 3] > 0)
+        & (z > cfg.closing_region_z[0])
+        & (z < cfg.closing_region_z[1])
+        & (y.abs() < cfg.closing_region_half_y)
+        & (x.abs() < cfg.closing_region_half_x)
+    )
+    return inside.sum(-1)
+
+
 class GenH2RPolicy(PreTrainedPolicy):
     config_class = GenH2RConfig
     name = "genh2r"
@@ -168,7 +182,7 @@ class GenH2RPolicy(PreTrainedPolicy):
             self._grasp_step = np.full(b, -1)
             self._hand_seen = [None] * b
         self._remember_hand(pc, tcp)
-        in_region = self._closing_region_count(pc) >= cfg.grasp_min_points
+        in_region = closing_region_count(pc, cfg) >= cfg.grasp_min_points
         self._grasp_step[(self._grasp_step < 0) & in_region.cpu().numpy()] = 0
 
         seen = self._tracker.see(pc, tcp)
@@ -270,15 +284,3 @@ class GenH2RPolicy(PreTrainedPolicy):
         for i in np.flatnonzero((hand.sum(-1) >= MIN_HAND_POINTS).cpu().numpy()):
             center = pc[i, hand[i], :3].double().mean(0).cpu().numpy()
             self._hand_seen[i] = (tcp[i].double().cpu().numpy() @ np.append(center, 1.0))[:3]
-
-    def _closing_region_count(self, pc: Tensor) -> Tensor:
-        cfg = self.config
-        x, y, z = pc[..., 0], pc[..., 1], pc[..., 2]
-        inside = (
-            (pc[..., 3] > 0)
-            & (z > cfg.closing_region_z[0])
-            & (z < cfg.closing_region_z[1])
-            & (y.abs() < cfg.closing_region_half_y)
-            & (x.abs() < cfg.closing_region_half_x)
-        )
-        return inside.sum(-1)
