@@ -6,10 +6,10 @@
 
 A learned policy's failures mix two things: where its network drives the gripper, and when its grasp rule
 closes. This separates them. The expert drives (it knows the object and the hand), but the moment to
-close is the policy's: once ``grasp_min_points`` object points of the wrist cloud lie in the closing
-region, the policy's post-grasp script (close, back out, carry) takes over, exactly as in
-``GenH2RPolicy.select_action``. Beside it, the expert alone on the same scenes. Prints a table of
-outcomes and writes JSON.
+close is the policy's: a ``GenH2RPolicy`` acts through its own ``select_action``, with its network's
+output replaced by the expert's motion, so the rule (``grasp_min_points`` object points in the closing
+region) closes the gripper and the policy's post-grasp script (close, back out, carry) follows.
+Beside it, the expert alone on the same scenes. Prints a table of outcomes and writes JSON.
 """
 
 from __future__ import annotations
@@ -27,45 +27,42 @@ OUTCOMES = ("success", "hand_contact", "drop", "timeout")
 
 
 def run(env, scene: int, planner: str, cfg, with_rule: bool) -> dict:
-    """One episode: the expert's actions until the rule fires (``with_rule``), then the post-grasp script."""
+    """One episode. ``with_rule``: a ``GenH2RPolicy`` acts, its network's output replaced by the expert's
+    motion, so its own ``select_action`` decides when to close (the rule) and what follows (post-grasp)."""
     from genh2r_plugin.demos.planners import HandoverPlanner, PlannerConfig
     from genh2r_plugin.observation import policy_observation
-    from genh2r_plugin.policies.genh2r.modeling_genh2r import MIN_HAND_POINTS, closing_region_count
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
     from genh2r_plugin.policies.genh2r.processor_genh2r import GenH2RPointCloudProcessorStep
-    from genh2r_plugin.post_grasp import PostGrasp
     from genh2r_plugin.sim.rules import Outcome
 
-    post = PostGrasp(cfg.close_steps, cfg.retreat_steps, cfg.carry_step, cfg.goal_position)
-    to_network = GenH2RPointCloudProcessorStep()
     obs, info = env.reset(options={"scene_index": scene})
     expert = HandoverPlanner(env, PlannerConfig(planner))
-    k, hand, fired, expert_closed, t = -1, None, None, None, 0
+    policy = GenH2RPolicy(cfg)
+    motion = torch.zeros(1, 6)
+    policy._network = lambda *args: (motion, None)  # the expert drives; everything else is the policy's
+    to_network = GenH2RPointCloudProcessorStep()
+    fired, t = None, 0
     while True:
-        tcp = env.unwrapped.tcp_world_pose(0)
-        if with_rule and k < 0:
-            seen = policy_observation(env, obs)["pointcloud"]
-            pc = to_network.observation({to_network.key: torch.from_numpy(seen)})[to_network.key][0]
-            if int(closing_region_count(pc, cfg)) >= cfg.grasp_min_points:
-                k, fired = 0, t
-                h = pc[pc[:, 4] > 0, :3].double()
-                hand = (tcp @ np.append(h.mean(0).numpy(), 1.0))[:3] if len(h) >= MIN_HAND_POINTS else None
-        if k >= 0:
-            action = post.action(tcp, k, hand)
-            k += 1
-        else:
+        if with_rule and fired is None and policy._grasp_step is not None and policy._grasp_step[0] >= 0:
+            fired = t - 1  # the rule fired at the previous frame
+        if not with_rule:
             action = expert.act()
-            if action[6] < 0 and expert_closed is None:
-                expert_closed = t
+        else:
+            if fired is None:  # the expert only plans while it still drives
+                motion = torch.from_numpy(np.asarray(expert.act()[:6], np.float32))[None]
+            seen = policy_observation(env, obs)
+            batch = {
+                "observation.pointcloud": to_network.observation(
+                    {to_network.key: torch.from_numpy(seen["pointcloud"])}
+                )[to_network.key],
+                "observation.state": torch.from_numpy(seen["agent_pos"])[None],
+            }
+            action = policy.select_action(batch)[0].numpy()
         obs, _, term, trunc, info = env.step(action)
         t += 1
         if term or trunc:
             break
-    return {
-        "scene_index": scene,
-        "outcome": Outcome(int(info["outcome"])).label,
-        "rule_fired_at": fired,
-        "expert_closed_at": expert_closed,
-    }
+    return {"scene_index": scene, "outcome": Outcome(int(info["outcome"])).label, "rule_fired_at": fired}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -89,7 +86,15 @@ def main(argv: list[str] | None = None) -> None:
         region["closing_region_z"] = tuple(a.closing_region_z)
     if a.closing_region_half_y is not None:
         region["closing_region_half_y"] = a.closing_region_half_y
-    cfg = GenH2RConfig(device="cpu", **region)
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    n = 1024
+    features = {
+        "observation.pointcloud": PolicyFeature(FeatureType.STATE, (n, 4)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (16,)),
+    }
+    action = {"action": PolicyFeature(FeatureType.ACTION, (7,))}
+    cfg = GenH2RConfig(input_features=features, output_features=action, device="cpu", num_points=n, **region)
     torch.set_num_threads(1)
     env = gym.make("GenH2R-Handover-v0", split=a.split, camera="raycast", num_points=cfg.num_points)
     rows = {}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -317,3 +319,23 @@ def test_grasp_rule_fires_where_the_landmark_expert_closes(scene):
     close = next(i for i, f in enumerate(record.frames) if f["action"][6] < 0)
     first = int(np.argmax(fires)) if fires.any() else None
     assert first is not None and close - 2 <= first <= close, (first, close)
+
+
+def test_the_policy_grasp_rule_takes_the_object_on_the_expert_approach(tmp_path):
+    """scripts/expert_with_grasp_rule.py: the policy's own select_action, driven by the expert's motion,
+    closes by its rule and hands the object over (scene 0 of simple_test, where the expert succeeds)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "rule.json"
+    script = Path(__file__).parents[1] / "scripts" / "expert_with_grasp_rule.py"
+    proc = subprocess.run(
+        [sys.executable, str(script), "--scenes", "1", "--out", str(out)], capture_output=True, text=True
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    report = json.loads(out.read_text())
+    episodes = report["episodes"]
+    expert, ruled = episodes["expert alone"][0], episodes["expert + policy's grasp rule"][0]
+    assert expert["outcome"] == "success" and expert["rule_fired_at"] is None
+    assert ruled["outcome"] == "success" and ruled["rule_fired_at"] is not None

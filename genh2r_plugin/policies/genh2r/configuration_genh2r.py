@@ -57,7 +57,7 @@ class GenH2RConfig(PreTrainedConfig):
     # The grasp rule (GA-DDPG heuristic): points in the closing region -> close, retreat, carry to goal.
     # The region is in the cloud's frame, the TCP (origin between the fingertips, +z the approach): the
     # finger pads' span (``demos.grasps.closing_region_points``: z -4.5..0 cm, y +-4 cm) plus 1 cm ahead.
-    # GA-DDPG's z 6..11 cm is the same region seen from the hand link, 10.3 cm behind the TCP.
+    # The z 6..11 cm used before (GA-DDPG's) fits only from the hand link, 10.34 cm behind the TCP.
     grasp_min_points: int = 50
     closing_region_z: tuple[float, float] = (-0.045, 0.01)
     closing_region_half_y: float = 0.04
