@@ -65,12 +65,11 @@ def features(d: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torc
 
 
 def point_error(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    from genh2r_plugin.policies.genh2r.flow import delta_to_matrix, transform
-    from genh2r_plugin.policies.genh2r.modeling_genh2r import GRIPPER_POINTS
+    """The policy's loss between two batches of 6D actions."""
+    from genh2r_plugin.policies.genh2r.flow import delta_to_matrix
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import point_matching_distance
 
-    pts = torch.tensor(GRIPPER_POINTS)
-    moved = [transform(delta_to_matrix(v), pts.expand(len(v), -1, -1)) for v in (a, b)]
-    return (moved[0] - moved[1]).abs().sum(-1).mean(-1)
+    return point_matching_distance(delta_to_matrix(a), delta_to_matrix(b))
 
 
 def fit(x, y, train, val, steps: int, seed: int = 0) -> dict:

@@ -44,21 +44,16 @@ def load(root: Path) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Te
     cloud = np.stack([np.asarray(c, np.int16) for c in t.column("observation.pointcloud").to_pylist()])
     step = GenH2RPointCloudProcessorStep()
     cloud = step.observation({step.key: torch.from_numpy(cloud)})[step.key]
-    records = json.loads(meta.read_text())
-    records = records["episodes"] if isinstance(records, dict) else records
-    dart = {int(r["episode_index"]): bool(r.get("dart", False)) for r in records}
+    dart = {int(r["episode_index"]): bool(r.get("dart", False)) for r in json.loads(meta.read_text())}
     return action, cloud, episode, torch.tensor([dart[int(e)] for e in episode])
 
 
 def label_noise(action: torch.Tensor, episode: torch.Tensor, dart: torch.Tensor) -> list[dict]:
-    from genh2r_plugin.policies.genh2r.flow import delta_to_matrix, transform
-    from genh2r_plugin.policies.genh2r.modeling_genh2r import GRIPPER_POINTS
-
-    pts = torch.tensor(GRIPPER_POINTS)
+    from genh2r_plugin.policies.genh2r.flow import delta_to_matrix
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import point_matching_distance
 
     def error(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        moved = [transform(delta_to_matrix(v), pts.expand(len(v), -1, -1)) for v in (a, b)]
-        return (moved[0] - moved[1]).abs().sum(-1).mean(-1)
+        return point_matching_distance(delta_to_matrix(a), delta_to_matrix(b))
 
     open_ = action[:, 6] > 0
     pairs = (episode[1:] == episode[:-1]) & open_[1:] & open_[:-1]

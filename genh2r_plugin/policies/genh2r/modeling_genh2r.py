@@ -55,6 +55,14 @@ def _mlp(dims: list[int], batch_norm: bool) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def point_matching_distance(a: Tensor, b: Tensor, points: Tensor | None = None) -> Tensor:
+    """The policy's loss (DeepIM's point matching): mean L1 distance between the gripper control points
+    (``GRIPPER_POINTS`` unless ``points``) moved by transforms ``a`` and ``b`` (..., 4, 4)."""
+    pts = (torch.tensor(GRIPPER_POINTS) if points is None else points).to(a.device, a.dtype)
+    moved_a = transform(a, pts.expand(*a.shape[:-2], -1, -1))
+    return (moved_a - transform(b, pts.expand(*b.shape[:-2], -1, -1))).abs().sum(-1).mean(-1)
+
+
 def closing_region_count(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
     """(..., N, 5) network-layout clouds in the TCP frame -> (...) object points between the finger pads:
     the grasp rule closes the gripper once there are ``cfg.grasp_min_points`` of them."""
@@ -150,17 +158,16 @@ class GenH2RPolicy(PreTrainedPolicy):
             torch.ones(len(cur), device=cur.device) if cfg.train_on_post_grasp else (expert[:, 6] > 0).float()
         )
         denom = mask.sum().clamp_min(1.0)
-        loss_action = (
-            self._point_distance(delta_to_matrix(delta), delta_to_matrix(expert[:, :6])) * mask
-        ).sum()
-        loss_action = loss_action / denom
+        pts = self.gripper_points
+        action_dist = point_matching_distance(delta_to_matrix(delta), delta_to_matrix(expert[:, :6]), pts)
+        loss_action = (action_dist * mask).sum() / denom
         loss, logs = loss_action, {"loss_action": loss_action.item()}
         if motion is not None:
             # the object's motion from now to each future frame, in the current end-effector frame
             obj_now = invert(cur_tcp) @ pose_to_matrix(env_state[:, :7])
             future = pose_to_matrix(batch[FUTURE_OBJECT_POSES].to(cur.device))
             target = future @ invert(obj_now)[:, None]
-            dist = self._point_distance(delta_to_matrix(motion), target).mean(-1)
+            dist = point_matching_distance(delta_to_matrix(motion), target, pts).mean(-1)
             loss_pred = (dist * mask).sum() / denom
             loss = loss + cfg.prediction_weight * loss_pred
             logs["loss_prediction"] = loss_pred.item()
@@ -264,19 +271,6 @@ class GenH2RPolicy(PreTrainedPolicy):
         return delta, motion
 
     # ------------------------------------------------------------------ helpers
-    def _point_distance(self, a: Tensor, b: Tensor) -> Tensor:
-        """Mean L1 distance between the gripper points moved by transforms ``a`` and ``b`` (..., 4, 4)."""
-        pts = self.gripper_points.to(a.dtype)
-        return (
-            (
-                transform(a, pts.expand(*a.shape[:-2], -1, -1))
-                - transform(b, pts.expand(*b.shape[:-2], -1, -1))
-            )
-            .abs()
-            .sum(-1)
-            .mean(-1)
-        )
-
     def _remember_hand(self, pc: Tensor, tcp: Tensor) -> None:
         """Keep where each env last saw the person's hand (the centre of its hand points, world frame):
         the post-grasp carry goes around it, as the experts' does around the hand they know."""
