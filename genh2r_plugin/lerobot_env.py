@@ -226,6 +226,8 @@ class GenH2RGymEnv(gym.Env):
         self.action_space = gym.spaces.Box(ACTION_LOW, -ACTION_LOW, (ACTION_DIM,), np.float32)
         self.task_description = TASK
         self.task = TASK
+        self._close_time = float("nan")  # this episode's first close command (sim seconds)
+        self._elapsed = 0.0  # sim seconds at the last observation
 
     def _observation(self, obs: dict) -> dict:
         out = policy_observation(self._env, obs)
@@ -237,10 +239,13 @@ class GenH2RGymEnv(gym.Env):
         super().reset(seed=seed)
         options = {k: v for k, v in (options or {}).items() if k != NEW_ROLLOUT_OPTION}
         obs, info = self._env.reset(seed=seed, options=options)
+        self._close_time = float("nan")
         return self._observation(obs), self._info(info)
 
     def step(self, action):
         action = np.asarray(action, np.float32).reshape(1, ACTION_DIM)
+        if np.isnan(self._close_time) and action[0, -1] < 0:  # the gripper's target below half open
+            self._close_time = self._elapsed
         obs, reward, terminated, truncated, info = self._env.step(action)
         return (
             self._observation(obs),
@@ -254,12 +259,15 @@ class GenH2RGymEnv(gym.Env):
         from .sim.rules import Outcome
 
         code = int(info["outcome"][0])
+        self._elapsed = float(info["elapsed_time"][0])
         return {
             "is_success": bool(info["success"][0]),
             "outcome": Outcome(code).label if code else "running",
             "outcome_time": float(info["outcome_time"][0]),
             "elapsed_time": float(info["elapsed_time"][0]),
             "scene_index": int(self._env.unwrapped.scene_specs[0].index),
+            "close_time": self._close_time,
+            "release_time": float(info["release_time"][0]),
         }
 
     def render(self) -> np.ndarray:
@@ -267,6 +275,12 @@ class GenH2RGymEnv(gym.Env):
 
     def close(self):
         self._env.close()
+
+
+def _seconds(value) -> float | None:
+    """A time for the metrics' JSON: nan (it never happened) becomes null."""
+    value = float(value)
+    return None if np.isnan(value) else value
 
 
 class HandoverMetricsRecorder(gym.vector.VectorWrapper):
@@ -322,6 +336,7 @@ class HandoverMetricsRecorder(gym.vector.VectorWrapper):
             if outcome != "timeout"
             else float(info["elapsed_time"][i]),
             "planning_time": float(self._policy_time[i] / max(self._steps[i], 1)),
+            **{k: _seconds(info[k][i]) for k in ("close_time", "release_time")},
         }
 
     def call(self, name: str, *args, **kwargs):
@@ -340,20 +355,34 @@ class HandoverMetricsRecorder(gym.vector.VectorWrapper):
         return ordered[: self.n_episodes] if self.n_episodes else ordered
 
     def write_metrics(self) -> Path | None:
-        from .sim.metrics import EpisodeResult, compute_metrics
+        from .sim.metrics import EpisodeResult, compute_metrics, failure_phases
         from .viz import plot_success_curves
 
         records = self.episode_results()
         if not records:
             return None
-        results = [EpisodeResult(r["outcome"], r["time"], r["planning_time"]) for r in records]
+        results = [
+            EpisodeResult(
+                r["outcome"],
+                r["time"],
+                r["planning_time"],
+                *(np.nan if r[k] is None else r[k] for k in ("close_time", "release_time")),
+            )
+            for r in records
+        ]
         metrics = compute_metrics(results)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         path = self.out_dir / METRICS_FILE
         values = {
             k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in metrics.to_dict().items()
         }
-        payload = {"summary": metrics.summary(), **values, "episodes": records, "env": self.config}
+        payload = {
+            "summary": metrics.summary(),
+            **values,
+            "failure_phases": failure_phases(results),
+            "episodes": records,
+            "env": self.config,
+        }
         path.write_text(json.dumps(payload, indent=2, default=str, allow_nan=False))
         plot_success_curves({self.config.get("split", "genh2r"): results}, self.out_dir / CURVE_FILE)
         log.info("GenH2R metrics (%s): %s -> %s", self.config.get("split"), metrics.summary(), path)

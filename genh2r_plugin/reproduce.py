@@ -59,7 +59,7 @@ class Scale:
     expert_eval_episodes: int  # expert rows of the table, on the evaluation splits
     baselines: tuple[str, ...] = ("act",)
     seeds: tuple[int, ...] = (1000,)  # training seeds of the main table's rows
-    ablations: bool = False  # w/o flow, w/o prediction, w/o both, frame stacking, w/o endpoints
+    ablations: bool = False  # w/o flow, w/o prediction, w/o both, frame stacking, w/o endpoints, w/o DART
     data_fraction: float | None = None  # also train on this share of the landmark demonstrations
     dart_fraction: float = 0.5  # DART noise on the training demonstrations (the paper's 0.5)
     diffusion_eval_episodes: int | None = None  # diffusion's sampling is slow on a CPU
@@ -133,6 +133,9 @@ ABLATIONS = (  # (row, policy options, demonstrations)
         "landmark",
     ),
     ("genh2r w/o endpoints (landmark demos planned without endpoints)", (), "landmark_no_endpoints"),
+    # not one of the paper's rows: the same scenes with no DART noise, whose corrections a one-frame policy
+    # cannot predict (README, "What stops it fitting")
+    ("genh2r w/o DART (landmark demos without noise; not a paper row)", (), "landmark_no_dart"),
 )
 
 
@@ -144,7 +147,7 @@ class Run:
     table: str  # "main", "ablation" or "data"
     method: str
     policy: str  # genh2r | act | diffusion
-    demos: str  # a planner, or landmark_no_endpoints
+    demos: str  # a planner, landmark_no_endpoints or landmark_no_dart
     policy_args: tuple[str, ...]
     seed: int
     data_fraction: float = 1.0
@@ -191,6 +194,8 @@ def plan_runs(scale: Scale) -> list[Run]:
         for i, (method, args, demos) in enumerate(ABLATIONS):
             if demos == "landmark_no_endpoints" and not _has_endpoints(scale.demo_split):
                 continue  # nothing to leave out: the demonstrations would be the landmark ones
+            if demos == "landmark_no_dart" and scale.dart_fraction == 0:
+                continue  # the landmark demonstrations have no noise already
             runs.append(
                 Run(
                     f"ablation{i}_s{first}",
@@ -525,10 +530,13 @@ def _state_only_demos(p: Pipeline, data: Path) -> Path:
 
 
 def _demos(p: Pipeline, scale: Scale, key: str) -> Path:
-    """The training demonstrations ``key`` (a planner, or landmark_no_endpoints), generated on first use."""
+    """The training demonstrations ``key`` (a planner, landmark_no_endpoints or landmark_no_dart),
+    generated on first use."""
     planner, extra = key, ("--dart-fraction", str(scale.dart_fraction))
     if key == "landmark_no_endpoints":
         planner, extra = "landmark", (*extra, "--endpoints", "none")
+    if key == "landmark_no_dart":
+        planner, extra = "landmark", ("--dart-fraction", "0")
     data = _demo_root(p, scale, key)
     p.generate(f"demos_{key}", scale.demo_split, planner, scale.demo_scenes, data, False, extra)
     return data
@@ -697,6 +705,56 @@ def _table(rows: list[dict], splits: tuple[str, ...]) -> list[str]:
     return lines
 
 
+PHASE_COLUMNS = (  # (failure, phase, column): failure_phases' keys, as the phase table's columns
+    ("hand_contact", "before_close", "hand contact before the close"),
+    ("hand_contact", "after_close", "after"),
+    ("drop", "released_before_close", "drop, let go before the close"),
+    ("drop", "released_after_close", "after"),
+    ("timeout", "never_closed", "timeout, never closed"),
+    ("timeout", "closed", "closed"),
+)
+
+
+def _phase_table(rows: list[dict], split: str) -> list[str]:
+    """Each learned row's failures split at its first close command (``sim.metrics.failure_phases``), in
+    percent of its episodes over all seeds: a bad approach fails before the close, a bad grasp after.
+    Rows whose evaluations predate the close and release times are left out."""
+    from .sim.metrics import EpisodeResult, failure_phases
+
+    lines = []
+    for row in rows:
+        episodes = row["splits"].get(split, {}).get("episodes_list") or []
+        if row["kind"] == "expert" or not episodes or any("close_time" not in e for e in episodes):
+            continue
+        results = [
+            EpisodeResult(
+                e["outcome"],
+                e["time"],
+                close_time=np.nan if e["close_time"] is None else e["close_time"],
+                release_time=np.nan if e["release_time"] is None else e["release_time"],
+            )
+            for e in episodes
+        ]
+        phases = failure_phases(results)
+        cells = [f"{100.0 * phases[f][p] / len(results):.1f}" for f, p, _ in PHASE_COLUMNS]
+        lines.append(f"| {row['method']} | " + " | ".join(cells) + f" | {len(results)} |")
+    if not lines:
+        return []
+    head = "| method | " + " | ".join(c for _, _, c in PHASE_COLUMNS) + " | episodes |"
+    return [
+        f"### When the learned policies fail ({split}, all seeds pooled)",
+        "",
+        "Each failure against the policy's first close command: hand contact before it is the approach "
+        "running into the hand; a drop whose object the person let go of before it was knocked loose by "
+        "a finger pad on the way in; a timeout that closed carried nothing. Percent of all episodes.",
+        "",
+        head,
+        "|" + "---|" * (len(PHASE_COLUMNS) + 2),
+        *lines,
+        "",
+    ]
+
+
 def _markdown(results: dict) -> str:
     s = results["config"]
     splits = tuple(s["eval_splits"])
@@ -732,6 +790,7 @@ def _markdown(results: dict) -> str:
         "",
         "![success vs. time](results_success_curves.png)",
         "",
+        *_phase_table(t["main"] + t["ablation"] + t["data"], splits[0]),
     ]
     if s["ablations"]:
         base = [r for r in t["main"] if r["method"] == "genh2r from landmark demonstrations"]

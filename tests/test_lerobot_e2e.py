@@ -98,6 +98,9 @@ def _evaluate(model: Path, out: Path, batch_size: int) -> dict:
     metrics = json.loads((out / "genh2r_metrics.json").read_text())
     assert metrics["num_episodes"] == 2
     assert sorted(e["scene_index"] for e in metrics["episodes"]) == [4, 5]
+    assert all({"close_time", "release_time"} <= set(e) for e in metrics["episodes"])
+    failures = sum(sum(phase.values()) for phase in metrics["failure_phases"].values())
+    assert failures == 2 - metrics["counts"]["success"]
     assert sum(metrics["counts"].values()) == 2
     # LeRobot's success count and ours agree
     assert metrics["counts"]["success"] == round(info["overall"]["pc_success"] / 50)

@@ -79,6 +79,24 @@ def test_episodes_play_the_scene_range_in_order_and_each_run_writes_handover_met
     assert (tmp_path / CURVE_FILE).stat().st_size > 1000
 
 
+def test_each_episode_records_its_first_close_command(tmp_path):
+    """The gripper's first close command (action[6] < 0) and the release are timed per episode, so the
+    metrics can tell a failed approach from a failed grasp."""
+    from genh2r_plugin.demos.writer import CONTROL_DT
+
+    cfg = GenH2REnv(split="simple_test", num_scenes=1, episode_length=4, metrics_dir=str(tmp_path))
+    vec = cfg.create_envs(n_envs=1)["genh2r"][0]
+    vec.reset(seed=[1000], options={NEW_ROLLOUT_OPTION: True})
+    for gripper in (1.0, 1.0, -1.0, 1.0):  # told to close at the third step, reopened after
+        vec.step(np.array([[0, 0, 0, 0, 0, 0, gripper]], np.float32))
+    vec.close()
+    metrics = json.loads((tmp_path / METRICS_FILE).read_text())
+    (episode,) = metrics["episodes"]
+    assert episode["close_time"] == pytest.approx(2 * CONTROL_DT)
+    assert episode["release_time"] is None  # nothing touched the object
+    assert metrics["failure_phases"]["timeout"] == {"never_closed": 0, "closed": 1}
+
+
 def test_wrist_pixels_reach_the_policy_as_an_image(tmp_path):
     cfg = GenH2REnv(
         split="simple_test", scene_start=4, num_scenes=1, wrist_pixels=True, metrics_dir=str(tmp_path)

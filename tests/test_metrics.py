@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from genh2r_plugin.sim.metrics import EpisodeResult, compute_metrics, success_curve
+from genh2r_plugin.sim.metrics import EpisodeResult, compute_metrics, failure_phases, success_curve
 from genh2r_plugin.sim.rules import GOAL_CENTER, HandoverRules, Outcome, Reading
 
 
@@ -96,3 +96,23 @@ def test_hand_contact_drop_and_timeout():
     r = HandoverRules(table_height=0.92)
     r.update(_reading(3.0, object_z=0.5))
     assert r.outcome == Outcome.RUNNING
+
+
+def test_failure_phases_split_each_failure_at_the_first_close():
+    nan = float("nan")
+    results = [
+        EpisodeResult("hand_contact", 2.0, close_time=nan),  # never closed: the approach
+        EpisodeResult("hand_contact", 2.0, close_time=3.0),  # before the close
+        EpisodeResult("hand_contact", 4.0, close_time=3.0),  # while closing or retreating
+        EpisodeResult("drop", 5.0, close_time=4.0, release_time=3.5),  # knocked loose on the way in
+        EpisodeResult("drop", 5.0, close_time=nan, release_time=3.5),
+        EpisodeResult("drop", 6.0, close_time=4.0, release_time=4.2),  # closed, then lost it
+        EpisodeResult("timeout", 13.0),
+        EpisodeResult("timeout", 13.0, close_time=8.0),  # closed on nothing
+        EpisodeResult("success", 7.0, close_time=4.0, release_time=4.2),
+    ]
+    assert failure_phases(results) == {
+        "hand_contact": {"before_close": 2, "after_close": 1},
+        "drop": {"released_before_close": 2, "released_after_close": 1},
+        "timeout": {"never_closed": 1, "closed": 1},
+    }

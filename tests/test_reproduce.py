@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import sys
@@ -69,6 +70,10 @@ def test_runs_put_one_seed_of_every_row_first():
     # simple trajectories are one segment: no endpoints to leave out there; t0 has them
     assert not any(r.demos == "landmark_no_endpoints" for r in runs)
     assert sum(r.demos == "landmark_no_endpoints" for r in plan_runs(SCALES["medium"])) == 1
+    # w/o DART: the same scenes without noise, where the landmark demonstrations have some
+    assert sum(r.demos == "landmark_no_dart" for r in runs) == 1 and SCALES["small"].dart_fraction > 0
+    noiseless = dataclasses.replace(SCALES["small"], dart_fraction=0.0)
+    assert not any(r.demos == "landmark_no_dart" for r in plan_runs(noiseless))  # it would be the same data
     stacking = next(r for r in runs if "frame stacking" in r.method)
     assert "--policy.use_flow=false" in stacking.policy_args  # the config refuses flow + stacking
 
@@ -80,14 +85,19 @@ def _episodes(outcomes: list[tuple[str, float]]) -> list[dict]:
     ]
 
 
-def _fake_eval(out, name: str, outcomes, video: bool = False) -> None:
+def _fake_eval(out, name: str, outcomes, video: bool = False, close_times=None) -> None:
+    """An evaluation's metrics file; ``close_times``: its episodes record close and release times (the
+    release at 3.5 s), as evaluations since those were recorded do."""
     from genh2r_plugin.sim.metrics import EpisodeResult, compute_metrics
 
     d = out / "eval" / name
     d.mkdir(parents=True)
     m = compute_metrics([EpisodeResult(o, t) for o, t in outcomes]).to_dict()
     m = {k: (None if isinstance(v, float) and v != v else v) for k, v in m.items()}
-    (d / "genh2r_metrics.json").write_text(json.dumps({**m, "episodes": _episodes(outcomes)}))
+    episodes = _episodes(outcomes)
+    for e, close in zip(episodes, close_times or (), strict=False):
+        e.update(close_time=close, release_time=3.5)
+    (d / "genh2r_metrics.json").write_text(json.dumps({**m, "episodes": episodes}))
     if video:
         import imageio.v2 as imageio
 
@@ -119,7 +129,7 @@ def test_results_tables_from_the_stages_done(tmp_path):
         out, "genh2r_landmark_s1000_simple_test", [("success", 6.5), ("hand_contact", 2.0)], video=True
     )
     _fake_eval(out, "genh2r_landmark_s1001_simple_test", [("timeout", 13.0), ("timeout", 13.0)])
-    _fake_eval(out, "ablation0_s1000_simple_test", [("timeout", 13.0), ("drop", 4.0)])
+    _fake_eval(out, "ablation0_s1000_simple_test", [("timeout", 13.0), ("drop", 4.0)], close_times=(5.0, 3.0))
     expert_video = out / "expert_videos" / "simple_test_landmark_0.mp4"  # rendered before: not again
     expert_video.parent.mkdir()
     shutil.copy(next((out / "eval").rglob("eval_episode_0.mp4")), expert_video)
@@ -139,6 +149,10 @@ def test_results_tables_from_the_stages_done(tmp_path):
     assert "(first seed) | 50.0 | 6.50 | 25.0 |" in md  # the ablation table compares like with like
     assert "partial" in md and "the paper's" in md and "at commits `unknown` (1)" in md
     assert "No w/o-endpoints row" in md  # a simple split has no endpoints to leave out
+    # the phase table: only the row whose episodes carry close times (a timeout that closed at 5 s, a drop
+    # let go at 3.5 s, after its close at 3 s)
+    assert "| genh2r w/o flow | 0.0 | 0.0 | 0.0 | 50.0 | 0.0 | 50.0 | 2 |" in md
+    assert md.count("| genh2r from landmark demonstrations |") == 1  # no close times: not in it
     from genh2r_plugin.reproduce import _all_evaluated, _evaluations
 
     assert not _all_evaluated(out, scale)  # ACT, the other ablations and the data row are missing

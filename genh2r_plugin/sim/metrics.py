@@ -20,6 +20,8 @@ class EpisodeResult:
     outcome: str  # "success", "hand_contact", "drop" or "timeout"
     time: float  # seconds at which the outcome was decided
     planning_time: float = 0.0  # mean policy/planner time per step, seconds
+    close_time: float = float("nan")  # when the gripper was first told to close (nan: never)
+    release_time: float = float("nan")  # when the person let go of the object (nan: never)
 
 
 @dataclass(frozen=True)
@@ -82,3 +84,28 @@ def success_curve(
     ts = np.linspace(0, 1, num)
     times = np.array([r.time for r in results if r.outcome == "success"])
     return ts, np.array([(times <= t * t_max).sum() / len(results) for t in ts])
+
+
+def failure_phases(results: Sequence[EpisodeResult]) -> dict[str, dict[str, int]]:
+    """Each failure split by when it happened relative to the policy's first close command, which tells a
+    bad approach from a bad grasp: hand contact before / after the close; a drop whose object the
+    person let go of before the close (knocked loose by a finger pad on the way in) / after it; a
+    timeout that never closed / closed and carried nothing."""
+
+    def before(t: float, close: float) -> bool:
+        return np.isnan(close) or (not np.isnan(t) and t < close)
+
+    phases = {
+        "hand_contact": {"before_close": 0, "after_close": 0},
+        "drop": {"released_before_close": 0, "released_after_close": 0},
+        "timeout": {"never_closed": 0, "closed": 0},
+    }
+    for r in results:
+        if r.outcome == "hand_contact":
+            phases["hand_contact"]["before_close" if before(r.time, r.close_time) else "after_close"] += 1
+        elif r.outcome == "drop":
+            early = before(r.release_time, r.close_time)
+            phases["drop"]["released_before_close" if early else "released_after_close"] += 1
+        elif r.outcome == "timeout":
+            phases["timeout"]["never_closed" if np.isnan(r.close_time) else "closed"] += 1
+    return phases

@@ -427,6 +427,7 @@ class HandoverEnv(BaseEnv):
             outcome=outcome,
             outcome_time=torch.tensor([r.outcome_time for r in self._rules], dtype=torch.float32),
             released=torch.tensor([r.released for r in self._rules]),
+            release_time=torch.tensor([r.release_time for r in self._rules], dtype=torch.float32),
             human_stopped=torch.tensor(self._stopped.copy()),
             elapsed_time=torch.tensor(self._sim_t.copy(), dtype=torch.float32),
         )
