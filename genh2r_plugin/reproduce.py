@@ -746,7 +746,10 @@ def _phase_table(rows: list[dict], split: str) -> list[str]:
         "",
         "Each failure against the policy's first close command: hand contact before it is the approach "
         "running into the hand; a drop whose object the person let go of before it was knocked loose by "
-        "a finger pad on the way in; a timeout that closed carried nothing. Percent of all episodes.",
+        "a finger pad on the way in; a timeout that closed carried nothing. Percent of all episodes. "
+        "genh2r closes by its grasp rule; ACT and diffusion output the gripper themselves, and their close "
+        "is their first gripper command below half open (for diffusion often sampling noise in the first "
+        "steps, so its split says little).",
         "",
         head,
         "|" + "---|" * (len(PHASE_COLUMNS) + 2),
