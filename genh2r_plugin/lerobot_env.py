@@ -361,15 +361,7 @@ class HandoverMetricsRecorder(gym.vector.VectorWrapper):
         records = self.episode_results()
         if not records:
             return None
-        results = [
-            EpisodeResult(
-                r["outcome"],
-                r["time"],
-                r["planning_time"],
-                *(np.nan if r[k] is None else r[k] for k in ("close_time", "release_time")),
-            )
-            for r in records
-        ]
+        results = [EpisodeResult.from_record(r) for r in records]
         metrics = compute_metrics(results)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         path = self.out_dir / METRICS_FILE

@@ -608,9 +608,7 @@ def _eval_metrics(out: Path, name: str) -> dict | None:
 def _metrics(episodes: list[dict]) -> dict:
     from .sim.metrics import EpisodeResult, compute_metrics
 
-    m = compute_metrics(
-        [EpisodeResult(e["outcome"], e["time"], e.get("planning_time", 0.0)) for e in episodes]
-    )
+    m = compute_metrics([EpisodeResult.from_record(e) for e in episodes])
     return m.to_dict()
 
 
@@ -726,15 +724,7 @@ def _phase_table(rows: list[dict], split: str) -> list[str]:
         episodes = row["splits"].get(split, {}).get("episodes_list") or []
         if row["kind"] == "expert" or not episodes or any("close_time" not in e for e in episodes):
             continue
-        results = [
-            EpisodeResult(
-                e["outcome"],
-                e["time"],
-                close_time=np.nan if e["close_time"] is None else e["close_time"],
-                release_time=np.nan if e["release_time"] is None else e["release_time"],
-            )
-            for e in episodes
-        ]
+        results = [EpisodeResult.from_record(e) for e in episodes]
         phases = failure_phases(results)
         cells = [f"{100.0 * phases[f][p] / len(results):.1f}" for f, p, _ in PHASE_COLUMNS]
         lines.append(f"| {row['method']} | " + " | ".join(cells) + f" | {len(results)} |")
@@ -913,7 +903,7 @@ def _plots(out: Path, scale: Scale, tables: dict) -> None:
 
     def curves(rows):
         return {
-            r["method"]: [EpisodeResult(e["outcome"], e["time"]) for e in r["splits"][split]["episodes_list"]]
+            r["method"]: [EpisodeResult.from_record(e) for e in r["splits"][split]["episodes_list"]]
             for r in rows
             if split in r["splits"] and r["splits"][split].get("episodes_list")
         }

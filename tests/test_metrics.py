@@ -111,6 +111,10 @@ def test_failure_phases_split_each_failure_at_the_first_close():
         EpisodeResult("timeout", 13.0, close_time=8.0),  # closed on nothing
         EpisodeResult("success", 7.0, close_time=4.0, release_time=4.2),
     ]
+    # as genh2r_metrics.json stores an episode: a time that never came is null, older records lack it
+    record = {"outcome": "drop", "time": 5.0, "close_time": None, "release_time": 3.5}
+    assert failure_phases([EpisodeResult.from_record(record)])["drop"]["released_before_close"] == 1
+    assert np.isnan(EpisodeResult.from_record({"outcome": "timeout", "time": 13.0}).close_time)
     assert failure_phases(results) == {
         "hand_contact": {"before_close": 2, "after_close": 1},
         "drop": {"released_before_close": 2, "released_after_close": 1},

@@ -23,6 +23,18 @@ class EpisodeResult:
     close_time: float = float("nan")  # when the gripper was first told to close (nan: never)
     release_time: float = float("nan")  # when the person let go of the object (nan: never)
 
+    @classmethod
+    def from_record(cls, record: dict) -> EpisodeResult:
+        """From an episode as ``genh2r_metrics.json`` stores it (a time that never came is null there;
+        records written before a field existed lack it)."""
+        times = {k: record.get(k) for k in ("close_time", "release_time")}
+        return cls(
+            record["outcome"],
+            record["time"],
+            record.get("planning_time", 0.0),
+            **{k: float("nan") if v is None else v for k, v in times.items()},
+        )
+
 
 @dataclass(frozen=True)
 class HandoverMetrics:
