@@ -226,8 +226,6 @@ class GenH2RGymEnv(gym.Env):
         self.action_space = gym.spaces.Box(ACTION_LOW, -ACTION_LOW, (ACTION_DIM,), np.float32)
         self.task_description = TASK
         self.task = TASK
-        self._close_time = float("nan")  # this episode's first close command (sim seconds)
-        self._elapsed = 0.0  # sim seconds at the last observation
 
     def _observation(self, obs: dict) -> dict:
         out = policy_observation(self._env, obs)
@@ -239,13 +237,10 @@ class GenH2RGymEnv(gym.Env):
         super().reset(seed=seed)
         options = {k: v for k, v in (options or {}).items() if k != NEW_ROLLOUT_OPTION}
         obs, info = self._env.reset(seed=seed, options=options)
-        self._close_time = float("nan")
         return self._observation(obs), self._info(info)
 
     def step(self, action):
         action = np.asarray(action, np.float32).reshape(1, ACTION_DIM)
-        if np.isnan(self._close_time) and action[0, -1] < 0:  # the gripper's target below half open
-            self._close_time = self._elapsed
         obs, reward, terminated, truncated, info = self._env.step(action)
         return (
             self._observation(obs),
@@ -259,14 +254,13 @@ class GenH2RGymEnv(gym.Env):
         from .sim.rules import Outcome
 
         code = int(info["outcome"][0])
-        self._elapsed = float(info["elapsed_time"][0])
         return {
             "is_success": bool(info["success"][0]),
             "outcome": Outcome(code).label if code else "running",
             "outcome_time": float(info["outcome_time"][0]),
             "elapsed_time": float(info["elapsed_time"][0]),
             "scene_index": int(self._env.unwrapped.scene_specs[0].index),
-            "close_time": self._close_time,
+            "close_time": float(info["close_time"][0]),
             "release_time": float(info["release_time"][0]),
         }
 
@@ -277,10 +271,10 @@ class GenH2RGymEnv(gym.Env):
         self._env.close()
 
 
-def _seconds(value) -> float | None:
-    """A time for the metrics' JSON: nan (it never happened) becomes null."""
-    value = float(value)
-    return None if np.isnan(value) else value
+def _json_number(value):
+    """A value for the metrics' JSON, which has no nan: nan (a time that never came, a mean of nothing)
+    becomes null."""
+    return None if isinstance(value, float) and np.isnan(value) else value
 
 
 class HandoverMetricsRecorder(gym.vector.VectorWrapper):
@@ -336,7 +330,7 @@ class HandoverMetricsRecorder(gym.vector.VectorWrapper):
             if outcome != "timeout"
             else float(info["elapsed_time"][i]),
             "planning_time": float(self._policy_time[i] / max(self._steps[i], 1)),
-            **{k: _seconds(info[k][i]) for k in ("close_time", "release_time")},
+            **{k: _json_number(float(info[k][i])) for k in ("close_time", "release_time")},
         }
 
     def call(self, name: str, *args, **kwargs):
@@ -365,9 +359,7 @@ class HandoverMetricsRecorder(gym.vector.VectorWrapper):
         metrics = compute_metrics(results)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         path = self.out_dir / METRICS_FILE
-        values = {
-            k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in metrics.to_dict().items()
-        }
+        values = {k: _json_number(v) for k, v in metrics.to_dict().items()}
         payload = {
             "summary": metrics.summary(),
             **values,

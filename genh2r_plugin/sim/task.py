@@ -167,6 +167,9 @@ class HandoverEnv(BaseEnv):
                 )
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"action must be finite (no NaN or inf); got {arr.tolist()}")
+            # each env's first close command (gripper target below half open): when the policy tried to grasp
+            first = np.isnan(self._close_time) & (arr.reshape(-1, 7)[:, 6] < 0)
+            self._close_time[first] = self._sim_t[first]
         return super().step(action)
 
     # ------------------------------------------------------------------ scene loading
@@ -304,12 +307,14 @@ class HandoverEnv(BaseEnv):
         if not hasattr(self, "_human_t") or len(self._human_t) != n:
             self._human_t = np.zeros(n)
             self._sim_t = np.zeros(n)
+            self._close_time = np.full(n, np.nan)
             self._stopped = np.zeros(n, bool)
             self._rules = [HandoverRules(TABLE_HEIGHT) for _ in range(n)]
             self._pc_rng = [None] * n
         self._substep = 0
         for i in env_idx.tolist():
             self._human_t[i] = self._sim_t[i] = 0.0
+            self._close_time[i] = np.nan
             self._stopped[i] = False
             self._rules[i] = HandoverRules(TABLE_HEIGHT)
             body = self.object._bodies[i]
@@ -428,6 +433,7 @@ class HandoverEnv(BaseEnv):
             outcome_time=torch.tensor([r.outcome_time for r in self._rules], dtype=torch.float32),
             released=torch.tensor([r.released for r in self._rules]),
             release_time=torch.tensor([r.release_time for r in self._rules], dtype=torch.float32),
+            close_time=torch.tensor(self._close_time, dtype=torch.float32),
             human_stopped=torch.tensor(self._stopped.copy()),
             elapsed_time=torch.tensor(self._sim_t.copy(), dtype=torch.float32),
         )
