@@ -63,20 +63,22 @@ class Scale:
     data_fraction: float | None = None  # also train on this share of the landmark demonstrations
     dart_fraction: float = 0.5  # DART noise on the training demonstrations (the paper's 0.5)
     diffusion_eval_episodes: int | None = None  # diffusion's sampling is slow on a CPU
+    column_episodes: int | None = None  # learned policies on the splits after the first (None: eval_episodes)
     video_size: int = 256  # LeRobot's eval videos (its first 10 episodes)
 
 
 SCALES = {
     # CI-sized minutes: a smoke test of every stage
     "tiny": Scale("simple_train", 16, ("landmark",), 40, 16, ("simple_test",), 4, 4, dart_fraction=0.0),
-    # 2 CPU cores, about 3 hours: every table on the simple split, at a very small training budget
+    # 2 CPU cores, about 3 hours: trained on the simple split at a very small training budget; every table
+    # on simple_test, the main one also on t0_test and unseen_test (what a simple-trained policy carries over)
     "small": Scale(
         "simple_train",
         96,
         ("destination", "dense", "landmark"),
         300,
         32,
-        ("simple_test",),
+        ("simple_test", "t0_test", "unseen_test"),
         24,
         24,
         ("act", "diffusion"),
@@ -84,6 +86,7 @@ SCALES = {
         ablations=True,
         data_fraction=0.1,
         diffusion_eval_episodes=12,
+        column_episodes=12,
     ),
     # a workstation or a Ray cluster (--ray-address); t0 as in the paper, at a hundredth of its data
     "medium": Scale(
@@ -431,10 +434,7 @@ def run(
             ),
         )
         for split, name in evaluations:
-            n = scale.eval_episodes
-            if r.policy == "diffusion" and scale.diffusion_eval_episodes:
-                n = min(n, scale.diffusion_eval_episodes)
-            p.evaluate(name, model, split, n, r.eval_args, scale.video_size)
+            p.evaluate(name, model, split, _eval_episodes(scale, r, split), r.eval_args, scale.video_size)
             write_results(out, scale, state)
     return write_results(out, scale, state, finished=True)
 
@@ -443,6 +443,17 @@ def _evaluations(scale: Scale, r: Run) -> list[tuple[str, str]]:
     """(split, evaluation name) of run ``r``: every split for the main table, the first for the others."""
     splits = scale.eval_splits if r.table == "main" else scale.eval_splits[:1]
     return [(split, f"{r.name}_{split}") for split in splits]
+
+
+def _eval_episodes(scale: Scale, r: Run, split: str) -> int:
+    """How many scenes of ``split`` run ``r`` is evaluated on: the first split's count, fewer on the other
+    columns (``column_episodes``) and for diffusion (``diffusion_eval_episodes``), whose sampling is slow."""
+    n = scale.eval_episodes
+    if split != scale.eval_splits[0] and scale.column_episodes:
+        n = min(n, scale.column_episodes)
+    if r.policy == "diffusion" and scale.diffusion_eval_episodes:
+        n = min(n, scale.diffusion_eval_episodes)
+    return n
 
 
 def _all_evaluated(out: Path, scale: Scale) -> bool:
@@ -769,9 +780,10 @@ def _markdown(results: dict) -> str:
         f"(successful episodes kept), DART noise on {100 * s['dart_fraction']:.0f} % of them.",
         f"- Training: {s['steps']} steps of {s['batch_size']} per policy, training seeds {list(s['seeds'])} "
         "for the main table (one seed for the ablations and the data-scale row).",
-        f"- Evaluation: the first {s['eval_episodes']} scenes of each evaluation split (experts: "
-        f"{s['expert_eval_episodes']}; diffusion: {s['diffusion_eval_episodes'] or s['eval_episodes']}). "
-        "S and AS in percent, T in seconds; mean ± std over the seeds; failure shares on the first split.",
+        f"- Evaluation: {_evaluation_counts(s)} (experts: {s['expert_eval_episodes']} of each; diffusion: "
+        f"{s['diffusion_eval_episodes'] or s['eval_episodes']} at most). S and AS in percent, T in seconds; "
+        "mean ± std over the seeds; failure shares on the first split.",
+        *_carry_over_note(s),
         "",
         "## Table 1 form: experts, the distilled genh2r policy, LeRobot baselines",
         "",
@@ -819,6 +831,34 @@ def _markdown(results: dict) -> str:
         "",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _evaluation_counts(s: dict) -> str:
+    """'the first 24 scenes of `simple_test`, 12 of `t0_test` and `unseen_test`' from a scale's config."""
+    splits, n, other = s["eval_splits"], s["eval_episodes"], s.get("column_episodes")
+    if len(splits) == 1 or not other or other >= n:
+        return f"the first {n} scenes of " + ", ".join(f"`{x}`" for x in splits)
+    rest = " and ".join(f"`{x}`" for x in splits[1:])
+    return f"the first {n} scenes of `{splits[0]}`, {other} of {rest}"
+
+
+def _carry_over_note(s: dict) -> list[str]:
+    """A line saying which columns test a policy on trajectories or objects it was not trained on."""
+    from .scenes import SPLITS
+
+    train = SPLITS[s["demo_split"]]
+    notes = []
+    for name in s["eval_splits"]:
+        split, differs = SPLITS[name], []
+        if split.kind != train.kind:
+            differs.append(f"`{split.kind}` trajectories (trained on `{train.kind}` ones)")
+        if split.object_split == "unseen":
+            differs.append("object families never trained on")
+        if differs:
+            notes.append(f"`{name}`: " + " and ".join(differs))
+    if not notes:
+        return []
+    return ["- Columns that test what the learned policies carry over: " + "; ".join(notes) + "."]
 
 
 def _first_seed(rows: list[dict]) -> list[dict]:

@@ -78,6 +78,26 @@ def test_runs_put_one_seed_of_every_row_first():
     assert "--policy.use_flow=false" in stacking.policy_args  # the config refuses flow + stacking
 
 
+def test_small_evaluates_fewer_scenes_on_the_columns_beside_simple_test():
+    from genh2r_plugin.reproduce import _carry_over_note, _eval_episodes, _evaluation_counts
+
+    small = SCALES["small"]
+    assert small.eval_splits[0] == "simple_test" and {"t0_test", "unseen_test"} <= set(small.eval_splits)
+    runs = {r.policy: r for r in plan_runs(small) if r.table == "main"}
+    counts = {(p, s): _eval_episodes(small, r, s) for p, r in runs.items() for s in small.eval_splits}
+    assert counts[("genh2r", "simple_test")] == 24 and counts[("genh2r", "t0_test")] == 12
+    assert counts[("diffusion", "simple_test")] == 12 and counts[("diffusion", "unseen_test")] == 12
+    config = dataclasses.asdict(small)
+    assert (
+        _evaluation_counts(config)
+        == "the first 24 scenes of `simple_test`, 12 of `t0_test` and `unseen_test`"
+    )
+    note = " ".join(_carry_over_note(config))
+    assert "`t0_test`: `t0` trajectories (trained on `simple` ones)" in note
+    assert "`unseen_test`: `t0` trajectories (trained on `simple` ones) and object families" in note
+    assert _carry_over_note(dataclasses.asdict(SCALES["tiny"])) == []  # trained and tested on simple
+
+
 def _episodes(outcomes: list[tuple[str, float]]) -> list[dict]:
     return [
         {"rollout": i, "env": 0, "scene_index": i, "outcome": o, "time": t, "planning_time": 0.02}
