@@ -1,7 +1,7 @@
 """How predictable are a dataset's expert actions? A privileged-state MLP's held-out action error.
 
     .venv/bin/python scripts/action_predictability.py ROOT [ROOT ...] [--fractions 0.25 0.5 1] \
-        [--steps 3000] [--out outputs/action_predictability.json]
+        [--steps 3000] [--inputs privileged|poses|grasp] [--out outputs/action_predictability.json]
 
 A learned policy can only be as good as the mapping from what it sees to what the expert did. This fits a
 small MLP from the *privileged* state (object and hand poses in the end-effector frame, the object's
@@ -11,6 +11,7 @@ mean action. The error is the policy's own training loss (L1 between gripper con
 the two actions, frames before the gripper closes). When the MLP cannot beat the mean on held-out
 episodes even from privileged state, a point-cloud policy trained on the same episodes cannot either:
 the demonstrations are too few for the expert's choices (which grasp, which way round) to generalise.
+``--inputs grasp`` also gives the MLP the grasp the expert closed on: what that choice alone costs.
 Prints a table and writes JSON.
 """
 
@@ -45,23 +46,50 @@ def load(roots: list[Path]) -> dict[str, np.ndarray]:
     return out
 
 
-def features(d: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(privileged inputs, 6D expert actions, episode) of the frames before the gripper closes."""
+def _grasp_in_tcp(tcp, obj, action, episode) -> torch.Tensor:
+    """(frames, 12) the grasp each episode's expert closed on (the TCP at its first close, held in the
+    object's frame), as seen from the current TCP: rotation and translation rows. Zero where it never
+    closed."""
+    from genh2r_plugin.policies.genh2r.flow import invert
+
+    out = torch.zeros(len(tcp), 12)
+    for e in episode.unique():
+        rows = torch.nonzero(episode == e)[:, 0]
+        closes = rows[action[rows, 6] < 0]
+        if len(closes):
+            grasp_in_obj = invert(obj[closes[0]]) @ tcp[closes[0]]
+            out[rows] = (invert(tcp[rows]) @ obj[rows] @ grasp_in_obj)[:, :3].flatten(1)
+    return out
+
+
+INPUTS = ("privileged", "poses", "grasp")
+
+
+def features(d: dict[str, np.ndarray], inputs: str = "privileged") -> tuple[torch.Tensor, ...]:
+    """(inputs, 6D expert actions, episode) of the frames before the gripper closes. ``privileged``: object
+    and hand poses in the end-effector frame, the next 3 object poses, the joints, the time step; ``poses``:
+    the two poses only; ``grasp``: the privileged inputs plus the grasp the expert ended up closing on
+    (how much of the error is the expert's choice of grasp)."""
     from genh2r_plugin.policies.genh2r.flow import invert, pose_to_matrix
 
+    if inputs not in INPUTS:
+        raise ValueError(f"inputs must be one of {INPUTS}, got {inputs!r}")
     state, env = (
         torch.from_numpy(d["observation.state"]),
         torch.from_numpy(d["observation.environment_state"]),
     )
-    tcp_inv = invert(pose_to_matrix(state[:, -7:]))
-    obj = (tcp_inv @ pose_to_matrix(env[:, :7]))[:, :3].flatten(1)
+    tcp, obj_world = pose_to_matrix(state[:, -7:]), pose_to_matrix(env[:, :7])
+    tcp_inv = invert(tcp)
+    obj = (tcp_inv @ obj_world)[:, :3].flatten(1)
     hand = (tcp_inv @ pose_to_matrix(env[:, 7:]))[:, :3].flatten(1)
     future = torch.from_numpy(d["future_object_poses"]).flatten(1)
     step = torch.from_numpy(d["frame_index"])[:, None] / 50
-    x = torch.cat([obj, hand, future, state[:, :9], step], 1)
-    action = torch.from_numpy(d["action"])
+    action, episode = torch.from_numpy(d["action"]), torch.from_numpy(d["episode"])
+    x = torch.cat([obj, hand] if inputs == "poses" else [obj, hand, future, state[:, :9], step], 1)
+    if inputs == "grasp":
+        x = torch.cat([x, _grasp_in_tcp(tcp, obj_world, action, episode)], 1)
     keep = action[:, 6] > 0
-    return x[keep], action[keep, :6], torch.from_numpy(d["episode"])[keep]
+    return x[keep], action[keep, :6], episode[keep]
 
 
 def point_error(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -109,13 +137,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("roots", type=Path, nargs="+", help="LeRobotDataset roots written by genh2r-generate")
     ap.add_argument("--fractions", type=float, nargs="+", default=[0.25, 0.5, 1.0])
     ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--inputs", choices=INPUTS, default="privileged", help="what the MLP is given")
     ap.add_argument("--out", type=Path, default=Path("outputs/action_predictability.json"))
     a = ap.parse_args(argv)
     for f in a.fractions:
         if not 0 < f <= 1:
             raise SystemExit(f"--fractions: each must be in (0, 1]; got {f}")
     torch.set_num_threads(1)
-    x, y, episode = features(load(a.roots))
+    x, y, episode = features(load(a.roots), a.inputs)
     episodes = int(episode.max()) + 1
     val = episode % 5 == 0
     rows = []
@@ -135,7 +164,10 @@ def main(argv: list[str] | None = None) -> None:
         )
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(
-        json.dumps({"roots": [str(r) for r in a.roots], "episodes": episodes, "rows": rows}, indent=1)
+        json.dumps(
+            {"roots": [str(r) for r in a.roots], "inputs": a.inputs, "episodes": episodes, "rows": rows},
+            indent=1,
+        )
     )
     print(f"wrote {a.out}")
 

@@ -187,3 +187,40 @@ def test_demo_diagnostics_reads_a_generated_dataset(tiny_dataset, tmp_path):
     shares = rule["never_fires"] + rule["fires_more_than_2_frames_early"] + rule["fires_within_2_frames"]
     assert shares == pytest.approx(1.0)
     assert all(o is None or o <= 0 for o in rule["offsets"])
+
+
+def test_action_predictability_given_the_grasp_reads_a_generated_dataset(tiny_dataset, tmp_path):
+    """scripts/action_predictability.py --inputs grasp: at each episode's first close the grasp it is given
+    is the TCP itself (the identity), and the fit reports finite errors."""
+    import importlib.util
+
+    import numpy as np
+    import torch
+
+    from genh2r_plugin.policies.genh2r.flow import pose_to_matrix
+
+    path = Path(__file__).parents[1] / "scripts" / "action_predictability.py"
+    spec = importlib.util.spec_from_file_location("action_predictability", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    d = script.load([tiny_dataset])
+    state, env = (
+        torch.from_numpy(d["observation.state"]),
+        torch.from_numpy(d["observation.environment_state"]),
+    )
+    action, episode = torch.from_numpy(d["action"]), torch.from_numpy(d["episode"])
+    grasp = script._grasp_in_tcp(pose_to_matrix(state[:, -7:]), pose_to_matrix(env[:, :7]), action, episode)
+    closes = [int(torch.nonzero((episode == e) & (action[:, 6] < 0))[0, 0]) for e in episode.unique()]
+    assert len(closes) == int(episode.max()) + 1  # every kept episode closes
+    identity = torch.eye(4)[:3].flatten()
+    assert torch.allclose(grasp[closes], identity.expand(len(closes), -1), atol=1e-4)
+
+    out = tmp_path / "pred.json"
+    _run(
+        [sys.executable, str(path), str(tiny_dataset), "--inputs", "grasp", "--fractions", "1",
+         "--steps", "50", "--out", str(out)],
+        tmp_path / "p.log",
+    )  # fmt: skip
+    report = json.loads(out.read_text())
+    assert report["inputs"] == "grasp" and len(report["rows"]) == 1
+    assert all(np.isfinite(report["rows"][0][k]) for k in ("mlp_val", "mlp_train", "mean_val"))
