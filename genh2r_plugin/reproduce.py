@@ -7,8 +7,9 @@ finished stage leaves a marker in ``<out>/stages/``; a re-run skips it. Each sta
 tables are rewritten from the stages done so far (``results.md``, ``results.json``, the success-vs-time
 curves and a GIF grid of episodes), so an interrupted run still shows what it has measured;
 ``--publish docs`` copies them into the repository's ``docs/``, with a record of the stages
-(``docs/results_record/<scale>/``: markers and metrics, a few hundred KB) that ``--resume-from`` continues
-from on another machine: recorded evaluations are kept, and only what the missing ones need is re-run.
+(``docs/results_record/<scale>/``: markers and metrics, about 1 MB at ``small``) that ``--resume-from``
+continues from on another machine: recorded evaluations are kept, and only what the missing ones need is
+re-run.
 
 The runs are ordered so that one training seed of every row comes first (the main table, then the
 ablations and the data-scale row), then the other seeds of the main table.
