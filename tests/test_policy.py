@@ -232,6 +232,28 @@ def test_chained_motion_matches_direct_icp():
         assert torch.allclose(chained[k], expected, atol=2e-3)
 
 
+def test_a_preprocessor_rebuilt_from_a_checkpoint_drops_the_training_targets_and_training_says_why(tmp_path):
+    """lerobot-train --resume / --policy.path rebuild the preprocessor with LeRobot's stock converter, which
+    drops the columns the losses read: the policy's own pipeline keeps them, and training from the rebuilt
+    one fails with the cause, not with 'generate the demonstrations again'."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from genh2r_plugin.policies.genh2r.processor_genh2r import make_genh2r_pre_post_processors
+
+    cfg = _config()
+    pre, post = make_genh2r_pre_post_processors(cfg)
+    pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
+    rebuilt, _ = make_pre_post_processors(cfg, pretrained_path=str(tmp_path))
+    raw = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch().items()}
+    raw["past_object_motion"] = _still(len(raw["action"]))
+    policy = GenH2RPolicy(cfg)
+    loss, _ = policy.forward(pre(dict(raw)))
+    assert torch.isfinite(loss)
+    with pytest.raises(ValueError, match="preprocessor dropped them.*resume=true"):
+        policy.forward(rebuilt(dict(raw)))
+
+
 def test_training_on_stored_motions_needs_them_and_the_settings_they_were_made_with():
     policy = GenH2RPolicy(_config())
     batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch().items()}

@@ -30,7 +30,7 @@ from .flow import (
     transform,
 )
 from .pointnet2 import PointNet2Encoder
-from .processor_genh2r import FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION
+from .processor_genh2r import FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION, TRAINING_TARGETS
 
 MIN_HAND_POINTS = 10  # fewer hand points in a frame leave the last seen hand centre as it was
 
@@ -125,6 +125,7 @@ class GenH2RPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         """L = L_action + lambda * L_pred on a batch of dataset frames (with their past frames)."""
         cfg = self.config
+        self._check_training_targets(batch)
         pc, state = batch[OBS_POINTCLOUD], batch[OBS_STATE]
         if cfg.uses_history:
             pad = batch.get(f"{OBS_POINTCLOUD}_is_pad")
@@ -144,12 +145,6 @@ class GenH2RPolicy(PreTrainedPolicy):
             cur, cur_tcp, past, past_tcp, flow = pc, pose_to_matrix(state[..., -7:]), None, None, None
             env_state = batch[OBS_ENV_STATE] if cfg.use_prediction else None
             if cfg.use_flow:  # the tracker's motions, stored with the demonstrations
-                if PAST_OBJECT_MOTION not in batch:
-                    raise ValueError(
-                        f"the dataset has no {PAST_OBJECT_MOTION!r} (demonstrations written before it "
-                        "existed): generate them again, or set --policy.flow_from_dataset=false to "
-                        "compute the flow with ICP from the past frames"
-                    )
                 flow = pose_to_matrix(batch[PAST_OBJECT_MOTION].to(cur.device, cur.dtype))
         delta, motion = self._network(cur, cur_tcp, past, past_tcp, flow)
 
@@ -213,6 +208,35 @@ class GenH2RPolicy(PreTrainedPolicy):
         return action
 
     # ------------------------------------------------------------------ the network
+    def _check_training_targets(self, batch: dict[str, Tensor]) -> None:
+        """The dataset columns that training reads beside the observations, or an error that says why
+        they are missing: demonstrations written before a column existed, or a preprocessor that LeRobot
+        rebuilt from a checkpoint (``--resume=true``, ``--policy.path``) with its stock batch converter,
+        which keeps only the observations, the action and a fixed set of metadata keys."""
+        cfg = self.config
+        needed = [FUTURE_OBJECT_POSES] if cfg.use_prediction else []
+        if cfg.use_flow and cfg.flow_from_dataset:
+            needed.append(PAST_OBJECT_MOTION)
+        missing = [k for k in needed if k not in batch]
+        if not missing:
+            return
+        if not any(k in batch for k in TRAINING_TARGETS):
+            raise ValueError(
+                f"the training batch has no {missing}: the preprocessor dropped them. LeRobot rebuilds a "
+                "checkpoint's preprocessor with its stock batch converter, which keeps only observations, "
+                "the action and metadata, so `lerobot-train --resume=true` and fine-tuning from "
+                "--policy.path cannot train the genh2r policy yet: train from --policy.type=genh2r"
+            )
+        hint = (
+            ", or set --policy.flow_from_dataset=false to compute the flow with ICP from the past frames"
+            if PAST_OBJECT_MOTION in missing
+            else ""
+        )
+        raise ValueError(
+            f"the dataset has no {missing} (demonstrations written before it existed): generate them "
+            f"again{hint}"
+        )
+
     def _training_motion(self, index, cur, cur_tcp, past, past_tcp) -> Tensor:
         """Past -> now object motions for a training batch. ICP is a deterministic function of the frames,
         so each dataset frame's motions are computed once and kept (by LeRobot's global frame ``index``)."""
