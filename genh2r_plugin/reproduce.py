@@ -435,7 +435,8 @@ def run(
             ),
         )
         for split, name in evaluations:
-            p.evaluate(name, model, split, _eval_episodes(scale, r, split), r.eval_args, scale.video_size)
+            n = _eval_episodes(scale, r.policy, split)
+            p.evaluate(name, model, split, n, r.eval_args, scale.video_size)
             write_results(out, scale, state)
     return write_results(out, scale, state, finished=True)
 
@@ -446,13 +447,14 @@ def _evaluations(scale: Scale, r: Run) -> list[tuple[str, str]]:
     return [(split, f"{r.name}_{split}") for split in splits]
 
 
-def _eval_episodes(scale: Scale, r: Run, split: str) -> int:
-    """How many scenes of ``split`` run ``r`` is evaluated on: the first split's count, fewer on the other
-    columns (``column_episodes``) and for diffusion (``diffusion_eval_episodes``), whose sampling is slow."""
+def _eval_episodes(scale: Scale, policy: str, split: str) -> int:
+    """How many scenes of ``split`` a learned ``policy`` is evaluated on: the first split's count, fewer on
+    the other columns (``column_episodes``) and for diffusion (``diffusion_eval_episodes``), whose sampling
+    is slow."""
     n = scale.eval_episodes
     if split != scale.eval_splits[0] and scale.column_episodes:
         n = min(n, scale.column_episodes)
-    if r.policy == "diffusion" and scale.diffusion_eval_episodes:
+    if policy == "diffusion" and scale.diffusion_eval_episodes:
         n = min(n, scale.diffusion_eval_episodes)
     return n
 
@@ -760,7 +762,7 @@ def _phase_table(rows: list[dict], split: str) -> list[str]:
     ]
 
 
-def _markdown(results: dict) -> str:
+def _markdown(results: dict, scale: Scale) -> str:
     s = results["config"]
     splits = tuple(s["eval_splits"])
     t = results["tables"]
@@ -781,10 +783,10 @@ def _markdown(results: dict) -> str:
         f"(successful episodes kept), DART noise on {100 * s['dart_fraction']:.0f} % of them.",
         f"- Training: {s['steps']} steps of {s['batch_size']} per policy, training seeds {list(s['seeds'])} "
         "for the main table (one seed for the ablations and the data-scale row).",
-        f"- Evaluation: {_evaluation_counts(s)} (experts: {s['expert_eval_episodes']} of each; diffusion: "
-        f"{s['diffusion_eval_episodes'] or s['eval_episodes']} at most). S and AS in percent, T in seconds; "
-        "mean ± std over the seeds; failure shares on the first split.",
-        *_carry_over_note(s),
+        f"- Evaluation: {_evaluation_counts(scale)} (experts: {s['expert_eval_episodes']} of each; "
+        f"diffusion: {max(_eval_episodes(scale, 'diffusion', x) for x in splits)} at most). S and AS in "
+        "percent, T in seconds; mean ± std over the seeds; failure shares on the first split.",
+        *_carry_over_note(scale),
         "",
         "## Table 1 form: experts, the distilled genh2r policy, LeRobot baselines",
         "",
@@ -834,22 +836,28 @@ def _markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _evaluation_counts(s: dict) -> str:
-    """'the first 24 scenes of `simple_test`, 12 of `t0_test` and `unseen_test`' from a scale's config."""
-    splits, n, other = s["eval_splits"], s["eval_episodes"], s.get("column_episodes")
-    if len(splits) == 1 or not other or other >= n:
-        return f"the first {n} scenes of " + ", ".join(f"`{x}`" for x in splits)
-    rest = " and ".join(f"`{x}`" for x in splits[1:])
-    return f"the first {n} scenes of `{splits[0]}`, {other} of {rest}"
+def _evaluation_counts(scale: Scale) -> str:
+    """'the first 24 scenes of `simple_test`, 12 of `t0_test` and `unseen_test`': the learned policies'
+    counts (``_eval_episodes``), the splits that share one grouped."""
+    groups: list[tuple[int, list[str]]] = []
+    for split in scale.eval_splits:
+        n = _eval_episodes(scale, "genh2r", split)
+        if groups and groups[-1][0] == n:
+            groups[-1][1].append(split)
+        else:
+            groups.append((n, [split]))
+    (n, first), rest = groups[0], groups[1:]
+    text = f"the first {n} scenes of " + ", ".join(f"`{x}`" for x in first)
+    return text + "".join(f", {k} of " + " and ".join(f"`{x}`" for x in names) for k, names in rest)
 
 
-def _carry_over_note(s: dict) -> list[str]:
+def _carry_over_note(scale: Scale) -> list[str]:
     """A line saying which columns test a policy on trajectories or objects it was not trained on."""
     from .scenes import SPLITS
 
-    train = SPLITS[s["demo_split"]]
+    train = SPLITS[scale.demo_split]
     notes = []
-    for name in s["eval_splits"]:
+    for name in scale.eval_splits:
         split, differs = SPLITS[name], []
         if split.kind != train.kind:
             differs.append(f"`{split.kind}` trajectories (trained on `{train.kind}` ones)")
@@ -898,7 +906,7 @@ def write_results(out: Path, scale: Scale, state: dict, finished: bool = False) 
             for s in row["splits"].values():
                 s.pop("episodes_list", None)
     (out / "results.json").write_text(json.dumps(slim, indent=1))
-    (out / "results.md").write_text(_markdown(results))
+    (out / "results.md").write_text(_markdown(results, scale))
     _plots(out, scale, tables)
     if state.get("publish"):
         dest = Path(state["publish"])

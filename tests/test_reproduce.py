@@ -84,18 +84,16 @@ def test_small_evaluates_fewer_scenes_on_the_columns_beside_simple_test():
     small = SCALES["small"]
     assert small.eval_splits[0] == "simple_test" and {"t0_test", "unseen_test"} <= set(small.eval_splits)
     runs = {r.policy: r for r in plan_runs(small) if r.table == "main"}
-    counts = {(p, s): _eval_episodes(small, r, s) for p, r in runs.items() for s in small.eval_splits}
+    counts = {(p, s): _eval_episodes(small, p, s) for p in runs for s in small.eval_splits}
     assert counts[("genh2r", "simple_test")] == 24 and counts[("genh2r", "t0_test")] == 12
     assert counts[("diffusion", "simple_test")] == 12 and counts[("diffusion", "unseen_test")] == 12
-    config = dataclasses.asdict(small)
     assert (
-        _evaluation_counts(config)
-        == "the first 24 scenes of `simple_test`, 12 of `t0_test` and `unseen_test`"
+        _evaluation_counts(small) == "the first 24 scenes of `simple_test`, 12 of `t0_test` and `unseen_test`"
     )
-    note = " ".join(_carry_over_note(config))
+    note = " ".join(_carry_over_note(small))
     assert "`t0_test`: `t0` trajectories (trained on `simple` ones)" in note
     assert "`unseen_test`: `t0` trajectories (trained on `simple` ones) and object families" in note
-    assert _carry_over_note(dataclasses.asdict(SCALES["tiny"])) == []  # trained and tested on simple
+    assert _carry_over_note(SCALES["tiny"]) == []  # trained and tested on simple
 
 
 def _episodes(outcomes: list[tuple[str, float]]) -> list[dict]:
