@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from genh2r_plugin.reproduce import POINT_CLOUD_FEATURES, Pipeline, _state_only_demos
 
@@ -53,7 +54,7 @@ def tiny_dataset(tmp_path_factory) -> Path:
     return root
 
 
-def _train(dataset: Path, out: Path, policy_args: list[str]) -> Path:
+def _train(dataset: Path, out: Path, policy_args: list[str], steps: int = 3) -> Path:
     _run(
         [
             str(BIN / "lerobot-train"),
@@ -62,7 +63,7 @@ def _train(dataset: Path, out: Path, policy_args: list[str]) -> Path:
             *policy_args,
             "--policy.device=cpu",
             "--policy.push_to_hub=false",
-            "--steps=3",
+            f"--steps={steps}",
             "--batch_size=4",
             f"--output_dir={out}",
             "--save_freq=3",
@@ -114,6 +115,29 @@ def test_genh2r_policy_trains_and_evaluates_with_lerobot_commands(tiny_dataset, 
     assert json.loads((model / "config.json").read_text())["type"] == "genh2r"
     _evaluate(model, tmp_path / "genh2r_eval", batch_size=1)
     _push_model_up_to_the_network(model, monkeypatch)
+
+
+def test_genh2r_training_resumes_exactly_and_fine_tunes_from_a_checkpoint(tiny_dataset, tmp_path):
+    """`lerobot-train --resume=true` and `--policy.path` rebuild the preprocessor from the checkpoint;
+    it keeps the forecasting targets and the stored motions, so 3 steps + 3 resumed give the weights of
+    6 steps in one run, and fine-tuning trains on."""
+    from safetensors.torch import load_file
+
+    straight = _train(tiny_dataset, tmp_path / "straight", ["--policy.type=genh2r"], steps=6)
+    _train(tiny_dataset, tmp_path / "split", ["--policy.type=genh2r"], steps=3)
+    config = tmp_path / "split" / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    log = tmp_path / "resume.log"
+    _run([str(BIN / "lerobot-train"), f"--config_path={config}", "--resume=true", "--steps=6"], log)
+    assert "step:6" in log.read_text()
+    resumed = tmp_path / "split" / "checkpoints" / "000006" / "pretrained_model" / "model.safetensors"
+    resumed = load_file(resumed)
+    expected = load_file(straight / "model.safetensors")
+    assert resumed.keys() == expected.keys()
+    assert all(torch.equal(resumed[k], expected[k]) for k in expected)
+
+    tuned = _train(tiny_dataset, tmp_path / "tuned", [f"--policy.path={straight}"])
+    tuned = load_file(tuned / "model.safetensors")
+    assert any(not torch.equal(tuned[k], expected[k]) for k in expected if k.endswith("weight"))
 
 
 def _push_model_up_to_the_network(model: Path, monkeypatch) -> None:

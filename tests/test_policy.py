@@ -232,13 +232,17 @@ def test_chained_motion_matches_direct_icp():
         assert torch.allclose(chained[k], expected, atol=2e-3)
 
 
-def test_a_preprocessor_rebuilt_from_a_checkpoint_drops_the_training_targets_and_training_says_why(tmp_path):
-    """lerobot-train --resume / --policy.path rebuild the preprocessor with LeRobot's stock converter, which
-    drops the columns the losses read: the policy's own pipeline keeps them, and training from the rebuilt
-    one fails with the cause, not with 'generate the demonstrations again'."""
+def test_a_preprocessor_rebuilt_from_a_checkpoint_keeps_the_training_targets(tmp_path, monkeypatch):
+    """lerobot-train --resume / --policy.path rebuild the preprocessor with LeRobot's stock converter: it
+    keeps the columns the losses read and gives the same loss as the policy's own pipeline; a LeRobot
+    whose converter cannot be told to keep them stops training with that cause."""
     from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.processor import converters
 
-    from genh2r_plugin.policies.genh2r.processor_genh2r import make_genh2r_pre_post_processors
+    from genh2r_plugin.policies.genh2r.processor_genh2r import (
+        TRAINING_TARGETS,
+        make_genh2r_pre_post_processors,
+    )
 
     cfg = _config()
     pre, post = make_genh2r_pre_post_processors(cfg)
@@ -247,10 +251,14 @@ def test_a_preprocessor_rebuilt_from_a_checkpoint_drops_the_training_targets_and
     rebuilt, _ = make_pre_post_processors(cfg, pretrained_path=str(tmp_path))
     raw = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch().items()}
     raw["past_object_motion"] = _still(len(raw["action"]))
-    policy = GenH2RPolicy(cfg)
-    loss, _ = policy.forward(pre(dict(raw)))
-    assert torch.isfinite(loss)
-    with pytest.raises(ValueError, match="preprocessor dropped them.*resume=true"):
+    policy = GenH2RPolicy(cfg).eval()  # eval: BatchNorm and dropout give both passes the same numbers
+    with torch.no_grad():
+        loss, _ = policy.forward(pre(dict(raw)))
+        rebuilt_loss, _ = policy.forward(rebuilt(dict(raw)))
+    assert torch.isfinite(loss) and torch.equal(loss, rebuilt_loss)
+    stock = tuple(k for k in converters._COMPLEMENTARY_KEYS if k not in TRAINING_TARGETS)
+    monkeypatch.setattr(converters, "_COMPLEMENTARY_KEYS", stock)
+    with pytest.raises(ValueError, match="preprocessor dropped them.*does not support this LeRobot"):
         policy.forward(rebuilt(dict(raw)))
 
 

@@ -30,7 +30,7 @@ from .flow import (
     transform,
 )
 from .pointnet2 import PointNet2Encoder
-from .processor_genh2r import FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION, TRAINING_TARGETS
+from .processor_genh2r import FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION, training_targets_are_kept
 
 MIN_HAND_POINTS = 10  # fewer hand points in a frame leave the last seen hand centre as it was
 
@@ -210,9 +210,8 @@ class GenH2RPolicy(PreTrainedPolicy):
     # ------------------------------------------------------------------ the network
     def _check_training_targets(self, batch: dict[str, Tensor]) -> None:
         """The dataset columns that training reads beside the observations, or an error that says why
-        they are missing: demonstrations written before a column existed, or a preprocessor that LeRobot
-        rebuilt from a checkpoint (``--resume=true``, ``--policy.path``) with its stock batch converter,
-        which keeps only the observations, the action and a fixed set of metadata keys."""
+        they are missing: demonstrations written before a column existed, or a LeRobot whose batch
+        converter drops them (``processor_genh2r.keep_training_targets_in_lerobot_batches``)."""
         cfg = self.config
         needed = [FUTURE_OBJECT_POSES] if cfg.use_prediction else []
         if cfg.use_flow and cfg.flow_from_dataset:
@@ -220,12 +219,12 @@ class GenH2RPolicy(PreTrainedPolicy):
         missing = [k for k in needed if k not in batch]
         if not missing:
             return
-        if not any(k in batch for k in TRAINING_TARGETS):
+        if not training_targets_are_kept():
             raise ValueError(
-                f"the training batch has no {missing}: the preprocessor dropped them. LeRobot rebuilds a "
-                "checkpoint's preprocessor with its stock batch converter, which keeps only observations, "
-                "the action and metadata, so `lerobot-train --resume=true` and fine-tuning from "
-                "--policy.path cannot train the genh2r policy yet: train from --policy.type=genh2r"
+                f"the training batch has no {missing}: this LeRobot's batch converter "
+                "(lerobot.processor.converters.batch_to_transition) has no list of extra keys to keep any "
+                "more, so keep_training_targets_in_lerobot_batches() could not register them and the "
+                "preprocessor dropped them; the plugin does not support this LeRobot version"
             )
         hint = (
             ", or set --policy.flow_from_dataset=false to compute the flow with ICP from the past frames"

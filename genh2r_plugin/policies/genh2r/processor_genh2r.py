@@ -2,9 +2,10 @@
 
 ``GenH2RPointCloudProcessorStep`` turns the stored cloud (N, 4: xyz in mm + label, int from the dataset,
 float from the env) into the network's layout (N, 5: xyz in metres + one-hot object/hand). Everything
-else is LeRobot's: rename, batch, device, (identity) normalisation. The training pipeline also carries
-the dataset's ``future_object_poses`` (the forecasting loss's target) and ``past_object_motion`` (the
-tracker's motions, the flow's input at training): neither is an observation the env gives.
+else is LeRobot's: rename, batch, device, (identity) normalisation. The training batch also carries the
+dataset's ``future_object_poses`` (the forecasting loss's target) and ``past_object_motion`` (the
+tracker's motions, the flow's input at training): neither is an observation the env gives, so LeRobot's
+batch converter is told to keep them (``keep_training_targets_in_lerobot_batches``).
 """
 
 from __future__ import annotations
@@ -19,10 +20,9 @@ from lerobot.processor import (
     PolicyAction,
     PolicyProcessorPipeline,
     ProcessorStepRegistry,
+    converters,
 )
-from lerobot.processor.converters import batch_to_transition
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
-from lerobot.processor.pipeline import TransitionKey
 
 from .configuration_genh2r import OBS_POINTCLOUD, GenH2RConfig
 
@@ -69,17 +69,26 @@ class GenH2RPointCloudProcessorStep(ObservationProcessorStep):
         return features
 
 
-def _batch_to_transition_with_targets(batch: dict[str, Any]):
-    """LeRobot's converter, keeping the training-only columns (the forecasting target, the stored object
-    motions) that it would otherwise drop."""
-    transition = batch_to_transition(batch)
-    kept = {k: batch[k] for k in TRAINING_TARGETS if k in batch}
-    if kept:
-        transition[TransitionKey.COMPLEMENTARY_DATA] = {
-            **(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}),
-            **kept,
-        }
-    return transition
+def keep_training_targets_in_lerobot_batches() -> None:
+    """Add the training-only columns to the metadata keys LeRobot's ``batch_to_transition`` keeps.
+
+    Every preprocessor LeRobot builds, ours from scratch and the one it rebuilds from a checkpoint for
+    ``lerobot-train --resume=true`` or ``--policy.path`` fine-tuning, converts a batch with that function,
+    which keeps observations, the action, padding flags and a fixed tuple of metadata keys and drops the
+    rest. LeRobot has no public hook for extra keys, so the tuple is extended once, when this plugin is
+    imported (LeRobot's plugin discovery imports it before any pipeline is built). Where a LeRobot
+    version no longer has the tuple, training stops with the cause (``GenH2RPolicy._check_training_targets``).
+    """
+    keys = getattr(converters, "_COMPLEMENTARY_KEYS", None)
+    if isinstance(keys, tuple):
+        converters._COMPLEMENTARY_KEYS = keys + tuple(k for k in TRAINING_TARGETS if k not in keys)
+
+
+def training_targets_are_kept() -> bool:
+    return set(TRAINING_TARGETS) <= set(getattr(converters, "_COMPLEMENTARY_KEYS", ()))
+
+
+keep_training_targets_in_lerobot_batches()
 
 
 def make_genh2r_pre_post_processors(
@@ -100,5 +109,4 @@ def make_genh2r_pre_post_processors(
         ],
         output_steps=[s.unnormalize, s.to_cpu],
     )
-    pre.to_transition = _batch_to_transition_with_targets
     return pre, post
