@@ -114,7 +114,27 @@ def test_genh2r_policy_trains_and_evaluates_with_lerobot_commands(tiny_dataset, 
     model = _train(tiny_dataset, tmp_path / "genh2r", ["--policy.type=genh2r"])
     assert json.loads((model / "config.json").read_text())["type"] == "genh2r"
     _evaluate(model, tmp_path / "genh2r_eval", batch_size=1)
+    _compare_with_the_expert_on_its_own_scene(model, tiny_dataset, tmp_path / "compare")
     _push_model_up_to_the_network(model, monkeypatch)
+
+
+def _compare_with_the_expert_on_its_own_scene(model: Path, dataset: Path, out: Path) -> None:
+    """scripts/compare_rollout.py: the rollout starts where the expert's episode starts (the same scene,
+    reset the same way), and the open-loop error covers every frame before the expert's close."""
+    script = Path(__file__).parents[1] / "scripts" / "compare_rollout.py"
+    _run(
+        [sys.executable, str(script), str(model), str(dataset), "--episodes", "1", "--out", str(out)],
+        out.parent / "compare.log",
+    )
+    [row] = json.loads((out / "rollouts.json").read_text())["rollouts"]
+    first = json.loads((dataset / "meta" / "genh2r_episodes.json").read_text())
+    first = next(e for e in first if e["outcome"] == "success")
+    assert row["scene_index"] == first["scene_index"]
+    closed = row["closed_loop"]
+    assert closed["tcp_gap"][0] < 1e-4  # the same start state as the recorded episode
+    assert closed["outcome"] in {"success", "hand_contact", "drop", "timeout"}
+    assert row["open_loop"]["frames"] == closed["expert_close_frame"]  # the expert is open until it closes
+    assert row["open_loop"]["action_error"] > 0 and (out / "tcp_gap.png").exists()
 
 
 def test_genh2r_training_resumes_exactly_and_fine_tunes_from_a_checkpoint(tiny_dataset, tmp_path):
