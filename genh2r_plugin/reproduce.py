@@ -717,6 +717,31 @@ def _table(rows: list[dict], splits: tuple[str, ...]) -> list[str]:
     return lines
 
 
+def _failure_table(rows: list[dict], splits: tuple[str, ...]) -> list[str]:
+    """The failure breakdown on the main table's columns after the first (the main table carries the
+    first column's): hand contact, drop, timeout per column, mean ± std over the seeds."""
+    if len(splits) < 2:
+        return []
+    kinds = ("hand_contact_rate", "drop_rate", "timeout_rate")
+    lines = []
+    for row in rows:
+        cells = []
+        for split in splits[1:]:
+            agg = row["splits"].get(split)
+            cells += [_cell(agg, k) for k in kinds] if agg else ["not run yet"] * len(kinds)
+        if any(c != "not run yet" for c in cells):
+            lines.append(f"| {row['method']} | " + " | ".join(cells) + " |")
+    head = "| method | " + " | ".join(f"{s}: hand contact | drop | timeout" for s in splits[1:]) + " |"
+    return [
+        f"### Failures on {', '.join(f'`{s}`' for s in splits[1:])} (percent of episodes)",
+        "",
+        head,
+        "|" + "---|" * (1 + len(kinds) * (len(splits) - 1)),
+        *lines,
+        "",
+    ]
+
+
 PHASE_COLUMNS = (  # (failure, phase, column): failure_phases' keys, as the phase table's columns
     ("hand_contact", "before_close", "hand contact before the close"),
     ("hand_contact", "after_close", "after"),
@@ -785,13 +810,15 @@ def _markdown(results: dict, scale: Scale) -> str:
         "for the main table (one seed for the ablations and the data-scale row).",
         f"- Evaluation: {_evaluation_counts(scale)} (experts: {s['expert_eval_episodes']} of each; "
         f"diffusion: {max(_eval_episodes(scale, 'diffusion', x) for x in splits)} at most). S and AS in "
-        "percent, T in seconds; mean ± std over the seeds; failure shares on the first split.",
+        "percent, T in seconds; mean ± std over the seeds; Table 1's failure shares are the first split's, "
+        "the other splits' follow it.",
         *_carry_over_note(scale),
         "",
         "## Table 1 form: experts, the distilled genh2r policy, LeRobot baselines",
         "",
         *_table(t["main"], splits),
         "",
+        *_failure_table(t["main"], splits),
         f"For reference, **the paper's** reported t0 row for its own method (ShapeNet objects, DexYCB "
         f"and GenH2R-Sim hands, 1M demonstrations, GPU training): S {PAPER_T0_GENH2R['S']}, "
         f"AS {PAPER_T0_GENH2R['AS']}. It is not a number of ours.",

@@ -243,3 +243,29 @@ def test_only_t0_trajectories_have_endpoints_to_leave_out():
         assert traj.endpoint_times == (traj.duration,)
     assert any(len(make_scene("t0_train", i).trajectory.endpoint_times) > 1 for i in range(5))
     assert not _has_endpoints("simple_train") and _has_endpoints("t0_train")
+
+
+def test_the_columns_after_the_first_get_their_own_failure_breakdown():
+    from genh2r_plugin.reproduce import _aggregate, _failure_table, _table
+    from genh2r_plugin.sim.metrics import EpisodeResult, compute_metrics
+
+    def split(*per_seed):
+        ms = [compute_metrics([EpisodeResult(o, t) for o, t in outcomes]).to_dict() for outcomes in per_seed]
+        return _aggregate(ms)
+
+    rows = [
+        {
+            "method": "genh2r",
+            "splits": {
+                "simple_test": split([("success", 5.0), ("drop", 3.0)]),
+                "t0_test": split([("hand_contact", 2.0), ("drop", 3.0)], [("timeout", 13.0)] * 2),
+            },
+        },
+        {"method": "act", "splits": {"simple_test": split([("timeout", 13.0)] * 2)}},
+    ]
+    md = "\n".join(_failure_table(rows, ("simple_test", "t0_test")))
+    assert "| method | t0_test: hand contact | drop | timeout |" in md
+    assert "| genh2r | 25.0 ± 25.0 | 25.0 ± 25.0 | 50.0 ± 50.0 |" in md  # over the two seeds
+    assert "| act |" not in md  # nothing measured on t0_test yet
+    assert "| genh2r | 50.0 | 5.00 | " in "\n".join(_table(rows, ("simple_test", "t0_test")))
+    assert _failure_table(rows, ("simple_test",)) == []  # one column: Table 1 has its failures
