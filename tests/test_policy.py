@@ -197,6 +197,33 @@ def test_the_carry_goes_around_the_hand_the_policy_last_saw():
     np.testing.assert_allclose(carry_around, -cfg.carry_step * side, atol=1e-5)  # away from the hand
 
 
+def test_an_env_gets_the_same_actions_in_a_batch_as_alone():
+    """lerobot-eval's --eval.batch_size must not change an episode: in a batch the CPU kernels change the
+    network's output in its last bits and the closed loop grows that, so each env's action, flow included,
+    is computed as if it were alone: bit for bit."""
+    torch.manual_seed(0)
+    batched = GenH2RPolicy(_config()).eval()
+    alone = [GenH2RPolicy(_config()).eval() for _ in range(2)]
+    for policy in alone:
+        policy.load_state_dict(batched.state_dict())
+    motion = _rigid([0.02, -0.03, 0.01], [0.01, 0.005, -0.01])
+    clouds = [_object_cloud(seed=0), _object_cloud(seed=1) + torch.tensor([0.03, 0.0, 0.05])]
+    state = torch.zeros(2, 16)
+    state[:, 9:12] = torch.tensor([0.5, 0.0, 1.0])
+    state[:, 12] = 1
+    for _ in range(4):  # past frames accumulate in the tracker: its ICP runs from the second step on
+        pc = torch.zeros(2, N, 5)
+        pc[..., :3] = torch.stack(clouds)
+        pc[..., 3] = 1
+        actions = batched.select_action({"observation.pointcloud": pc, "observation.state": state})
+        for i, policy in enumerate(alone):
+            own = policy.select_action(
+                {"observation.pointcloud": pc[i : i + 1], "observation.state": state[i : i + 1]}
+            )
+            assert torch.equal(actions[i], own[0])
+        clouds = [flow.transform(motion, c) for c in clouds]
+
+
 def test_occluded_object_keeps_the_last_cloud_that_saw_it():
     policy = GenH2RPolicy(_config())
     frame = _single_frame(_batch(b=1))

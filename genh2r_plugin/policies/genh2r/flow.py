@@ -235,8 +235,18 @@ class ObjectMotionTracker:
             prev, prev_tcp = self.previous
             init = self.steps[-1] if self.steps else None
             prev_world, now_world = transform(prev_tcp, prev[..., :3]), transform(tcp, seen[..., :3])
-            step = icp(
-                prev_world, prev[..., 3] > 0, now_world, seen[..., 3] > 0, init=init, **self.icp_settings
+            step = torch.cat(  # one env at a time, as the policy's network: batch-independent numbers
+                [
+                    icp(
+                        prev_world[k : k + 1],
+                        prev[k : k + 1, :, 3] > 0,
+                        now_world[k : k + 1],
+                        seen[k : k + 1, :, 3] > 0,
+                        init=None if init is None else init[k : k + 1],
+                        **self.icp_settings,
+                    )
+                    for k in range(b)
+                ]
             )
             self.steps = [*self.steps[-(n - 1) :], step] if n > 1 else [step]
         self.previous = (seen, tcp)

@@ -197,7 +197,17 @@ class GenH2RPolicy(PreTrainedPolicy):
             past = torch.stack([f[0] for f in frames], 1)
             past_tcp = torch.stack([f[1] for f in frames], 1)
             self._history.append((seen, tcp))
-        delta, _ = self._network(seen, tcp, past, past_tcp, flow)
+        # one env at a time: in a batch the CPU kernels change the output in its last bits (~4e-9), and the
+        # closed loop grows that into different episodes; this way an episode does not depend on how many
+        # envs share the policy (lerobot-eval's --eval.batch_size)
+        delta = torch.cat(
+            [
+                self._network(
+                    *(None if x is None else x[i : i + 1] for x in (seen, tcp, past, past_tcp, flow))
+                )[0]
+                for i in range(b)
+            ]
+        )
 
         action = torch.cat([delta, torch.full_like(delta[:, :1], GRIPPER_OPEN)], -1)
         tcp_np = tcp.cpu().numpy().astype(np.float64)
