@@ -810,8 +810,12 @@ def _markdown(results: dict, scale: Scale) -> str:
         "for the main table (one seed for the ablations and the data-scale row).",
         f"- Evaluation: {_evaluation_counts(scale)} (experts: {s['expert_eval_episodes']} of each; "
         f"diffusion: {max(_eval_episodes(scale, 'diffusion', x) for x in splits)} at most). S and AS in "
-        "percent, T in seconds; mean ± std over the seeds; Table 1's failure shares are the first split's, "
-        "the other splits' follow it.",
+        "percent, T in seconds; mean ± std over the seeds"
+        + (
+            "; Table 1's failure shares are the first split's, the other splits' follow it."
+            if len(splits) > 1
+            else "."
+        ),
         *_carry_over_note(scale),
         "",
         "## Table 1 form: experts, the distilled genh2r policy, LeRobot baselines",
