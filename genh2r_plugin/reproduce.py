@@ -725,12 +725,13 @@ def _failure_table(rows: list[dict], splits: tuple[str, ...]) -> list[str]:
     kinds = ("hand_contact_rate", "drop_rate", "timeout_rate")
     lines = []
     for row in rows:
+        if not any(split in row["splits"] for split in splits[1:]):
+            continue  # nothing measured beyond the first column yet
         cells = []
         for split in splits[1:]:
             agg = row["splits"].get(split)
             cells += [_cell(agg, k) for k in kinds] if agg else ["not run yet"] * len(kinds)
-        if any(c != "not run yet" for c in cells):
-            lines.append(f"| {row['method']} | " + " | ".join(cells) + " |")
+        lines.append(f"| {row['method']} | " + " | ".join(cells) + " |")
     head = "| method | " + " | ".join(f"{s}: hand contact | drop | timeout" for s in splits[1:]) + " |"
     return [
         f"### Failures on {', '.join(f'`{s}`' for s in splits[1:])} (percent of episodes)",

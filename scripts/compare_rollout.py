@@ -159,12 +159,12 @@ def main(argv: list[str] | None = None) -> None:
     episodes = expert_episodes(a.root, a.episodes)
     if not episodes:
         raise SystemExit(f"{a.root}: no successful episode to compare with")
+    if len({e["split"] for e in episodes}) > 1:
+        raise SystemExit(f"{a.root}: episodes of several splits; compare one split at a time")
     policy = GenH2RPolicy.from_pretrained(a.checkpoint).eval()
     env = gym.make("GenH2R-Handover-v0", split=episodes[0]["split"], camera="raycast", num_points=1024)
     rows = []
     for e in tqdm(episodes, desc="rollouts", unit="scene"):
-        if e["split"] != episodes[0]["split"]:
-            raise SystemExit(f"{a.root}: episodes of several splits; compare one split at a time")
         rows.append(
             {
                 "scene_index": e["scene_index"],
