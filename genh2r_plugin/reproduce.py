@@ -43,6 +43,7 @@ RESULT_FILES = (
     "results_ablation_curves.png",
     "results_episodes.gif",
 )
+TRAINING_SET = "training demonstrations"  # the imitation error's name for a policy's own demonstrations
 RECORD_DIR = "results_record"  # under --publish: what a run on another machine resumes from
 # the paper's own t0 row for its method (Table 1), shown beside ours and labelled as the paper's
 PAPER_T0_GENH2R = {"S": 41.43, "AS": 22.3}
@@ -381,6 +382,22 @@ class Pipeline:
         )
         return out
 
+    def imitation_error(
+        self, name: str, model: Path, datasets: dict[str, tuple[Path, list[int] | None]]
+    ) -> Path:
+        """``genh2r-imitation-error`` of a genh2r checkpoint on ``{name: (root, episodes or all)}``."""
+        out = self.out / "imitation" / f"{name}.json"
+        specs = [
+            f"--dataset={key}={root}" + (f"@{','.join(map(str, eps))}" if eps is not None else "")
+            for key, (root, eps) in datasets.items()
+        ]
+        self.stage(
+            f"imitation_{name}",
+            [str(self.bin / "genh2r-imitation-error"), str(model), *specs, f"--out={out}"],
+            out,
+        )
+        return out
+
 
 def run(
     scale_name: str,
@@ -418,7 +435,11 @@ def run(
             for _, name in evaluations:
                 p.forget(f"eval_{name}")
                 (out / "eval" / name / "genh2r_metrics.json").unlink(missing_ok=True)
-        elif all(_eval_metrics(out, name) is not None for _, name in evaluations):
+            p.forget(f"imitation_{r.name}")
+            (out / "imitation" / f"{r.name}.json").unlink(missing_ok=True)
+        elif all(_eval_metrics(out, name) is not None for _, name in evaluations) and (
+            r.policy != "genh2r" or _imitation(out, r.name) is not None
+        ):
             log.info("run %-34s evaluated before, skipped", r.name)
             continue  # nothing to train for (a resumed record keeps results, not checkpoints)
         data = _demos(p, scale, r.demos)
@@ -434,6 +455,10 @@ def run(
                 r.name, data, list(r.policy_args), scale.steps, scale.batch_size, r.seed, episodes
             ),
         )
+        if r.policy == "genh2r":
+            split = scale.eval_splits[0]
+            held_out = _held_out_demos(p, scale, split, _planner_of(r.demos))
+            p.imitation_error(r.name, model, {TRAINING_SET: (data, episodes), split: (held_out, None)})
         for split, name in evaluations:
             n = _eval_episodes(scale, r.policy, split)
             p.evaluate(name, model, split, n, r.eval_args, scale.video_size)
@@ -462,7 +487,8 @@ def _eval_episodes(scale: Scale, policy: str, split: str) -> int:
 def _all_evaluated(out: Path, scale: Scale) -> bool:
     """Whether every evaluation the plan of ``scale`` asks for is there (then a report is a finished one)."""
     runs = plan_runs(scale)
-    return all(_eval_metrics(out, name) is not None for r in runs for _, name in _evaluations(scale, r))
+    evaluated = all(_eval_metrics(out, name) is not None for r in runs for _, name in _evaluations(scale, r))
+    return evaluated and all(_imitation(out, r.name) is not None for r in runs if r.policy == "genh2r")
 
 
 def _check_expert_version(out: Path) -> None:
@@ -556,6 +582,23 @@ def _demos(p: Pipeline, scale: Scale, key: str) -> Path:
     return data
 
 
+def _planner_of(demos: str) -> str:
+    """The planner of a demonstration set (``landmark_no_dart`` and ``landmark_no_endpoints``: landmark)."""
+    return demos.split("_", 1)[0]
+
+
+def _held_out_demos(p: Pipeline, scale: Scale, split: str, planner: str) -> Path:
+    """The expert's episodes on the scenes of ``split`` a policy is evaluated on, for its imitation error:
+    the expert-row evaluation's dataset, or (resumed from a record, which keeps only its episode list) the
+    same scenes generated again into ``heldout/`` (deterministic: the same episodes)."""
+    root = p.out / "expert_eval" / f"{split}_{planner}"
+    if any(root.glob("data/*/*.parquet")):
+        return root
+    root = p.out / "heldout" / f"{split}_{planner}"
+    p.generate(f"heldout_{split}_{planner}", split, planner, scale.expert_eval_episodes, root, False)
+    return root
+
+
 def _commit() -> str:
     git = ["git", "rev-parse", "--short", "HEAD"]
     return subprocess.run(git, capture_output=True, text=True, cwd=Path(__file__).parent).stdout.strip()
@@ -612,6 +655,11 @@ def _expert_episodes(out: Path, split: str, planner: str) -> list[dict] | None:
         {"outcome": e["outcome"], "time": e["time"], "scene_index": e["scene_index"]}
         for e in json.loads(path.read_text())
     ]
+
+
+def _imitation(out: Path, name: str) -> dict | None:
+    path = out / "imitation" / f"{name}.json"
+    return json.loads(path.read_text())["datasets"] if path.exists() else None
 
 
 def _eval_metrics(out: Path, name: str) -> dict | None:
@@ -672,6 +720,9 @@ def collect(out: Path, scale: Scale) -> dict:
             s["seed_values"].append(r.seed)
             s["episodes_list"] += m["episodes"]
             row["runs"].append(name)
+        errors = _imitation(out, r.name) if r.policy == "genh2r" else None
+        if errors is not None:
+            row.setdefault("imitation", []).append(errors)
     for (table, _), row in by_method.items():
         for s in row["splits"].values():
             s.update(_aggregate(s["per_seed"]))
@@ -788,6 +839,42 @@ def _phase_table(rows: list[dict], split: str) -> list[str]:
     ]
 
 
+def _imitation_table(rows: list[dict], split: str) -> list[str]:
+    """Each genh2r row's open-loop imitation error (``genh2r-imitation-error``) in mm, mean ± std over its
+    seeds: on its own training demonstrations (the fit) and on its expert's episodes of ``split``."""
+    lines = []
+    for row in rows:
+        per_seed = row.get("imitation") or []
+        if not per_seed:
+            continue
+        cells = []
+        for dataset in (TRAINING_SET, split):
+            for key in ("action_error", "prediction_error"):
+                vals = [1000 * e[dataset][key] for e in per_seed if e.get(dataset, {}).get(key) is not None]
+                agg = {"v": np.mean(vals), "v_std": np.std(vals) if len(vals) > 1 else None} if vals else {}
+                cells.append(_cell(agg, "v", 2))
+        frames = per_seed[0].get(split, {}).get("frames", "-")
+        lines.append(f"| {row['method']} | " + " | ".join(cells) + f" | {len(per_seed)} | {frames} |")
+    if not lines:
+        return []
+    return [
+        "## Imitation error on the experts' frames (open loop)",
+        "",
+        "Each genh2r checkpoint's own training losses in eval mode (`genh2r-imitation-error`): the action's "
+        "point-matching distance (mean L1 over the gripper's control points) and the forecast's, in mm, on "
+        f"the frames before the expert closes. On the training demonstrations it is the fit; on `{split}` "
+        "it is the same planner's expert on the evaluation scenes, never trained on (a row distilled from "
+        "dense demonstrations is scored on the dense expert's episodes). Open loop: the policy sees the "
+        "expert's states, not its own drift. Mean ± std over the seeds.",
+        "",
+        f"| method | training demonstrations: action | forecast | {split}: action | forecast | seeds | "
+        f"{split} frames |",
+        "|---|---|---|---|---|---|---|",
+        *lines,
+        "",
+    ]
+
+
 def _markdown(results: dict, scale: Scale) -> str:
     s = results["config"]
     splits = tuple(s["eval_splits"])
@@ -856,6 +943,7 @@ def _markdown(results: dict, scale: Scale) -> str:
     if s["data_fraction"]:
         base = [r for r in t["main"] if r["method"] == "genh2r from landmark demonstrations"]
         lines += ["## Data scale (first seed)", "", *_table(_first_seed(base) + t["data"], splits[:1]), ""]
+    lines += _imitation_table(t["main"] + t["ablation"] + t["data"], splits[0])
     lines += [
         "## Episodes",
         "",
@@ -953,7 +1041,12 @@ def write_results(out: Path, scale: Scale, state: dict, finished: bool = False) 
 def _record_files(root: Path) -> list[Path]:
     """What the tables are made of, relative to ``root``: stage markers, evaluation metrics, expert
     episodes (small JSON files; no datasets, checkpoints or videos)."""
-    patterns = ("stages/*.json", "eval/*/genh2r_metrics.json", "expert_eval/*/meta/genh2r_episodes.json")
+    patterns = (
+        "stages/*.json",
+        "eval/*/genh2r_metrics.json",
+        "expert_eval/*/meta/genh2r_episodes.json",
+        "imitation/*.json",
+    )
     return sorted(f.relative_to(root) for pattern in patterns for f in root.glob(pattern))
 
 

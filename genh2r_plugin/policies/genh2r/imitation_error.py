@@ -1,0 +1,147 @@
+"""How closely a genh2r checkpoint imitates an expert on recorded frames: its own training losses, open loop.
+
+    genh2r-imitation-error CHECKPOINT --dataset NAME=ROOT [--dataset NAME=ROOT ...] [--out FILE.json]
+
+Closed-loop success says little when every policy fails: at a small training budget it is 0-4 % for
+every row, so it cannot tell the ablations or the data scales apart. This scores a checkpoint
+(``lerobot-train``'s ``pretrained_model``) on a dataset written by ``genh2r-generate`` with the losses it
+was trained on: the action's point-matching distance (mean L1 over the gripper's control points, metres)
+on the frames before the expert closes, and the forecast's (``use_prediction``). Scored on the training
+demonstrations it measures the fit; on another split's expert episodes (scenes it never saw), how the fit
+carries over. Only successful episodes count (what the demonstrations keep).
+
+The checkpoint's own preprocessor and LeRobot's dataset loader build the batches, as in ``lerobot-train``,
+and the network runs in eval mode (BatchNorm's running statistics, as in ``lerobot-eval``). It is an open-
+loop score: the policy is shown the expert's states, not its own, so it does not see its own drift
+(``scripts/compare_rollout.py`` measures that).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+log = logging.getLogger(__name__)
+
+ACTION_FRAME_GRIPPER_OPEN = 0.0  # the loss counts frames whose expert gripper command is above this
+
+
+def successful_episodes(root: Path) -> list[int]:
+    """Episode indices of ``root`` whose expert handed over (``meta/genh2r_episodes.json``)."""
+    meta = Path(root) / "meta" / "genh2r_episodes.json"
+    if not meta.exists():
+        raise FileNotFoundError(f"{meta}: not found; {root} is not a dataset written by genh2r-generate")
+    return [int(e["episode_index"]) for e in json.loads(meta.read_text()) if e["outcome"] == "success"]
+
+
+def load_checkpoint(checkpoint: Path):
+    """The genh2r policy of ``checkpoint`` in eval mode and its saved preprocessor."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from .modeling_genh2r import GenH2RPolicy
+
+    checkpoint = Path(checkpoint)
+    if not (checkpoint / "config.json").exists():
+        raise FileNotFoundError(f"{checkpoint}/config.json: not found; pass lerobot-train's pretrained_model")
+    cfg = PreTrainedConfig.from_pretrained(checkpoint)
+    if cfg.type != "genh2r":
+        raise ValueError(
+            f"{checkpoint}/config.json: policy type {cfg.type!r}; the imitation error is the genh2r policy's "
+            "own training loss (type 'genh2r')"
+        )
+    cfg.device = "cpu"
+    policy = GenH2RPolicy.from_pretrained(checkpoint, config=cfg).eval()
+    pre, _ = make_pre_post_processors(cfg, pretrained_path=str(checkpoint))
+    return policy, pre
+
+
+@torch.no_grad()
+def imitation_error(
+    policy, pre, root: Path, episodes: list[int] | None = None, batch_size: int = 64
+) -> dict[str, float | int | None]:
+    """The mean action (and forecast) loss over the frames before the expert's close, in metres, on the
+    successful ``episodes`` of ``root`` (all successful ones by default)."""
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    root = Path(root)
+    successes = successful_episodes(root)
+    chosen = successes if episodes is None else [e for e in episodes if e in set(successes)]
+    if not chosen:
+        raise ValueError(f"{root}: no successful episode among {episodes if episodes else 'its episodes'}")
+    repo_id = f"local/{root.name}"
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    ds = LeRobotDataset(
+        repo_id, root=root, episodes=chosen, delta_timestamps=resolve_delta_timestamps(policy.config, meta)
+    )
+    loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=0)
+    sums = {"action_error": 0.0, "prediction_error": 0.0}
+    frames = 0
+    for batch in tqdm(loader, desc=f"imitation error on {root.name}", leave=False):
+        batch = pre(batch)
+        counted = int((batch["action"][:, 6] > ACTION_FRAME_GRIPPER_OPEN).sum())
+        if counted == 0:
+            continue
+        _, logs = policy.forward(batch)
+        sums["action_error"] += logs["loss_action"] * counted
+        sums["prediction_error"] += logs.get("loss_prediction", float("nan")) * counted
+        frames += counted
+    return {
+        "root": str(root),
+        "episodes": len(chosen),
+        "frames": frames,
+        **{k: (v / frames if frames and v == v else None) for k, v in sums.items()},
+    }
+
+
+def _parse_dataset(text: str) -> tuple[str, Path, list[int] | None]:
+    """NAME=ROOT or NAME=ROOT@0,1,2 (only those episodes)."""
+    name, sep, rest = text.partition("=")
+    if not sep or not name or not rest:
+        raise argparse.ArgumentTypeError(f"--dataset {text!r}: expected NAME=ROOT or NAME=ROOT@0,1,2")
+    root, _, picked = rest.partition("@")
+    try:
+        episodes = [int(e) for e in picked.split(",")] if picked else None
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--dataset {text!r}: episodes after @ must be integers") from None
+    return name, Path(root), episodes
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(
+        prog="genh2r-imitation-error",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument("checkpoint", type=Path, help="lerobot-train's .../checkpoints/last/pretrained_model")
+    ap.add_argument("--dataset", type=_parse_dataset, action="append", required=True, metavar="NAME=ROOT")
+    ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument("--out", type=Path, default=None, help="write the errors here as JSON")
+    a = ap.parse_args(argv)
+    if a.batch_size < 1:
+        ap.error(f"--batch-size must be >= 1, got {a.batch_size}")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    torch.manual_seed(0)
+    policy, pre = load_checkpoint(a.checkpoint)
+    result = {"checkpoint": str(a.checkpoint), "datasets": {}}
+    for name, root, episodes in a.dataset:
+        result["datasets"][name] = imitation_error(policy, pre, root, episodes, a.batch_size)
+    print(f"{'dataset':<24} {'episodes':>8} {'frames':>7} {'action (mm)':>12} {'forecast (mm)':>14}")
+    for name, r in result["datasets"].items():
+        pred = "-" if r["prediction_error"] is None else f"{1000 * r['prediction_error']:.2f}"
+        print(f"{name:<24} {r['episodes']:>8} {r['frames']:>7} {1000 * r['action_error']:>12.2f} {pred:>14}")
+    if a.out:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = a.out.with_name(f"tmp_{a.out.name}")
+        tmp.write_text(json.dumps(result, indent=1))
+        tmp.replace(a.out)  # a stage's output appears whole or not at all
+
+
+if __name__ == "__main__":
+    main()
