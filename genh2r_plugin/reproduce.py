@@ -43,7 +43,10 @@ RESULT_FILES = (
     "results_ablation_curves.png",
     "results_episodes.gif",
 )
-TRAINING_SET = "training demonstrations"  # the imitation error's name for a policy's own demonstrations
+# the imitation error's names for a policy's own demonstrations, and for those of them without DART noise
+# (the same states as the expert's own episodes it is also scored on)
+TRAINING_SET = "training demonstrations"
+CLEAN_TRAINING_SET = "clean training episodes"
 RECORD_DIR = "results_record"  # under --publish: what a run on another machine resumes from
 # the paper's own t0 row for its method (Table 1), shown beside ours and labelled as the paper's
 PAPER_T0_GENH2R = {"S": 41.43, "AS": 22.3}
@@ -458,7 +461,13 @@ def run(
         if r.policy == "genh2r":
             split = scale.eval_splits[0]
             held_out = _held_out_demos(p, scale, split, _planner_of(r.demos))
-            p.imitation_error(r.name, model, {TRAINING_SET: (data, episodes), split: (held_out, None)})
+            clean = _clean_episodes(data, episodes)  # none where every episode has DART noise
+            datasets = {
+                TRAINING_SET: (data, episodes),
+                **({CLEAN_TRAINING_SET: (data, clean)} if clean else {}),
+            }
+            datasets[split] = (held_out, None)
+            p.imitation_error(r.name, model, datasets)
         for split, name in evaluations:
             n = _eval_episodes(scale, r.policy, split)
             p.evaluate(name, model, split, n, r.eval_args, scale.video_size)
@@ -585,6 +594,13 @@ def _demos(p: Pipeline, scale: Scale, key: str) -> Path:
 def _planner_of(demos: str) -> str:
     """The planner of a demonstration set (``landmark_no_dart`` and ``landmark_no_endpoints``: landmark)."""
     return demos.split("_", 1)[0]
+
+
+def _clean_episodes(data: Path, episodes: list[int] | None) -> list[int]:
+    """The episodes of ``data`` (of ``episodes``, if given) recorded without DART noise."""
+    recorded = json.loads((data / "meta" / "genh2r_episodes.json").read_text())
+    clean = [e["episode_index"] for e in recorded if not e.get("dart")]
+    return clean if episodes is None else [e for e in clean if e in set(episodes)]
 
 
 def _held_out_demos(p: Pipeline, scale: Scale, split: str, planner: str) -> Path:
@@ -726,7 +742,7 @@ def collect(out: Path, scale: Scale) -> dict:
     for (table, _), row in by_method.items():
         for s in row["splits"].values():
             s.update(_aggregate(s["per_seed"]))
-        if row["splits"]:
+        if row["splits"] or row.get("imitation"):  # the imitation error comes before the evaluations
             tables[table].append(row)
     return tables
 
@@ -839,6 +855,9 @@ def _phase_table(rows: list[dict], split: str) -> list[str]:
     ]
 
 
+IMITATION_COLUMNS = ((TRAINING_SET, "action_error"), (CLEAN_TRAINING_SET, "action_error"))
+
+
 def _imitation_table(rows: list[dict], split: str) -> list[str]:
     """Each genh2r row's open-loop imitation error (``genh2r-imitation-error``) in mm, mean ± std over its
     seeds: on its own training demonstrations (the fit) and on its expert's episodes of ``split``."""
@@ -848,11 +867,10 @@ def _imitation_table(rows: list[dict], split: str) -> list[str]:
         if not per_seed:
             continue
         cells = []
-        for dataset in (TRAINING_SET, split):
-            for key in ("action_error", "prediction_error"):
-                vals = [1000 * e[dataset][key] for e in per_seed if e.get(dataset, {}).get(key) is not None]
-                agg = {"v": np.mean(vals), "v_std": np.std(vals) if len(vals) > 1 else None} if vals else {}
-                cells.append(_cell(agg, "v", 2))
+        for dataset, key in IMITATION_COLUMNS[:2] + ((split, "action_error"), (split, "prediction_error")):
+            vals = [1000 * e[dataset][key] for e in per_seed if e.get(dataset, {}).get(key) is not None]
+            agg = {"v": np.mean(vals), "v_std": np.std(vals) if len(vals) > 1 else None} if vals else {}
+            cells.append(_cell(agg, "v", 2))
         frames = per_seed[0].get(split, {}).get("frames", "-")
         lines.append(f"| {row['method']} | " + " | ".join(cells) + f" | {len(per_seed)} | {frames} |")
     if not lines:
@@ -862,13 +880,14 @@ def _imitation_table(rows: list[dict], split: str) -> list[str]:
         "",
         "Each genh2r checkpoint's own training losses in eval mode (`genh2r-imitation-error`): the action's "
         "point-matching distance (mean L1 over the gripper's control points) and the forecast's, in mm, on "
-        f"the frames before the expert closes. On the training demonstrations it is the fit; on `{split}` "
-        "it is the same planner's expert on the evaluation scenes, never trained on (a row distilled from "
-        "dense demonstrations is scored on the dense expert's episodes). Open loop: the policy sees the "
-        "expert's states, not its own drift. Mean ± std over the seeds.",
+        "the frames before the expert closes. On the training demonstrations it is the fit (on all of them, "
+        "DART's corrections from perturbed states included, and on the episodes recorded without noise); "
+        f"on `{split}` it is the same planner's expert on the evaluation scenes, never trained on (a row "
+        "distilled from dense demonstrations is scored on the dense expert's episodes). Open loop: the "
+        "policy sees the expert's states, not its own drift. Mean ± std over the seeds.",
         "",
-        f"| method | training demonstrations: action | forecast | {split}: action | forecast | seeds | "
-        f"{split} frames |",
+        f"| method | training demonstrations: action | clean ones: action | {split}: action | forecast | "
+        f"seeds | {split} frames |",
         "|---|---|---|---|---|---|---|",
         *lines,
         "",

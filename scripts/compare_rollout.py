@@ -56,26 +56,19 @@ def expert_episodes(root: Path, limit: int) -> list[dict]:
     return out
 
 
-def _batch(pointcloud: np.ndarray, state: np.ndarray) -> dict[str, torch.Tensor]:
-    from genh2r_plugin.policies.genh2r.processor_genh2r import GenH2RPointCloudProcessorStep
-
-    step = GenH2RPointCloudProcessorStep()
-    pc = step.observation({step.key: torch.from_numpy(pointcloud)})[step.key]
-    return {"observation.pointcloud": pc, "observation.state": torch.from_numpy(state)[None]}
-
-
 @torch.no_grad()
 def open_loop(policy, episode: dict) -> dict | None:
     """The network on the expert's frames before its close, with the stored flow it was trained on."""
     from genh2r_plugin.policies.genh2r.flow import delta_to_matrix, pose_to_matrix
     from genh2r_plugin.policies.genh2r.modeling_genh2r import point_matching_distance
+    from genh2r_plugin.policies.genh2r.processor_genh2r import network_batch
 
     cfg = policy.config
     if cfg.frame_stacking or (cfg.use_flow and not cfg.flow_from_dataset):
         return None  # needs the past frames; the stored flow is what the default policy trains on
     label = torch.from_numpy(episode["action"])
     frames = torch.nonzero(label[:, 6] > 0).flatten()
-    batch = _batch(episode["pointcloud"][frames.numpy()], episode["state"][frames.numpy()])
+    batch = network_batch(episode["pointcloud"][frames.numpy()], episode["state"][frames.numpy()])
     tcp = pose_to_matrix(batch["observation.state"][0, :, -7:])
     flow = pose_to_matrix(torch.from_numpy(episode["motion"][frames.numpy()])) if cfg.use_flow else None
     delta, _ = policy._network(batch["observation.pointcloud"], tcp, None, None, flow)
@@ -88,6 +81,7 @@ def open_loop(policy, episode: dict) -> dict | None:
 @torch.no_grad()
 def closed_loop(policy, env, episode: dict) -> dict:
     from genh2r_plugin.observation import policy_observation
+    from genh2r_plugin.policies.genh2r.processor_genh2r import network_batch
     from genh2r_plugin.sim.rules import Outcome
 
     policy.reset()
@@ -98,7 +92,7 @@ def closed_loop(policy, env, episode: dict) -> dict:
         seen = policy_observation(env, obs)
         if t < len(expert_tcp):
             gaps.append(float(np.linalg.norm(seen["agent_pos"][9:12] - expert_tcp[t])))
-        action = policy.select_action(_batch(seen["pointcloud"], seen["agent_pos"]))[0].numpy()
+        action = policy.select_action(network_batch(seen["pointcloud"], seen["agent_pos"]))[0].numpy()
         if close is None and action[6] < 0:
             close = t
         obs, _, terminated, truncated, info = env.step(action)

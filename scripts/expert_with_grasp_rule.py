@@ -32,7 +32,7 @@ def run(env, scene: int, planner: str, cfg, with_rule: bool) -> dict:
     from genh2r_plugin.demos.planners import HandoverPlanner, PlannerConfig
     from genh2r_plugin.observation import policy_observation
     from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
-    from genh2r_plugin.policies.genh2r.processor_genh2r import GenH2RPointCloudProcessorStep
+    from genh2r_plugin.policies.genh2r.processor_genh2r import network_batch
     from genh2r_plugin.sim.rules import Outcome
 
     obs, info = env.reset(options={"scene_index": scene})
@@ -40,7 +40,6 @@ def run(env, scene: int, planner: str, cfg, with_rule: bool) -> dict:
     policy = GenH2RPolicy(cfg)
     motion = torch.zeros(1, 6)
     policy._network = lambda *args: (motion, None)  # the expert drives; everything else is the policy's
-    to_network = GenH2RPointCloudProcessorStep()
     fired, t = None, 0
     while True:
         if with_rule and fired is None and policy._grasp_step is not None and policy._grasp_step[0] >= 0:
@@ -51,13 +50,7 @@ def run(env, scene: int, planner: str, cfg, with_rule: bool) -> dict:
             if fired is None:  # the expert only plans while it still drives
                 motion = torch.from_numpy(np.asarray(expert.act()[:6], np.float32))[None]
             seen = policy_observation(env, obs)
-            batch = {
-                "observation.pointcloud": to_network.observation(
-                    {to_network.key: torch.from_numpy(seen["pointcloud"])}
-                )[to_network.key],
-                "observation.state": torch.from_numpy(seen["agent_pos"])[None],
-            }
-            action = policy.select_action(batch)[0].numpy()
+            action = policy.select_action(network_batch(seen["pointcloud"], seen["agent_pos"]))[0].numpy()
         obs, _, term, trunc, info = env.step(action)
         t += 1
         if term or trunc:

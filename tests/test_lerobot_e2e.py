@@ -135,6 +135,24 @@ def _compare_with_the_expert_on_its_own_scene(model: Path, dataset: Path, out: P
     assert closed["outcome"] in {"success", "hand_contact", "drop", "timeout"}
     assert row["open_loop"]["frames"] == closed["expert_close_frame"]  # the expert is open until it closes
     assert row["open_loop"]["action_error"] > 0 and (out / "tcp_gap.png").exists()
+    _imitation_error_matches_the_open_loop_comparison(model, dataset, first["episode_index"], row, out)
+
+
+def _imitation_error_matches_the_open_loop_comparison(model, dataset, episode, row, out) -> None:
+    """genh2r-imitation-error (LeRobot's loader, the checkpoint's saved preprocessor, the policy's forward)
+    gives the error compare_rollout computes on its own (the parquet rows, the network, the same distance)."""
+    result = out / "imitation.json"
+    _run(
+        [str(BIN / "genh2r-imitation-error"), str(model), f"--dataset=one={dataset}@{episode}",
+         f"--dataset=all={dataset}", f"--out={result}"],
+        out.parent / "imitation.log",
+    )  # fmt: skip
+    errors = json.loads(result.read_text())["datasets"]
+    assert errors["one"]["episodes"] == 1 and errors["one"]["frames"] == row["open_loop"]["frames"]
+    assert errors["one"]["action_error"] == pytest.approx(row["open_loop"]["action_error"], rel=1e-5)
+    assert errors["one"]["prediction_error"] > 0
+    recorded = json.loads((dataset / "meta" / "genh2r_episodes.json").read_text())
+    assert errors["all"]["episodes"] == sum(e["outcome"] == "success" for e in recorded) > 1
 
 
 def test_genh2r_training_resumes_exactly_and_fine_tunes_from_a_checkpoint(tiny_dataset, tmp_path):
@@ -205,6 +223,10 @@ def test_act_trains_on_the_same_dataset_and_evaluates_on_the_same_env(tiny_datas
         ["--policy.type=act", "--policy.chunk_size=10", "--policy.n_action_steps=10"],
     )
     _evaluate(model, tmp_path / "act_eval", batch_size=2)  # two async envs
+    from genh2r_plugin.policies.genh2r.imitation_error import load_checkpoint
+
+    with pytest.raises(ValueError, match=r"config.json: policy type 'act'; .* genh2r policy's own"):
+        load_checkpoint(model)
 
 
 def test_demo_diagnostics_reads_a_generated_dataset(tiny_dataset, tmp_path):

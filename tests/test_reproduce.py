@@ -148,6 +148,9 @@ def test_results_tables_from_the_stages_done(tmp_path):
     )
     _fake_eval(out, "genh2r_landmark_s1001_simple_test", [("timeout", 13.0), ("timeout", 13.0)])
     _fake_eval(out, "ablation0_s1000_simple_test", [("timeout", 13.0), ("drop", 4.0)], close_times=(5.0, 3.0))
+    for name, held_out in (("genh2r_landmark_s1000", 0.020), ("genh2r_landmark_s1001", 0.030)):
+        _fake_imitation(out, name, training=0.010, held_out=held_out)
+    _fake_imitation(out, "ablation1_s1000", training=0.012, held_out=0.025, prediction=False)
     expert_video = out / "expert_videos" / "simple_test_landmark_0.mp4"  # rendered before: not again
     expert_video.parent.mkdir()
     shutil.copy(next((out / "eval").rglob("eval_episode_0.mp4")), expert_video)
@@ -170,7 +173,13 @@ def test_results_tables_from_the_stages_done(tmp_path):
     # the phase table: only the row whose episodes carry close times (a timeout that closed at 5 s, a drop
     # let go at 3.5 s, after its close at 3 s)
     assert "| genh2r w/o flow | 0.0 | 0.0 | 0.0 | 50.0 | 0.0 | 50.0 | 2 |" in md
-    assert md.count("| genh2r from landmark demonstrations |") == 1  # no close times: not in it
+    phases = md.split("### When the learned policies fail")[1].split("##")[0]
+    assert "| genh2r from landmark demonstrations |" not in phases  # no close times: not in it
+    # the imitation table: mm, mean ± std over the seeds; no forecast without the prediction head
+    assert (
+        "| genh2r from landmark demonstrations | 10.00 ± 0.00 | 8.00 ± 0.00 | 25.00 ± 5.00 | 37.50 ± " in md
+    )
+    assert "| genh2r w/o prediction | 12.00 | 9.60 | 25.00 | - | 1 | 40 |" in md
     from genh2r_plugin.reproduce import _all_evaluated, _evaluations
 
     assert not _all_evaluated(out, scale)  # ACT, the other ablations and the data row are missing
@@ -178,6 +187,10 @@ def test_results_tables_from_the_stages_done(tmp_path):
         for _, name in _evaluations(scale, r):
             if not (out / "eval" / name).exists():
                 _fake_eval(out, name, [("timeout", 13.0), ("timeout", 13.0)])
+    assert not _all_evaluated(out, scale)  # evaluated, but not every genh2r run's imitation error
+    for r in plan_runs(scale):
+        if r.policy == "genh2r" and not (out / "imitation" / f"{r.name}.json").exists():
+            _fake_imitation(out, r.name, training=0.01, held_out=0.02)
     assert _all_evaluated(out, scale)
     for name in ("results.md", "results.json", "results_success_curves.png", "results_ablation_curves.png"):
         assert (publish / name).stat().st_size > 0
@@ -189,7 +202,28 @@ def test_results_tables_from_the_stages_done(tmp_path):
     record = publish / "results_record" / "x"
     assert (record / "stages" / "x.json").exists()
     assert (record / "eval" / "genh2r_landmark_s1001_simple_test" / "genh2r_metrics.json").exists()
+    assert (record / "imitation" / "genh2r_landmark_s1000.json").exists()
     assert not list(record.rglob("*.mp4"))  # results only: no videos, datasets or checkpoints
+
+
+def _fake_imitation(out, name: str, training: float, held_out: float, prediction: bool = True) -> None:
+    """What genh2r-imitation-error writes for run ``name`` (errors in metres)."""
+
+    def errors(action: float) -> dict:
+        return {
+            "episodes": 2,
+            "frames": 40,
+            "action_error": action,
+            "prediction_error": 1.5 * action if prediction else None,
+        }
+
+    (out / "imitation").mkdir(exist_ok=True)
+    datasets = {
+        "training demonstrations": errors(training),
+        "clean training episodes": errors(0.8 * training),
+        "simple_test": errors(held_out),
+    }
+    (out / "imitation" / f"{name}.json").write_text(json.dumps({"checkpoint": "x", "datasets": datasets}))
 
 
 def test_a_run_resumes_from_a_published_record_on_another_machine(tmp_path):

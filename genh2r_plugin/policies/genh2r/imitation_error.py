@@ -74,7 +74,8 @@ def imitation_error(
     successes = successful_episodes(root)
     chosen = successes if episodes is None else [e for e in episodes if e in set(successes)]
     if not chosen:
-        raise ValueError(f"{root}: no successful episode among {episodes if episodes else 'its episodes'}")
+        among = "its episodes" if episodes is None else f"episodes {episodes}"
+        raise ValueError(f"{root}: no successful episode among {among}")
     repo_id = f"local/{root.name}"
     meta = LeRobotDatasetMetadata(repo_id, root=root)
     ds = LeRobotDataset(

@@ -69,6 +69,15 @@ class GenH2RPointCloudProcessorStep(ObservationProcessorStep):
         return features
 
 
+def network_batch(pointcloud, state) -> dict[str, torch.Tensor]:
+    """A frame's raw arrays (``observation.policy_observation``'s or a dataset row's: the int16 cloud and
+    the state) as ``GenH2RPolicy.select_action`` takes them, for scripts that drive the policy without
+    LeRobot's pipeline; a stack of T frames gives clouds (T, N, 5) and states (1, T, D)."""
+    step = GenH2RPointCloudProcessorStep()
+    cloud = step.observation({step.key: torch.as_tensor(pointcloud)})[step.key]
+    return {OBS_POINTCLOUD: cloud, "observation.state": torch.as_tensor(state)[None]}
+
+
 def keep_training_targets_in_lerobot_batches() -> None:
     """Add the training-only columns to the metadata keys LeRobot's ``batch_to_transition`` keeps.
 
