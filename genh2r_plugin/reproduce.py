@@ -799,6 +799,8 @@ def _failure_table(rows: list[dict], splits: tuple[str, ...]) -> list[str]:
             agg = row["splits"].get(split)
             cells += [_cell(agg, k) for k in kinds] if agg else ["not run yet"] * len(kinds)
         lines.append(f"| {row['method']} | " + " | ".join(cells) + " |")
+    if not lines:
+        return []  # a partial run that has evaluated no later column yet
     head = "| method | " + " | ".join(f"{s}: hand contact | drop | timeout" for s in splits[1:]) + " |"
     return [
         f"### Failures on {', '.join(f'`{s}`' for s in splits[1:])} (percent of episodes)",
@@ -856,6 +858,7 @@ def _phase_table(rows: list[dict], split: str) -> list[str]:
 
 
 IMITATION_COLUMNS = ((TRAINING_SET, "action_error"), (CLEAN_TRAINING_SET, "action_error"))
+HELD_OUT_COLUMNS = ("action_error", "prediction_error", "mean_action_error")
 
 
 def _imitation_table(rows: list[dict], split: str) -> list[str]:
@@ -867,7 +870,7 @@ def _imitation_table(rows: list[dict], split: str) -> list[str]:
         if not per_seed:
             continue
         cells = []
-        for dataset, key in IMITATION_COLUMNS[:2] + ((split, "action_error"), (split, "prediction_error")):
+        for dataset, key in (*IMITATION_COLUMNS, *((split, k) for k in HELD_OUT_COLUMNS)):
             vals = [1000 * e[dataset][key] for e in per_seed if e.get(dataset, {}).get(key) is not None]
             agg = {"v": np.mean(vals), "v_std": np.std(vals) if len(vals) > 1 else None} if vals else {}
             cells.append(_cell(agg, "v", 2))
@@ -884,11 +887,13 @@ def _imitation_table(rows: list[dict], split: str) -> list[str]:
         "DART's corrections from perturbed states included, and on the episodes recorded without noise); "
         f"on `{split}` it is the same planner's expert on the evaluation scenes, never trained on (a row "
         "distilled from dense demonstrations is scored on the dense expert's episodes). Open loop: the "
-        "policy sees the expert's states, not its own drift. Mean ± std over the seeds.",
+        "policy sees the expert's states, not its own drift. Beside it, the same distance for always "
+        "answering the mean action of the training demonstrations: a policy that learnt nothing of the "
+        "scene. Mean ± std over the seeds.",
         "",
         f"| method | training demonstrations: action | clean ones: action | {split}: action | forecast | "
-        f"seeds | {split} frames |",
-        "|---|---|---|---|---|---|---|",
+        f"the mean training action | seeds | {split} frames |",
+        "|---|---|---|---|---|---|---|---|",
         *lines,
         "",
     ]

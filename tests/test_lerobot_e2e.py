@@ -144,7 +144,7 @@ def _imitation_error_matches_the_open_loop_comparison(model, dataset, episode, r
     result = out / "imitation.json"
     _run(
         [str(BIN / "genh2r-imitation-error"), str(model), f"--dataset=one={dataset}@{episode}",
-         f"--dataset=all={dataset}", f"--out={result}"],
+         f"--dataset=all={dataset}", "--mean-action-of=all", f"--out={result}"],
         out.parent / "imitation.log",
     )  # fmt: skip
     errors = json.loads(result.read_text())["datasets"]
@@ -153,6 +153,7 @@ def _imitation_error_matches_the_open_loop_comparison(model, dataset, episode, r
     assert errors["one"]["prediction_error"] > 0
     recorded = json.loads((dataset / "meta" / "genh2r_episodes.json").read_text())
     assert errors["all"]["episodes"] == sum(e["outcome"] == "success" for e in recorded) > 1
+    assert all(e["mean_action_error"] > 0 for e in errors.values())  # the reference: the mean action
 
 
 def test_genh2r_training_resumes_exactly_and_fine_tunes_from_a_checkpoint(tiny_dataset, tmp_path):

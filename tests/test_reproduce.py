@@ -179,7 +179,7 @@ def test_results_tables_from_the_stages_done(tmp_path):
     assert (
         "| genh2r from landmark demonstrations | 10.00 ± 0.00 | 8.00 ± 0.00 | 25.00 ± 5.00 | 37.50 ± " in md
     )
-    assert "| genh2r w/o prediction | 12.00 | 9.60 | 25.00 | - | 1 | 40 |" in md
+    assert "| genh2r w/o prediction | 12.00 | 9.60 | 25.00 | - | 40.00 | 1 | 40 |" in md
     from genh2r_plugin.reproduce import _all_evaluated, _evaluations
 
     assert not _all_evaluated(out, scale)  # ACT, the other ablations and the data row are missing
@@ -215,6 +215,7 @@ def _fake_imitation(out, name: str, training: float, held_out: float, prediction
             "frames": 40,
             "action_error": action,
             "prediction_error": 1.5 * action if prediction else None,
+            "mean_action_error": 0.04,
         }
 
     (out / "imitation").mkdir(exist_ok=True)
@@ -303,3 +304,4 @@ def test_the_columns_after_the_first_get_their_own_failure_breakdown():
     assert "| act |" not in md  # nothing measured on t0_test yet
     assert "| genh2r | 50.0 | 5.00 | " in "\n".join(_table(rows, ("simple_test", "t0_test")))
     assert _failure_table(rows, ("simple_test",)) == []  # one column: Table 1 has its failures
+    assert _failure_table(rows[1:], ("simple_test", "t0_test")) == []  # no later column measured yet

@@ -1,6 +1,6 @@
 """How closely a genh2r checkpoint imitates an expert on recorded frames: its own training losses, open loop.
 
-    genh2r-imitation-error CHECKPOINT --dataset NAME=ROOT [--dataset NAME=ROOT ...] [--out FILE.json]
+    genh2r-imitation-error CHECKPOINT --dataset NAME=ROOT[@EPISODES] [--dataset ...] [--out FILE.json]
 
 Closed-loop success says little when every policy fails: at a small training budget it is 0-4 % for
 every row, so it cannot tell the ablations or the data scales apart. This scores a checkpoint
@@ -8,7 +8,9 @@ every row, so it cannot tell the ablations or the data scales apart. This scores
 was trained on: the action's point-matching distance (mean L1 over the gripper's control points, metres)
 on the frames before the expert closes, and the forecast's (``use_prediction``). Scored on the training
 demonstrations it measures the fit; on another split's expert episodes (scenes it never saw), how the fit
-carries over. Only successful episodes count (what the demonstrations keep).
+carries over. Only successful episodes count (what the demonstrations keep). Beside each, the same
+distance for always answering the mean expert action of one dataset (``--mean-action-of``, the first by
+default): the score of a policy that learnt nothing of the scene.
 
 The checkpoint's own preprocessor and LeRobot's dataset loader build the batches, as in ``lerobot-train``,
 and the network runs in eval mode (BatchNorm's running statistics, as in ``lerobot-eval``). It is an open-
@@ -83,22 +85,37 @@ def imitation_error(
     )
     loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=0)
     sums = {"action_error": 0.0, "prediction_error": 0.0}
-    frames = 0
+    actions = []
     for batch in tqdm(loader, desc=f"imitation error on {root.name}", leave=False):
         batch = pre(batch)
-        counted = int((batch["action"][:, 6] > ACTION_FRAME_GRIPPER_OPEN).sum())
-        if counted == 0:
+        counted = batch["action"][:, 6] > ACTION_FRAME_GRIPPER_OPEN
+        if not counted.any():
             continue
         _, logs = policy.forward(batch)
-        sums["action_error"] += logs["loss_action"] * counted
-        sums["prediction_error"] += logs.get("loss_prediction", float("nan")) * counted
-        frames += counted
+        n = int(counted.sum())
+        sums["action_error"] += logs["loss_action"] * n
+        sums["prediction_error"] += logs.get("loss_prediction", float("nan")) * n
+        actions.append(batch["action"][counted, :6])
+    frames = sum(len(a) for a in actions)
     return {
         "root": str(root),
         "episodes": len(chosen),
         "frames": frames,
         **{k: (v / frames if frames and v == v else None) for k, v in sums.items()},
+        "expert_actions": torch.cat(actions) if actions else torch.zeros(0, 6),
     }
+
+
+def mean_action_error(mean_of: torch.Tensor, actions: torch.Tensor, policy) -> float | None:
+    """The same distance for always answering the mean of the expert actions ``mean_of`` (F, 6): what a
+    policy that learnt nothing of the scene scores."""
+    from .flow import delta_to_matrix
+    from .modeling_genh2r import point_matching_distance
+
+    if not len(mean_of) or not len(actions):
+        return None
+    mean = delta_to_matrix(mean_of.mean(0, keepdim=True).expand(len(actions), -1))
+    return float(point_matching_distance(mean, delta_to_matrix(actions), policy.gripper_points).mean())
 
 
 def _parse_dataset(text: str) -> tuple[str, Path, list[int] | None]:
@@ -123,20 +140,42 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("checkpoint", type=Path, help="lerobot-train's .../checkpoints/last/pretrained_model")
     ap.add_argument("--dataset", type=_parse_dataset, action="append", required=True, metavar="NAME=ROOT")
     ap.add_argument("--batch-size", type=int, default=64)
+    ap.add_argument(
+        "--mean-action-of", default=None, metavar="NAME", help="the reference's dataset (default: the first)"
+    )
     ap.add_argument("--out", type=Path, default=None, help="write the errors here as JSON")
     a = ap.parse_args(argv)
     if a.batch_size < 1:
         ap.error(f"--batch-size must be >= 1, got {a.batch_size}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     torch.manual_seed(0)
+    names = [name for name, _, _ in a.dataset]
+    reference = a.mean_action_of or names[0]
+    if reference not in names or len(set(names)) < len(names):
+        ap.error(f"--mean-action-of {reference!r} must name one --dataset; the names must differ: {names}")
     policy, pre = load_checkpoint(a.checkpoint)
-    result = {"checkpoint": str(a.checkpoint), "datasets": {}}
-    for name, root, episodes in a.dataset:
-        result["datasets"][name] = imitation_error(policy, pre, root, episodes, a.batch_size)
-    print(f"{'dataset':<24} {'episodes':>8} {'frames':>7} {'action (mm)':>12} {'forecast (mm)':>14}")
-    for name, r in result["datasets"].items():
-        pred = "-" if r["prediction_error"] is None else f"{1000 * r['prediction_error']:.2f}"
-        print(f"{name:<24} {r['episodes']:>8} {r['frames']:>7} {1000 * r['action_error']:>12.2f} {pred:>14}")
+    scores = {
+        name: imitation_error(policy, pre, root, episodes, a.batch_size) for name, root, episodes in a.dataset
+    }
+    mean_of = scores[reference]["expert_actions"]
+    for r in scores.values():
+        r["mean_action_error"] = mean_action_error(mean_of, r.pop("expert_actions"), policy)
+    result = {"checkpoint": str(a.checkpoint), "mean_action_of": reference, "datasets": scores}
+    head = [
+        "dataset",
+        "episodes",
+        "frames",
+        "action (mm)",
+        "forecast (mm)",
+        f"mean action of {reference} (mm)",
+    ]
+    print(" | ".join(head))
+    for name, r in scores.items():
+        mm = [
+            None if r[k] is None else f"{1000 * r[k]:.2f}"
+            for k in ("action_error", "prediction_error", "mean_action_error")
+        ]
+        print(" | ".join(str(x if x is not None else "-") for x in (name, r["episodes"], r["frames"], *mm)))
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         tmp = a.out.with_name(f"tmp_{a.out.name}")
