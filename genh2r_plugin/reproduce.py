@@ -433,13 +433,18 @@ def run(
             r.seed,
             recorded_episodes,
         )
+        scored = out / "imitation" / f"{r.name}.json"
+        if scored.exists() and _imitation(out, r.name) is None:  # scored by another version: again
+            log.info("run %-34s imitation error of another version: scoring it again", r.name)
+            p.forget(f"imitation_{r.name}")
+            scored.unlink()
         if not p.unchanged(f"train_{r.name}", args):  # e.g. a baseline's settings changed since the record
             log.info("run %-34s recorded with other settings: training and evaluating again", r.name)
             for _, name in evaluations:
                 p.forget(f"eval_{name}")
                 (out / "eval" / name / "genh2r_metrics.json").unlink(missing_ok=True)
             p.forget(f"imitation_{r.name}")
-            (out / "imitation" / f"{r.name}.json").unlink(missing_ok=True)
+            scored.unlink(missing_ok=True)
         elif all(_eval_metrics(out, name) is not None for _, name in evaluations) and (
             r.policy != "genh2r" or _imitation(out, r.name) is not None
         ):
@@ -674,8 +679,14 @@ def _expert_episodes(out: Path, split: str, planner: str) -> list[dict] | None:
 
 
 def _imitation(out: Path, name: str) -> dict | None:
+    """Run ``name``'s imitation errors (``genh2r-imitation-error``), if scored by this version of it."""
+    from .policies.genh2r.imitation_error import RESULT_VERSION
+
     path = out / "imitation" / f"{name}.json"
-    return json.loads(path.read_text())["datasets"] if path.exists() else None
+    if not path.exists():
+        return None
+    result = json.loads(path.read_text())
+    return result["datasets"] if result.get("version") == RESULT_VERSION else None
 
 
 def _eval_metrics(out: Path, name: str) -> dict | None:

@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 
+from genh2r_plugin.policies.genh2r.imitation_error import RESULT_VERSION
 from genh2r_plugin.reproduce import SCALES, Pipeline, Scale, plan_runs, write_results
 
 
@@ -180,7 +181,7 @@ def test_results_tables_from_the_stages_done(tmp_path):
         "| genh2r from landmark demonstrations | 10.00 ± 0.00 | 8.00 ± 0.00 | 25.00 ± 5.00 | 37.50 ± " in md
     )
     assert "| genh2r w/o prediction | 12.00 | 9.60 | 25.00 | - | 40.00 | 1 | 40 |" in md
-    from genh2r_plugin.reproduce import _all_evaluated, _evaluations
+    from genh2r_plugin.reproduce import _all_evaluated, _evaluations, _imitation
 
     assert not _all_evaluated(out, scale)  # ACT, the other ablations and the data row are missing
     for r in plan_runs(scale):
@@ -188,6 +189,11 @@ def test_results_tables_from_the_stages_done(tmp_path):
             if not (out / "eval" / name).exists():
                 _fake_eval(out, name, [("timeout", 13.0), ("timeout", 13.0)])
     assert not _all_evaluated(out, scale)  # evaluated, but not every genh2r run's imitation error
+    stale = out / "imitation" / "genh2r_landmark_s1000.json"
+    kept = stale.read_text()
+    stale.write_text(kept.replace(f'"version": {RESULT_VERSION}', '"version": 0'))
+    assert _imitation(out, "genh2r_landmark_s1000") is None  # another version's: not this one's
+    stale.write_text(kept)
     for r in plan_runs(scale):
         if r.policy == "genh2r" and not (out / "imitation" / f"{r.name}.json").exists():
             _fake_imitation(out, r.name, training=0.01, held_out=0.02)
@@ -224,7 +230,8 @@ def _fake_imitation(out, name: str, training: float, held_out: float, prediction
         "clean training episodes": errors(0.8 * training),
         "simple_test": errors(held_out),
     }
-    (out / "imitation" / f"{name}.json").write_text(json.dumps({"checkpoint": "x", "datasets": datasets}))
+    result = {"version": RESULT_VERSION, "checkpoint": "x", "datasets": datasets}
+    (out / "imitation" / f"{name}.json").write_text(json.dumps(result))
 
 
 def test_a_run_resumes_from_a_published_record_on_another_machine(tmp_path):

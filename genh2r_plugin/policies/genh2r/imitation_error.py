@@ -31,6 +31,9 @@ from tqdm import tqdm
 log = logging.getLogger(__name__)
 
 ACTION_FRAME_GRIPPER_OPEN = 0.0  # the loss counts frames whose expert gripper command is above this
+# what a result file holds; genh2r-reproduce scores a checkpoint again when its file is of another version
+# (1: each dataset's action and forecast errors and the mean action's)
+RESULT_VERSION = 1
 
 
 def successful_episodes(root: Path) -> list[int]:
@@ -160,7 +163,12 @@ def main(argv: list[str] | None = None) -> None:
     mean_of = scores[reference]["expert_actions"]
     for r in scores.values():
         r["mean_action_error"] = mean_action_error(mean_of, r.pop("expert_actions"), policy)
-    result = {"checkpoint": str(a.checkpoint), "mean_action_of": reference, "datasets": scores}
+    result = {
+        "version": RESULT_VERSION,
+        "checkpoint": str(a.checkpoint),
+        "mean_action_of": reference,
+        "datasets": scores,
+    }
     head = [
         "dataset",
         "episodes",
