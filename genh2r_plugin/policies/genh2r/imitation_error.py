@@ -22,13 +22,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 from pathlib import Path
 
 import torch
 from tqdm import tqdm
-
-log = logging.getLogger(__name__)
 
 ACTION_FRAME_GRIPPER_OPEN = 0.0  # the loss counts frames whose expert gripper command is above this
 # what a result file holds; genh2r-reproduce scores a checkpoint again when its file is of another version
@@ -67,11 +64,11 @@ def load_checkpoint(checkpoint: Path):
 
 
 @torch.no_grad()
-def imitation_error(
-    policy, pre, root: Path, episodes: list[int] | None = None, batch_size: int = 64
-) -> dict[str, float | int | None]:
+def imitation_error(policy, pre, root: Path, episodes: list[int] | None = None, batch_size: int = 64) -> dict:
     """The mean action (and forecast) loss over the frames before the expert's close, in metres, on the
-    successful ``episodes`` of ``root`` (all successful ones by default)."""
+    successful ``episodes`` of ``root`` (all successful ones by default); with the episode and frame
+    counts, and the expert's actions on those frames (``expert_actions``, (F, 6), for
+    ``mean_action_error``)."""
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
@@ -150,8 +147,6 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     if a.batch_size < 1:
         ap.error(f"--batch-size must be >= 1, got {a.batch_size}")
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    torch.manual_seed(0)
     names = [name for name, _, _ in a.dataset]
     reference = a.mean_action_of or names[0]
     if reference not in names or len(set(names)) < len(names):
