@@ -586,11 +586,11 @@ def _state_only_demos(p: Pipeline, data: Path) -> Path:
 def _demos(p: Pipeline, scale: Scale, key: str) -> Path:
     """The training demonstrations ``key`` (a planner, landmark_no_endpoints or landmark_no_dart),
     generated on first use."""
-    planner, extra = key, ("--dart-fraction", str(scale.dart_fraction))
+    planner, extra = _planner_of(key), ("--dart-fraction", str(scale.dart_fraction))
     if key == "landmark_no_endpoints":
-        planner, extra = "landmark", (*extra, "--endpoints", "none")
+        extra = (*extra, "--endpoints", "none")
     if key == "landmark_no_dart":
-        planner, extra = "landmark", ("--dart-fraction", "0")
+        extra = ("--dart-fraction", "0")
     data = _demo_root(p, scale, key)
     p.generate(f"demos_{key}", scale.demo_split, planner, scale.demo_scenes, data, False, extra)
     return data

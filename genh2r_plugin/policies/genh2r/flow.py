@@ -152,6 +152,21 @@ def icp(
     return torch.where(ok[..., None, None], pose, eye)
 
 
+def one_env_at_a_time(fn, *args, **kwargs) -> Tensor:
+    """``fn`` on each env's slice (along dim 0) of its tensor arguments, the others passed as they are,
+    concatenated. In a batch the CPU kernels change the numbers in their last bits (~4e-9) and a closed loop
+    grows that into a different episode, so an env's result must not depend on the envs beside it
+    (``lerobot-eval``'s ``--eval.batch_size``)."""
+    b = next(len(x) for x in (*args, *kwargs.values()) if isinstance(x, Tensor))
+
+    def part(x, k: int):
+        return x[k : k + 1] if isinstance(x, Tensor) else x
+
+    return torch.cat(
+        [fn(*(part(x, k) for x in args), **{n: part(x, k) for n, x in kwargs.items()}) for k in range(b)]
+    )
+
+
 def object_motion(
     points: Tensor,
     object_mask: Tensor,
@@ -235,18 +250,8 @@ class ObjectMotionTracker:
             prev, prev_tcp = self.previous
             init = self.steps[-1] if self.steps else None
             prev_world, now_world = transform(prev_tcp, prev[..., :3]), transform(tcp, seen[..., :3])
-            step = torch.cat(  # one env at a time, as the policy's network: batch-independent numbers
-                [
-                    icp(
-                        prev_world[k : k + 1],
-                        prev[k : k + 1, :, 3] > 0,
-                        now_world[k : k + 1],
-                        seen[k : k + 1, :, 3] > 0,
-                        init=None if init is None else init[k : k + 1],
-                        **self.icp_settings,
-                    )
-                    for k in range(b)
-                ]
+            step = one_env_at_a_time(
+                icp, prev_world, prev[..., 3] > 0, now_world, seen[..., 3] > 0, init=init, **self.icp_settings
             )
             self.steps = [*self.steps[-(n - 1) :], step] if n > 1 else [step]
         self.previous = (seen, tcp)

@@ -26,6 +26,7 @@ from .flow import (
     delta_to_matrix,
     invert,
     object_motion,
+    one_env_at_a_time,
     pose_to_matrix,
     transform,
 )
@@ -197,17 +198,8 @@ class GenH2RPolicy(PreTrainedPolicy):
             past = torch.stack([f[0] for f in frames], 1)
             past_tcp = torch.stack([f[1] for f in frames], 1)
             self._history.append((seen, tcp))
-        # one env at a time: in a batch the CPU kernels change the output in its last bits (~4e-9), and the
-        # closed loop grows that into different episodes; this way an episode does not depend on how many
-        # envs share the policy (lerobot-eval's --eval.batch_size)
-        delta = torch.cat(
-            [
-                self._network(
-                    *(None if x is None else x[i : i + 1] for x in (seen, tcp, past, past_tcp, flow))
-                )[0]
-                for i in range(b)
-            ]
-        )
+        # as the tracker's ICP: an episode must not depend on how many envs share the policy
+        delta = one_env_at_a_time(lambda *x: self._network(*x)[0], seen, tcp, past, past_tcp, flow)
 
         action = torch.cat([delta, torch.full_like(delta[:, :1], GRIPPER_OPEN)], -1)
         tcp_np = tcp.cpu().numpy().astype(np.float64)
