@@ -2,6 +2,7 @@
 
 genh2r-viz episode --split simple_test --index 1 --out docs/episode.mp4
 genh2r-viz montage --split t0_test --num 8 --out docs/montage.png
+genh2r-viz imitation 300=a.json 600=b.json --x-label "training steps" --out docs/imitation.png
 """
 
 from __future__ import annotations
@@ -72,6 +73,76 @@ def plot_success_curves(curves: dict[str, list], out: Path, title: str = "") -> 
     fig.savefig(out)
     plt.close(fig)
     return out
+
+
+def plot_imitation_errors(
+    points: dict[float, dict],
+    out: Path,
+    x_label: str,
+    reference: str | None = None,
+    labels: dict[str, str] | None = None,
+    target_mm: float | None = None,
+    log_x: bool = False,
+    title: str = "",
+) -> Path:
+    """Action error (mm) of ``genh2r-imitation-error`` results (``{x: result}``) against x, one line per
+    scored dataset; dashed, the error of always answering the mean training action on ``reference``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    xs = sorted(points)
+    keys = list(dict.fromkeys(k for x in xs for k in points[x]["datasets"]))
+    reference = reference or keys[-1]
+    labels = labels or {}
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=120)
+    for key in keys:
+        have = [x for x in xs if key in points[x]["datasets"]]
+        errors = [1000 * points[x]["datasets"][key]["action_error"] for x in have]
+        ax.plot(have, errors, "o-", label=labels.get(key, key))
+    have = [x for x in xs if reference in points[x]["datasets"]]
+    mean = [1000 * points[x]["datasets"][reference]["mean_action_error"] for x in have]
+    ax.plot(have, mean, "k--", label=f"{labels.get(reference, reference)}: the mean training action")
+    if target_mm is not None:
+        ax.axhline(target_mm, color="grey", ls=":", label=f"{target_mm:g} mm")
+    if log_x:
+        ax.set_xscale("log")
+    ax.set_xlabel(x_label)
+    ax.set_ylabel("action error, open loop (mm)")
+    ax.set_ylim(0, None)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(title or "imitation error (genh2r-imitation-error)", fontsize=9)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def _imitation_points(specs: list[str]) -> dict[float, dict]:
+    """``X=FILE`` arguments -> ``{x: the result JSON}``, or an error naming the argument or the file."""
+    import json
+
+    points = {}
+    for spec in specs:
+        x, sep, path = spec.partition("=")
+        try:
+            value = float(x)
+        except ValueError:
+            value = None
+        if not sep or value is None:
+            raise SystemExit(f"genh2r-viz imitation: {spec!r} is not X=FILE (X a number, FILE a result JSON)")
+        try:
+            result = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise SystemExit(f"genh2r-viz imitation: cannot read {path}: {e}") from e
+        if not isinstance(result, dict) or not isinstance(result.get("datasets"), dict):
+            raise SystemExit(f"genh2r-viz imitation: {path} has no 'datasets' (not genh2r-imitation-error's)")
+        points[value] = result
+    return points
 
 
 def _fit(image, size: int):
@@ -239,7 +310,27 @@ def main(argv: list[str] | None = None) -> None:
     mo.add_argument("--num", type=int, default=8)
     mo.add_argument("--start", type=int, default=0)
     mo.add_argument("--out", type=Path, default=Path("outputs/montage.png"))
+    im = sub.add_parser("imitation", help="plot genh2r-imitation-error results against steps or data")
+    im.add_argument("points", nargs="+", metavar="X=FILE", help="an x value and its result JSON")
+    im.add_argument("--x-label", default="training steps")
+    im.add_argument("--reference", help="the dataset whose mean-action error is drawn (default: the last)")
+    im.add_argument("--label", action="append", default=[], metavar="KEY=TEXT", help="a dataset's legend")
+    im.add_argument("--target-mm", type=float, help="a horizontal line at this error")
+    im.add_argument("--log-x", action="store_true")
+    im.add_argument("--title", default="")
+    im.add_argument("--out", type=Path, default=Path("outputs/imitation_error.png"))
     args = parser.parse_args(argv)
+    if args.command == "imitation":
+        if any("=" not in label for label in args.label):
+            parser.error(f"--label takes KEY=TEXT, got {args.label}")
+        labels = dict(label.split("=", 1) for label in args.label)
+        points = _imitation_points(args.points)
+        print(
+            plot_imitation_errors(
+                points, args.out, args.x_label, args.reference, labels, args.target_mm, args.log_x, args.title
+            )
+        )
+        return
     from .scenes import check_split
 
     check_split(args.split)

@@ -154,6 +154,13 @@ def _imitation_error_matches_the_open_loop_comparison(model, dataset, episode, r
     recorded = json.loads((dataset / "meta" / "genh2r_episodes.json").read_text())
     assert errors["all"]["episodes"] == sum(e["outcome"] == "success" for e in recorded) > 1
     assert all(e["mean_action_error"] > 0 for e in errors.values())  # the reference: the mean action
+    plot = out / "imitation.png"  # genh2r-viz draws results like this one against steps or data
+    _run([str(BIN / "genh2r-viz"), "imitation", f"1={result}", f"2={result}", f"--out={plot}"],
+         out.parent / "viz.log")  # fmt: skip
+    assert plot.stat().st_size > 1000
+    info = dataset / "meta" / "info.json"
+    bad = subprocess.run([str(BIN / "genh2r-viz"), "imitation", f"1={info}"], capture_output=True, text=True)
+    assert bad.returncode != 0 and "info.json has no 'datasets'" in bad.stderr
 
 
 def test_genh2r_training_resumes_exactly_and_fine_tunes_from_a_checkpoint(tiny_dataset, tmp_path):
