@@ -3,6 +3,7 @@
 genh2r-viz episode --split simple_test --index 1 --out docs/episode.mp4
 genh2r-viz montage --split t0_test --num 8 --out docs/montage.png
 genh2r-viz imitation 300=a.json 600=b.json --x-label "training steps" --out docs/imitation.png
+genh2r-viz imitation run1:300=a.json run2:300=b.json --reference simple_test --out docs/runs.png
 """
 
 from __future__ import annotations
@@ -76,7 +77,7 @@ def plot_success_curves(curves: dict[str, list], out: Path, title: str = "") -> 
 
 
 def plot_imitation_errors(
-    points: dict[float, dict],
+    series: dict[str, dict[float, dict]],
     out: Path,
     x_label: str,
     reference: str | None = None,
@@ -85,25 +86,41 @@ def plot_imitation_errors(
     log_x: bool = False,
     title: str = "",
 ) -> Path:
-    """Action error (mm) of ``genh2r-imitation-error`` results (``{x: result}``) against x, one line per
-    scored dataset; dashed, the error of always answering the mean training action on ``reference``."""
+    """Action error (mm) of ``genh2r-imitation-error`` results against x (``{series: {x: result}}``).
+
+    One unnamed series (``""``): one line per scored dataset, dashed the error of always answering the
+    mean training action on ``reference`` (default: the last dataset). Named series (e.g. one per training
+    run): one line each, of the ``reference`` dataset, with its own mean-action line dashed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    xs = sorted(points)
-    keys = list(dict.fromkeys(k for x in xs for k in points[x]["datasets"]))
+    results = [r for points in series.values() for r in points.values()]
+    keys = list(dict.fromkeys(k for r in results for k in r["datasets"]))
     reference = reference or keys[-1]
     labels = labels or {}
+    by_dataset = list(series) == [""]
+    lines = (  # (label, points, dataset key)
+        [(labels.get(k, k), series[""], k) for k in keys]
+        if by_dataset
+        else [(labels.get(name, name), points, reference) for name, points in series.items()]
+    )
     fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=120)
-    for key in keys:
-        have = [x for x in xs if key in points[x]["datasets"]]
-        errors = [1000 * points[x]["datasets"][key]["action_error"] for x in have]
-        ax.plot(have, errors, "o-", label=labels.get(key, key))
-    have = [x for x in xs if reference in points[x]["datasets"]]
-    mean = [1000 * points[x]["datasets"][reference]["mean_action_error"] for x in have]
-    ax.plot(have, mean, "k--", label=f"{labels.get(reference, reference)}: the mean training action")
+
+    def curve(points: dict[float, dict], key: str, field: str) -> tuple[list[float], list[float]]:
+        xs = [x for x in sorted(points) if key in points[x]["datasets"]]
+        return xs, [1000 * points[x]["datasets"][key][field] for x in xs]
+
+    for label, points, key in lines:
+        (line,) = ax.plot(*curve(points, key, "action_error"), "o-", label=label)
+        if not by_dataset:  # each run's own reference: its training set's mean action
+            ax.plot(*curve(points, key, "mean_action_error"), "--", color=line.get_color(), alpha=0.6)
+    mean_label = f"{labels.get(reference, reference)}: the mean training action"
+    if by_dataset:
+        ax.plot(*curve(series[""], reference, "mean_action_error"), "k--", label=mean_label)
+    else:
+        ax.plot([], [], "k--", alpha=0.6, label=mean_label)
     if target_mm is not None:
         ax.axhline(target_mm, color="grey", ls=":", label=f"{target_mm:g} mm")
     if log_x:
@@ -122,27 +139,33 @@ def plot_imitation_errors(
     return out
 
 
-def _imitation_points(specs: list[str]) -> dict[float, dict]:
-    """``X=FILE`` arguments -> ``{x: the result JSON}``, or an error naming the argument or the file."""
+def _imitation_points(specs: list[str]) -> dict[str, dict[float, dict]]:
+    """``[SERIES:]X=FILE`` arguments -> ``{series: {x: the result JSON}}``, or an error naming the argument
+    or the file."""
     import json
 
-    points = {}
+    series: dict[str, dict[float, dict]] = {}
     for spec in specs:
-        x, sep, path = spec.partition("=")
+        head, sep, path = spec.partition("=")
+        name, _, x = head.rpartition(":")
         try:
             value = float(x)
         except ValueError:
             value = None
         if not sep or value is None:
-            raise SystemExit(f"genh2r-viz imitation: {spec!r} is not X=FILE (X a number, FILE a result JSON)")
+            raise SystemExit(
+                f"genh2r-viz imitation: {spec!r} is not [SERIES:]X=FILE (X a number, FILE a result JSON)"
+            )
         try:
             result = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as e:
             raise SystemExit(f"genh2r-viz imitation: cannot read {path}: {e}") from e
         if not isinstance(result, dict) or not isinstance(result.get("datasets"), dict):
             raise SystemExit(f"genh2r-viz imitation: {path} has no 'datasets' (not genh2r-imitation-error's)")
-        points[value] = result
-    return points
+        series.setdefault(name, {})[value] = result
+    if "" in series and len(series) > 1:
+        raise SystemExit("genh2r-viz imitation: name every point's series (SERIES:X=FILE) or none")
+    return series
 
 
 def _fit(image, size: int):
@@ -311,10 +334,15 @@ def main(argv: list[str] | None = None) -> None:
     mo.add_argument("--start", type=int, default=0)
     mo.add_argument("--out", type=Path, default=Path("outputs/montage.png"))
     im = sub.add_parser("imitation", help="plot genh2r-imitation-error results against steps or data")
-    im.add_argument("points", nargs="+", metavar="X=FILE", help="an x value and its result JSON")
+    im.add_argument(
+        "points", nargs="+", metavar="[SERIES:]X=FILE", help="an x value and its result JSON (SERIES: a run)"
+    )
     im.add_argument("--x-label", default="training steps")
-    im.add_argument("--reference", help="the dataset whose mean-action error is drawn (default: the last)")
-    im.add_argument("--label", action="append", default=[], metavar="KEY=TEXT", help="a dataset's legend")
+    im.add_argument(
+        "--reference",
+        help="the dataset drawn for named series, and its mean-action error (default: the last)",
+    )
+    im.add_argument("--label", action="append", default=[], metavar="KEY=TEXT", help="a legend for a key")
     im.add_argument("--target-mm", type=float, help="a horizontal line at this error")
     im.add_argument("--log-x", action="store_true")
     im.add_argument("--title", default="")

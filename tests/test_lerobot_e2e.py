@@ -158,6 +158,10 @@ def _imitation_error_matches_the_open_loop_comparison(model, dataset, episode, r
     _run([str(BIN / "genh2r-viz"), "imitation", f"1={result}", f"2={result}", f"--out={plot}"],
          out.parent / "viz.log")  # fmt: skip
     assert plot.stat().st_size > 1000
+    runs = out / "runs.png"  # one line per run (series) of one scored dataset
+    _run([str(BIN / "genh2r-viz"), "imitation", f"a:1={result}", f"b:2={result}", "--reference=all",
+          f"--out={runs}"], out.parent / "viz.log")  # fmt: skip
+    assert runs.stat().st_size > 1000
     info = dataset / "meta" / "info.json"
     bad = subprocess.run([str(BIN / "genh2r-viz"), "imitation", f"1={info}"], capture_output=True, text=True)
     assert bad.returncode != 0 and "info.json has no 'datasets'" in bad.stderr
