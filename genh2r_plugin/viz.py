@@ -45,6 +45,18 @@ def point_cloud_image(pc: np.ndarray, size: int = 512, title: str = "") -> np.nd
     return img
 
 
+def _save(fig, out: Path) -> Path:
+    """Lay out, write and close a matplotlib figure (the folder made if missing)."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
 def plot_success_curves(curves: dict[str, list], out: Path, title: str = "") -> Path:
     """Success(t) against t / T_max for each method (``{label: [EpisodeResult, ...]}``); AS is the area."""
     import matplotlib
@@ -68,12 +80,7 @@ def plot_success_curves(curves: dict[str, list], out: Path, title: str = "") -> 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="upper left")
     ax.set_title(title or "success vs. time (area = AS)", fontsize=9)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def plot_imitation_errors(
@@ -131,12 +138,7 @@ def plot_imitation_errors(
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     ax.set_title(title or "imitation error (genh2r-imitation-error)", fontsize=9)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return _save(fig, out)
 
 
 def _imitation_points(specs: list[str]) -> dict[str, dict[float, dict]]:
