@@ -17,12 +17,19 @@ import numpy as np
 log = logging.getLogger("genh2r.viz")
 
 
-def point_cloud_image(pc: np.ndarray, size: int = 512, title: str = "") -> np.ndarray:
-    """The wrist point cloud (N, 5: xyz in the EE frame + one-hot) as seen along the approach axis."""
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend: figures go to files, on machines with no display."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def point_cloud_image(pc: np.ndarray, size: int = 512, title: str = "") -> np.ndarray:
+    """The wrist point cloud (N, 5: xyz in the EE frame + one-hot) as seen along the approach axis."""
+    plt = _pyplot()
 
     fig = plt.figure(figsize=(size / 100, size / 100), dpi=100)
     ax = fig.add_axes([0.08, 0.08, 0.88, 0.84])
@@ -47,22 +54,17 @@ def point_cloud_image(pc: np.ndarray, size: int = 512, title: str = "") -> np.nd
 
 def _save(fig, out: Path) -> Path:
     """Lay out, write and close a matplotlib figure (the folder made if missing)."""
-    import matplotlib.pyplot as plt
-
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
-    plt.close(fig)
+    _pyplot().close(fig)
     return out
 
 
 def plot_success_curves(curves: dict[str, list], out: Path, title: str = "") -> Path:
     """Success(t) against t / T_max for each method (``{label: [EpisodeResult, ...]}``); AS is the area."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     from .sim.metrics import compute_metrics, success_curve
 
@@ -98,10 +100,7 @@ def plot_imitation_errors(
     One unnamed series (``""``): one line per scored dataset, dashed the error of always answering the
     mean training action on ``reference`` (default: the last dataset). Named series (e.g. one per training
     run): one line each, of the ``reference`` dataset, with its own mean-action line dashed."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     results = [r for points in series.values() for r in points.values()]
     keys = list(dict.fromkeys(k for r in results for k in r["datasets"]))
@@ -142,8 +141,8 @@ def plot_imitation_errors(
 
 
 def _imitation_points(specs: list[str]) -> dict[str, dict[float, dict]]:
-    """``[SERIES:]X=FILE`` arguments -> ``{series: {x: the result JSON}}``, or an error naming the argument
-    or the file."""
+    """``[SERIES:]X=FILE`` arguments -> ``{series: {x: the result JSON}}``; a ValueError names the bad
+    argument or file."""
     import json
 
     series: dict[str, dict[float, dict]] = {}
@@ -155,18 +154,16 @@ def _imitation_points(specs: list[str]) -> dict[str, dict[float, dict]]:
         except ValueError:
             value = None
         if not sep or value is None:
-            raise SystemExit(
-                f"genh2r-viz imitation: {spec!r} is not [SERIES:]X=FILE (X a number, FILE a result JSON)"
-            )
+            raise ValueError(f"{spec!r} is not [SERIES:]X=FILE (X a number, FILE a result JSON)")
         try:
             result = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as e:
-            raise SystemExit(f"genh2r-viz imitation: cannot read {path}: {e}") from e
+            raise ValueError(f"cannot read {path}: {e}") from e
         if not isinstance(result, dict) or not isinstance(result.get("datasets"), dict):
-            raise SystemExit(f"genh2r-viz imitation: {path} has no 'datasets' (not genh2r-imitation-error's)")
+            raise ValueError(f"{path} has no 'datasets' (not genh2r-imitation-error's)")
         series.setdefault(name, {})[value] = result
     if "" in series and len(series) > 1:
-        raise SystemExit("genh2r-viz imitation: name every point's series (SERIES:X=FILE) or none")
+        raise ValueError("name every point's series (SERIES:X=FILE) or none")
     return series
 
 
@@ -352,9 +349,12 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.command == "imitation":
         if any("=" not in label for label in args.label):
-            parser.error(f"--label takes KEY=TEXT, got {args.label}")
+            im.error(f"--label takes KEY=TEXT, got {args.label}")
         labels = dict(label.split("=", 1) for label in args.label)
-        points = _imitation_points(args.points)
+        try:
+            points = _imitation_points(args.points)
+        except ValueError as e:
+            im.error(str(e))
         print(
             plot_imitation_errors(
                 points, args.out, args.x_label, args.reference, labels, args.target_mm, args.log_x, args.title
