@@ -69,6 +69,9 @@ class Scale:
     dart_fraction: float = 0.5  # DART noise on the training demonstrations (the paper's 0.5)
     diffusion_eval_episodes: int | None = None  # diffusion's sampling is slow on a CPU
     column_episodes: int | None = None  # learned policies on the splits after the first (None: eval_episodes)
+    # (training split, evaluation split) of the w/o-endpoints ablation where demo_split has no endpoints: the
+    # landmark demonstrations with and without them, each row trained there (table "endpoints")
+    endpoints_pair: tuple[str, str] | None = None
     video_size: int = 256  # LeRobot's eval videos (its first 10 episodes)
 
 
@@ -92,6 +95,7 @@ SCALES = {
         data_fraction=0.1,
         diffusion_eval_episodes=12,
         column_episodes=12,
+        endpoints_pair=("t0_train", "t0_test"),
     ),
     # a workstation or a Ray cluster (--ray-address); t0 as in the paper, at a hundredth of its data
     "medium": Scale(
@@ -152,7 +156,7 @@ class Run:
     """One trained policy: its row, its demonstrations and its seed."""
 
     name: str
-    table: str  # "main", "ablation" or "data"
+    table: str  # "main", "ablation", "endpoints" or "data"
     method: str
     policy: str  # genh2r | act | diffusion
     demos: str  # a planner, landmark_no_endpoints or landmark_no_dart
@@ -160,6 +164,8 @@ class Run:
     seed: int
     data_fraction: float = 1.0
     eval_args: tuple[str, ...] = field(default=())
+    demo_split: str | None = None  # where its demonstrations come from (None: the scale's demo_split)
+    eval_split: str | None = None  # its one evaluation split (None: the table's)
 
 
 def plan_runs(scale: Scale) -> list[Run]:
@@ -201,7 +207,9 @@ def plan_runs(scale: Scale) -> list[Run]:
     if scale.ablations:
         for i, (method, args, demos) in enumerate(ABLATIONS):
             if demos == "landmark_no_endpoints" and not _has_endpoints(scale.demo_split):
-                continue  # nothing to leave out: the demonstrations would be the landmark ones
+                # nothing to leave out there (the demonstrations would be the landmark ones): on t0, as a pair
+                runs += _endpoints_pair(scale, f"ablation{i}_s{first}", method, first)
+                continue
             if demos == "landmark_no_dart" and scale.dart_fraction == 0:
                 continue  # the landmark demonstrations have no noise already
             runs.append(
@@ -232,6 +240,21 @@ def plan_runs(scale: Scale) -> list[Run]:
     for seed in scale.seeds[1:]:
         runs += main_rows(seed)
     return runs
+
+
+def _endpoints_pair(scale: Scale, name: str, method: str, seed: int) -> list[Run]:
+    """The w/o-endpoints ablation of a scale trained on ``simple`` scenes: genh2r from landmark
+    demonstrations of ``endpoints_pair``'s training split, planned with and without endpoints, both
+    evaluated on its evaluation split (none without an ``endpoints_pair``)."""
+    if scale.endpoints_pair is None:
+        return []
+    train, test = scale.endpoints_pair
+    common = dict(policy="genh2r", policy_args=("--policy.type=genh2r",), seed=seed, demo_split=train)
+    return [
+        Run(f"endpoints_landmark_s{seed}", "endpoints", f"genh2r from landmark demonstrations of `{train}`",
+            demos="landmark", eval_split=test, **common),
+        Run(name, "endpoints", method, demos="landmark_no_endpoints", eval_split=test, **common),
+    ]  # fmt: skip
 
 
 def _has_endpoints(split: str) -> bool:
@@ -419,6 +442,11 @@ def run(
         for planner in scale.planners:
             root = out / "expert_eval" / f"{split}_{planner}"
             p.generate(f"expert_{split}_{planner}", split, planner, scale.expert_eval_episodes, root, True)
+    for _, split in _no_endpoints_expert_splits(scale):  # beside the w/o-endpoints row, with its expert
+        for key in ("landmark", "landmark_no_endpoints"):
+            root = out / "expert_eval" / f"{split}_{key}"
+            n, extra = scale.expert_eval_episodes, _planner_args(key)
+            p.generate(f"expert_{split}_{key}", split, "landmark", n, root, True, extra)
     write_results(out, scale, state)
     for r in plan_runs(scale):
         evaluations = _evaluations(scale, r)
@@ -426,7 +454,8 @@ def run(
         recorded_episodes = _recorded_episodes(out, r.name)
         args, _ = p.train_command(
             r.name,
-            _demo_root(p, scale, r.demos),  # (a baseline's state-only copy compares the same: paths)
+            # (a baseline's state-only copy compares the same: paths)
+            _demo_root(p, scale, r.demos, r.demo_split),
             list(r.policy_args),
             scale.steps,
             scale.batch_size,
@@ -450,7 +479,7 @@ def run(
         ):
             log.info("run %-34s evaluated before, skipped", r.name)
             continue  # nothing to train for (a resumed record keeps results, not checkpoints)
-        data = _demos(p, scale, r.demos)
+        data = _demos(p, scale, r.demos, r.demo_split)
         if r.policy != "genh2r":
             data = _state_only_demos(p, data)
         episodes = None
@@ -464,8 +493,8 @@ def run(
             ),
         )
         if r.policy == "genh2r":
-            split = scale.eval_splits[0]
-            held_out = _held_out_demos(p, scale, split, _planner_of(r.demos))
+            split = r.eval_split or scale.eval_splits[0]
+            held_out = _held_out_demos(p, scale, split, _expert_of(r.demos))
             clean = _clean_episodes(data, episodes)  # none where every episode has DART noise
             datasets = {
                 TRAINING_SET: (data, episodes),
@@ -474,24 +503,34 @@ def run(
             datasets[split] = (held_out, None)
             p.imitation_error(r.name, model, datasets)
         for split, name in evaluations:
-            n = _eval_episodes(scale, r.policy, split)
+            n = _eval_episodes(scale, r.policy, split, first_column=split == evaluations[0][0])
             p.evaluate(name, model, split, n, r.eval_args, scale.video_size)
             write_results(out, scale, state)
     return write_results(out, scale, state, finished=True)
 
 
 def _evaluations(scale: Scale, r: Run) -> list[tuple[str, str]]:
-    """(split, evaluation name) of run ``r``: every split for the main table, the first for the others."""
+    """(split, evaluation name) of run ``r``: every split for the main table, the first for the others
+    (or the run's own ``eval_split``)."""
     splits = scale.eval_splits if r.table == "main" else scale.eval_splits[:1]
+    splits = (r.eval_split,) if r.eval_split else splits
     return [(split, f"{r.name}_{split}") for split in splits]
 
 
-def _eval_episodes(scale: Scale, policy: str, split: str) -> int:
+def _no_endpoints_expert_splits(scale: Scale) -> list[tuple[str, str]]:
+    """(table, split) of each evaluation of a w/o-endpoints row: where the landmark expert planned without
+    endpoints is evaluated too, beside it."""
+    runs = [r for r in plan_runs(scale) if r.demos == "landmark_no_endpoints"]
+    return sorted({(r.table, split) for r in runs for split, _ in _evaluations(scale, r)})
+
+
+def _eval_episodes(scale: Scale, policy: str, split: str, first_column: bool | None = None) -> int:
     """How many scenes of ``split`` a learned ``policy`` is evaluated on: the first split's count, fewer on
     the other columns (``column_episodes``) and for diffusion (``diffusion_eval_episodes``), whose sampling
-    is slow."""
+    is slow. ``first_column``: whether ``split`` is the run's first (default: the scale's first split)."""
     n = scale.eval_episodes
-    if split != scale.eval_splits[0] and scale.column_episodes:
+    first_column = split == scale.eval_splits[0] if first_column is None else first_column
+    if not first_column and scale.column_episodes:
         n = min(n, scale.column_episodes)
     if policy == "diffusion" and scale.diffusion_eval_episodes:
         n = min(n, scale.diffusion_eval_episodes)
@@ -547,8 +586,8 @@ def _recorded_episodes(out: Path, name: str) -> list[int] | None:
     return None
 
 
-def _demo_root(p: Pipeline, scale: Scale, key: str) -> Path:
-    return p.out / "data" / f"{scale.demo_split}_{key}"
+def _demo_root(p: Pipeline, scale: Scale, key: str, split: str | None = None) -> Path:
+    return p.out / "data" / f"{split or scale.demo_split}_{key}"
 
 
 # what only genh2r reads: LeRobot's ACT and diffusion read observation.state and environment_state
@@ -583,22 +622,33 @@ def _state_only_demos(p: Pipeline, data: Path) -> Path:
     return out
 
 
-def _demos(p: Pipeline, scale: Scale, key: str) -> Path:
-    """The training demonstrations ``key`` (a planner, landmark_no_endpoints or landmark_no_dart),
-    generated on first use."""
-    planner, extra = _planner_of(key), ("--dart-fraction", str(scale.dart_fraction))
-    if key == "landmark_no_endpoints":
-        extra = (*extra, "--endpoints", "none")
+def _demos(p: Pipeline, scale: Scale, key: str, split: str | None = None) -> Path:
+    """The training demonstrations ``key`` (a planner, landmark_no_endpoints or landmark_no_dart) of
+    ``split`` (default: the scale's), generated on first use."""
+    planner, extra = _planner_of(key), ("--dart-fraction", str(scale.dart_fraction), *_planner_args(key))
     if key == "landmark_no_dart":
         extra = ("--dart-fraction", "0")
-    data = _demo_root(p, scale, key)
-    p.generate(f"demos_{key}", scale.demo_split, planner, scale.demo_scenes, data, False, extra)
+    split = split or scale.demo_split
+    data = _demo_root(p, scale, key, split)
+    name = f"demos_{key}" if split == scale.demo_split else f"demos_{split}_{key}"
+    p.generate(name, split, planner, scale.demo_scenes, data, False, extra)
     return data
 
 
 def _planner_of(demos: str) -> str:
     """The planner of a demonstration set (``landmark_no_dart`` and ``landmark_no_endpoints``: landmark)."""
     return demos.split("_", 1)[0]
+
+
+def _expert_of(demos: str) -> str:
+    """The expert a demonstration set's policy is scored against: its planner, as it plans (without
+    endpoints for ``landmark_no_endpoints``; DART's noise is not the expert's)."""
+    return demos if demos == "landmark_no_endpoints" else _planner_of(demos)
+
+
+def _planner_args(expert: str) -> tuple[str, ...]:
+    """genh2r-generate's planner options for an expert key (``landmark_no_endpoints``: --endpoints none)."""
+    return ("--endpoints", "none") if expert == "landmark_no_endpoints" else ()
 
 
 def _clean_episodes(data: Path, episodes: list[int] | None) -> list[int]:
@@ -608,15 +658,17 @@ def _clean_episodes(data: Path, episodes: list[int] | None) -> list[int]:
     return clean if episodes is None else [e for e in clean if e in set(episodes)]
 
 
-def _held_out_demos(p: Pipeline, scale: Scale, split: str, planner: str) -> Path:
+def _held_out_demos(p: Pipeline, scale: Scale, split: str, expert: str) -> Path:
     """The expert's episodes on the scenes of ``split`` a policy is evaluated on, for its imitation error:
     the expert-row evaluation's dataset, or (resumed from a record, which keeps only its episode list) the
-    same scenes generated again into ``heldout/`` (deterministic: the same episodes)."""
-    root = p.out / "expert_eval" / f"{split}_{planner}"
+    same scenes generated again into ``heldout/`` (deterministic: the same episodes). ``expert``: a planner
+    or ``landmark_no_endpoints``."""
+    root = p.out / "expert_eval" / f"{split}_{expert}"
     if any(root.glob("data/*/*.parquet")):
         return root
-    root = p.out / "heldout" / f"{split}_{planner}"
-    p.generate(f"heldout_{split}_{planner}", split, planner, scale.expert_eval_episodes, root, False)
+    root = p.out / "heldout" / f"{split}_{expert}"
+    planner, extra = _planner_of(expert), _planner_args(expert)
+    p.generate(f"heldout_{split}_{expert}", split, planner, scale.expert_eval_episodes, root, False, extra)
     return root
 
 
@@ -723,7 +775,7 @@ def _aggregate(per_seed: list[dict]) -> dict:
 
 def collect(out: Path, scale: Scale) -> dict:
     """Every measured row so far: {table: [{method, split: {aggregate, per_seed, episodes}}]}."""
-    tables: dict[str, list[dict]] = {"main": [], "ablation": [], "data": []}
+    tables: dict[str, list[dict]] = {"main": [], "ablation": [], "endpoints": [], "data": []}
     for planner in scale.planners:
         row = {"method": f"{planner} planner (expert, privileged)", "kind": "expert", "splits": {}}
         for split in scale.eval_splits:
@@ -733,6 +785,20 @@ def collect(out: Path, scale: Scale) -> dict:
                 row["splits"][split] = {**_aggregate([m]), "per_seed": [m], "episodes_list": eps}
         if row["splits"]:
             tables["main"].append(row)
+    for table, split in _no_endpoints_expert_splits(scale):
+        keys = ("landmark", "landmark_no_endpoints") if table == "endpoints" else ("landmark_no_endpoints",)
+        for key in keys:
+            eps = _expert_episodes(out, split, key)
+            if eps:
+                m = _metrics(eps)
+                name = "landmark planner" + (" w/o endpoints" if key != "landmark" else "")
+                tables[table].append(
+                    {
+                        "method": f"{name} (expert, privileged)",
+                        "kind": "expert",
+                        "splits": {split: {**_aggregate([m]), "per_seed": [m], "episodes_list": eps}},
+                    }
+                )
     by_method: dict[tuple[str, str], dict] = {}
     for r in plan_runs(scale):
         row = by_method.setdefault(
@@ -872,9 +938,10 @@ IMITATION_COLUMNS = ((TRAINING_SET, "action_error"), (CLEAN_TRAINING_SET, "actio
 HELD_OUT_COLUMNS = ("action_error", "prediction_error", "mean_action_error")
 
 
-def _imitation_table(rows: list[dict], split: str) -> list[str]:
+def _imitation_table(rows: list[dict], split: str, intro: list[str] | None = None) -> list[str]:
     """Each genh2r row's open-loop imitation error (``genh2r-imitation-error``) in mm, mean ± std over its
-    seeds: on its own training demonstrations (the fit) and on its expert's episodes of ``split``."""
+    seeds: on its own training demonstrations (the fit) and on its expert's episodes of ``split``.
+    ``intro``: the heading and text above it (default: the main one's)."""
     lines = []
     for row in rows:
         per_seed = row.get("imitation") or []
@@ -889,7 +956,7 @@ def _imitation_table(rows: list[dict], split: str) -> list[str]:
         lines.append(f"| {row['method']} | " + " | ".join(cells) + f" | {len(per_seed)} | {frames} |")
     if not lines:
         return []
-    return [
+    intro = intro or [
         "## Imitation error on the experts' frames (open loop)",
         "",
         "Each genh2r checkpoint's own training losses in eval mode (`genh2r-imitation-error`): the action's "
@@ -897,10 +964,13 @@ def _imitation_table(rows: list[dict], split: str) -> list[str]:
         "the frames before the expert closes. On the training demonstrations it is the fit (on all of them, "
         "DART's corrections from perturbed states included, and on the episodes recorded without noise); "
         f"on `{split}` it is the same planner's expert on the evaluation scenes, never trained on (a row "
-        "distilled from dense demonstrations is scored on the dense expert's episodes). Open loop: the "
-        "policy sees the expert's states, not its own drift. Beside it, the same distance for always "
-        "answering the mean action of the training demonstrations: a policy that learnt nothing of the "
-        "scene. Mean ± std over the seeds.",
+        "distilled from dense demonstrations is scored on the dense expert's episodes, w/o endpoints on the "
+        "landmark expert's planned without them). Open loop: the policy sees the expert's states, not its "
+        "own drift. Beside it, the same distance for always answering the mean action of the training "
+        "demonstrations: a policy that learnt nothing of the scene. Mean ± std over the seeds.",
+    ]
+    return [
+        *intro,
         "",
         f"| method | training demonstrations: action | clean ones: action | {split}: action | forecast | "
         f"the mean training action | seeds | {split} frames |",
@@ -961,19 +1031,9 @@ def _markdown(results: dict, scale: Scale) -> str:
             "",
             *_table(_first_seed(base) + t["ablation"], splits[:1]),
             "",
-            *(
-                []
-                if _has_endpoints(s["demo_split"])
-                else [
-                    f"No w/o-endpoints row: every `{s['demo_split']}` trajectory is one straight reach, so "
-                    "there is no endpoint to leave out (the forecaster cuts none, and the landmark "
-                    "demonstrations planned without endpoints are the same, action for action). It is an "
-                    "ablation for `t0` (scales `medium` and `paper`).",
-                    "",
-                ]
-            ),
             "![ablations](results_ablation_curves.png)",
             "",
+            *_endpoints_section(t["endpoints"], scale),
         ]
     if s["data_fraction"]:
         base = [r for r in t["main"] if r["method"] == "genh2r from landmark demonstrations"]
@@ -989,6 +1049,45 @@ def _markdown(results: dict, scale: Scale) -> str:
         "",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _endpoints_section(rows: list[dict], scale: Scale) -> list[str]:
+    """The w/o-endpoints ablation of a scale trained on ``simple`` scenes, which have no endpoint to leave
+    out: the pair trained on ``endpoints_pair``'s split, both experts beside it (or why there is none)."""
+    if _has_endpoints(scale.demo_split):
+        return []  # the w/o-endpoints row is in the ablation table
+    why = (
+        f"Every `{scale.demo_split}` trajectory is one straight reach, so there is no endpoint to leave out "
+        "there (the forecaster cuts none, and the landmark demonstrations planned without endpoints are the "
+        "same, action for action)."
+    )
+    if scale.endpoints_pair is None:
+        return [f"No w/o-endpoints row: {why} It is an ablation for `t0`.", ""]
+    train, test = scale.endpoints_pair
+    n = _eval_episodes(scale, "genh2r", test, first_column=True)
+    return [
+        f"### w/o endpoints, on `{train}` (first seed)",
+        "",
+        f"{why} So the pair is trained on `{train}`: landmark demonstrations of its first "
+        f"{scale.demo_scenes} scenes planned with the forecaster's endpoints and without any "
+        f"(`--endpoints none`), DART on {100 * scale.dart_fraction:.0f} % of them, {scale.steps} steps "
+        f"of {scale.batch_size} each, the first seed; both evaluated on the first {n} scenes of `{test}`, "
+        f"with the two experts on the same scenes ({scale.expert_eval_episodes}).",
+        "",
+        *_table(rows, (test,)),
+        "",
+        *_phase_table(rows, test),
+        *_imitation_table(
+            rows,
+            test,
+            [
+                f"#### The pair's imitation error (open loop, mm; `{test}`: each row's own expert)",
+                "",
+                "As in the imitation-error table below: the w/o-endpoints row is scored on the episodes of "
+                "the landmark expert planned without endpoints, the other on the one with them.",
+            ],
+        ),
+    ]
 
 
 def _evaluation_counts(scale: Scale) -> str:

@@ -66,11 +66,18 @@ def test_runs_put_one_seed_of_every_row_first():
     names = [r.name for r in runs]
     assert len(names) == len(set(names))
     first_other_seed = next(i for i, r in enumerate(runs) if r.seed != 1000)
-    assert {r.table for r in runs[:first_other_seed]} == {"main", "ablation", "data"}
+    assert {r.table for r in runs[:first_other_seed]} == {"main", "ablation", "endpoints", "data"}
     assert all(r.table == "main" for r in runs[first_other_seed:])
-    # simple trajectories are one segment: no endpoints to leave out there; t0 has them
-    assert not any(r.demos == "landmark_no_endpoints" for r in runs)
-    assert sum(r.demos == "landmark_no_endpoints" for r in plan_runs(SCALES["medium"])) == 1
+    # simple trajectories are one segment: no endpoints to leave out there, so small's w/o-endpoints row is
+    # a pair of its own, both trained on t0_train and evaluated on t0_test; at medium it is an ablation row
+    pair = [r for r in runs if r.table == "endpoints"]
+    assert [r.demos for r in pair] == ["landmark", "landmark_no_endpoints"]
+    assert {(r.demo_split, r.eval_split, r.seed) for r in pair} == {("t0_train", "t0_test", 1000)}
+    assert all(r.demo_split is None for r in runs if r.table != "endpoints")
+    medium = [r for r in plan_runs(SCALES["medium"]) if r.demos == "landmark_no_endpoints"]
+    assert [(r.table, r.demo_split) for r in medium] == [("ablation", None)]
+    no_pair = dataclasses.replace(SCALES["small"], endpoints_pair=None)
+    assert not any(r.demos == "landmark_no_endpoints" for r in plan_runs(no_pair))
     # w/o DART: the same scenes without noise, where the landmark demonstrations have some
     assert sum(r.demos == "landmark_no_dart" for r in runs) == 1 and SCALES["small"].dart_fraction > 0
     noiseless = dataclasses.replace(SCALES["small"], dart_fraction=0.0)
@@ -212,7 +219,9 @@ def test_results_tables_from_the_stages_done(tmp_path):
     assert not list(record.rglob("*.mp4"))  # results only: no videos, datasets or checkpoints
 
 
-def _fake_imitation(out, name: str, training: float, held_out: float, prediction: bool = True) -> None:
+def _fake_imitation(
+    out, name: str, training: float, held_out: float, prediction: bool = True, split: str = "simple_test"
+) -> None:
     """What genh2r-imitation-error writes for run ``name`` (errors in metres)."""
 
     def errors(action: float) -> dict:
@@ -228,7 +237,7 @@ def _fake_imitation(out, name: str, training: float, held_out: float, prediction
     datasets = {
         "training demonstrations": errors(training),
         "clean training episodes": errors(0.8 * training),
-        "simple_test": errors(held_out),
+        split: errors(held_out),
     }
     result = {"version": RESULT_VERSION, "checkpoint": "x", "datasets": datasets}
     (out / "imitation" / f"{name}.json").write_text(json.dumps(result))
@@ -274,6 +283,67 @@ def test_a_run_whose_demonstrations_came_from_other_experts_is_refused(tmp_path)
     marker.write_text(json.dumps({"command": ["x"], "wall_s": 1, "expert_version": EXPERT_VERSION + 1}))
     with pytest.raises(RuntimeError, match="start a new run"):
         run("tiny", tmp_path)
+
+
+def test_the_endpoints_pair_plans_on_its_own_split(tmp_path, monkeypatch):
+    """small's w/o-endpoints pair: demonstrations of t0_train (with and without endpoints, both with DART),
+    under their own stage names and folders, and each row's held-out expert planned as its demonstrations."""
+    from genh2r_plugin.reproduce import _demos, _held_out_demos
+
+    small = SCALES["small"]
+    p = Pipeline(tmp_path, workers=2, device="cpu", ray_address=None)
+    stages: dict[str, list[str]] = {}
+    monkeypatch.setattr(p, "stage", lambda name, args, *a, **k: stages.setdefault(name, args))
+    assert _demos(p, small, "landmark_no_endpoints", "t0_train") == tmp_path / "data" / (
+        "t0_train_landmark_no_endpoints"
+    )
+    assert _demos(p, small, "landmark") == tmp_path / "data" / "simple_train_landmark"
+    _held_out_demos(p, small, "t0_test", "landmark_no_endpoints")
+    _held_out_demos(p, small, "t0_test", "landmark")
+
+    def option(name, flag):
+        args = stages[name]
+        return args[args.index(flag) + 1] if flag in args else None
+
+    assert set(stages) == {  # the simple_train demonstrations keep the names small's record has
+        "demos_t0_train_landmark_no_endpoints",
+        "demos_landmark",
+        "heldout_t0_test_landmark_no_endpoints",
+        "heldout_t0_test_landmark",
+    }
+    assert option("demos_t0_train_landmark_no_endpoints", "--split") == "t0_train"
+    assert option("demos_t0_train_landmark_no_endpoints", "--endpoints") == "none"
+    assert option("demos_t0_train_landmark_no_endpoints", "--dart-fraction") == "0.5"
+    assert option("demos_landmark", "--endpoints") is None  # the forecaster's, by default
+    assert option("heldout_t0_test_landmark_no_endpoints", "--endpoints") == "none"
+    assert option("heldout_t0_test_landmark", "--endpoints") is None
+    assert option("heldout_t0_test_landmark", "--dart-fraction") is None  # the expert, without noise
+
+
+def test_the_endpoints_pair_gets_its_own_table_with_both_experts(tmp_path):
+    scale = dataclasses.replace(SCALES["small"], seeds=(1000,), endpoints_pair=("t0_train", "t0_test"))
+    out = tmp_path / "run"
+    (out / "stages").mkdir(parents=True)
+    for key, outcomes in (("landmark", ("success", "drop")), ("landmark_no_endpoints", ("drop", "drop"))):
+        d = out / "expert_eval" / f"t0_test_{key}" / "meta"
+        d.mkdir(parents=True)
+        episodes = [{"scene_index": i, "outcome": o, "time": 6.0} for i, o in enumerate(outcomes)]
+        (d / "genh2r_episodes.json").write_text(json.dumps(episodes))
+    _fake_eval(out, "endpoints_landmark_s1000_t0_test", [("success", 7.0), ("hand_contact", 2.0)])
+    _fake_eval(out, "ablation4_s1000_t0_test", [("timeout", 13.0), ("hand_contact", 2.0)])
+    _fake_imitation(out, "ablation4_s1000", training=0.010, held_out=0.030, split="t0_test")
+    results = write_results(out, scale, {"scale": "small", "command": "genh2r-reproduce"})
+    rows = {r["method"]: r["splits"] for r in results["tables"]["endpoints"]}
+    assert rows["landmark planner (expert, privileged)"]["t0_test"]["success_rate"] == 50.0
+    assert rows["landmark planner w/o endpoints (expert, privileged)"]["t0_test"]["drop_rate"] == 100
+    md = (out / "results.md").read_text()
+    pair = md.split("### w/o endpoints, on `t0_train` (first seed)")[1].split("## Imitation error")[0]
+    assert "| genh2r from landmark demonstrations of `t0_train` | 50.0 | 7.00 |" in pair
+    row = "| genh2r w/o endpoints (landmark demos planned without endpoints) |"
+    assert f"{row} 0.0 | - | 0.0 | 50.0 |" in pair
+    assert "first 24 scenes of `t0_test`" in pair and "No w/o-endpoints row" not in md
+    assert f"{row} 10.00 | 8.00 | 30.00 |" in pair  # scored on its own expert's t0_test episodes
+    assert "w/o endpoints" not in md.split("## Table 2 form")[1].split("### w/o endpoints")[0]
 
 
 def test_only_t0_trajectories_have_endpoints_to_leave_out():
