@@ -78,8 +78,9 @@ class Scale:
 SCALES = {
     # CI-sized minutes: a smoke test of every stage
     "tiny": Scale("simple_train", 16, ("landmark",), 40, 16, ("simple_test",), 4, 4, dart_fraction=0.0),
-    # 2 CPU cores, 184 min measured: trained on the simple split at a very small training budget; every table
-    # on simple_test, the main one also on t0_test and unseen_test (what a simple-trained policy carries over)
+    # 2 CPU cores, about 210 min (184 measured alone, and about 25 for the w/o-endpoints pair on t0): trained
+    # on the simple split at a very small training budget; every table on simple_test, the main one also on
+    # t0_test and unseen_test (what a simple-trained policy carries over)
     "small": Scale(
         "simple_train",
         96,
