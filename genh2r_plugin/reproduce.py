@@ -1226,9 +1226,11 @@ def _plots(out: Path, scale: Scale, tables: dict) -> None:
     ablation = curves(landmark + tables["ablation"] + tables["data"])
     if len(ablation) > 1:
         plot_success_curves(ablation, out / "results_ablation_curves.png", f"{split}: ablations")
-    picks = _expert_video(out, scale) + _pick_videos(out, tables)
-    if picks:
-        episode_grid_gif(picks, out / "results_episodes.gif")
+    learned = _pick_videos(out, tables)
+    if learned:
+        episode_grid_gif(_expert_video(out, scale) + learned, out / "results_episodes.gif")
+    else:  # e.g. resumed from a record, which keeps no videos: a grid of the expert alone would replace one
+        log.info("no learned policy's episode video here: results_episodes.gif is left as it was")
 
 
 def _expert_video(out: Path, scale: Scale) -> list[tuple[Path, str]]:

@@ -212,6 +212,12 @@ def test_results_tables_from_the_stages_done(tmp_path):
     from PIL import Image
 
     assert Image.open(gif).size == (3 * 192, 192 + 40)  # the expert's success, then the policy's two
+    # where no learned policy's video is left (a run resumed from a record keeps none), the grid stays as it
+    # was: one of the expert alone would replace it
+    grid = gif.read_bytes()
+    shutil.rmtree(out / "eval" / "genh2r_landmark_s1000_simple_test" / "videos")
+    write_results(out, scale, {"scale": "x", "command": "genh2r-reproduce", "publish": publish})
+    assert gif.read_bytes() == grid and (out / "results_episodes.gif").read_bytes() == grid
     record = publish / "results_record" / "x"
     assert (record / "stages" / "x.json").exists()
     assert (record / "eval" / "genh2r_landmark_s1001_simple_test" / "genh2r_metrics.json").exists()
