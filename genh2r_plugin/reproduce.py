@@ -443,11 +443,10 @@ def run(
         for planner in scale.planners:
             root = out / "expert_eval" / f"{split}_{planner}"
             p.generate(f"expert_{split}_{planner}", split, planner, scale.expert_eval_episodes, root, True)
-    for _, split in _no_endpoints_expert_splits(scale):  # beside the w/o-endpoints row, with its expert
-        for key in ("landmark", "landmark_no_endpoints"):
-            root = out / "expert_eval" / f"{split}_{key}"
-            n, extra = scale.expert_eval_episodes, _planner_args(key)
-            p.generate(f"expert_{split}_{key}", split, "landmark", n, root, True, extra)
+    for _, split, key in _no_endpoints_experts(scale):  # beside the w/o-endpoints row, with its expert
+        root = out / "expert_eval" / f"{split}_{key}"
+        n, extra = scale.expert_eval_episodes, _planner_args(key)
+        p.generate(f"expert_{split}_{key}", split, "landmark", n, root, True, extra)
     write_results(out, scale, state)
     for r in plan_runs(scale):
         evaluations = _evaluations(scale, r)
@@ -518,11 +517,14 @@ def _evaluations(scale: Scale, r: Run) -> list[tuple[str, str]]:
     return [(split, f"{r.name}_{split}") for split in splits]
 
 
-def _no_endpoints_expert_splits(scale: Scale) -> list[tuple[str, str]]:
-    """(table, split) of each evaluation of a w/o-endpoints row: where the landmark expert planned without
-    endpoints is evaluated too, beside it."""
+def _no_endpoints_experts(scale: Scale) -> list[tuple[str, str, str]]:
+    """(table, split, expert) beside each evaluation of a w/o-endpoints row: the landmark expert planned
+    without endpoints, and in the pair's own table the one with them too (the ablation table has it in the
+    main table)."""
     runs = [r for r in plan_runs(scale) if r.demos == "landmark_no_endpoints"]
-    return sorted({(r.table, split) for r in runs for split, _ in _evaluations(scale, r)})
+    splits = sorted({(r.table, split) for r in runs for split, _ in _evaluations(scale, r)})
+    keys = {"endpoints": ("landmark", "landmark_no_endpoints")}
+    return [(t, split, k) for t, split in splits for k in keys.get(t, ("landmark_no_endpoints",))]
 
 
 def _eval_episodes(scale: Scale, policy: str, split: str, first_column: bool | None = None) -> int:
@@ -777,29 +779,25 @@ def _aggregate(per_seed: list[dict]) -> dict:
 def collect(out: Path, scale: Scale) -> dict:
     """Every measured row so far: {table: [{method, split: {aggregate, per_seed, episodes}}]}."""
     tables: dict[str, list[dict]] = {"main": [], "ablation": [], "endpoints": [], "data": []}
-    for planner in scale.planners:
-        row = {"method": f"{planner} planner (expert, privileged)", "kind": "expert", "splits": {}}
-        for split in scale.eval_splits:
-            eps = _expert_episodes(out, split, planner)
-            if eps:
-                m = _metrics(eps)
-                row["splits"][split] = {**_aggregate([m]), "per_seed": [m], "episodes_list": eps}
-        if row["splits"]:
-            tables["main"].append(row)
-    for table, split in _no_endpoints_expert_splits(scale):
-        keys = ("landmark", "landmark_no_endpoints") if table == "endpoints" else ("landmark_no_endpoints",)
-        for key in keys:
+
+    def expert_row(method: str, key: str, splits: tuple[str, ...]) -> dict:
+        row = {"method": f"{method} (expert, privileged)", "kind": "expert", "splits": {}}
+        for split in splits:
             eps = _expert_episodes(out, split, key)
             if eps:
                 m = _metrics(eps)
-                name = "landmark planner" + (" w/o endpoints" if key != "landmark" else "")
-                tables[table].append(
-                    {
-                        "method": f"{name} (expert, privileged)",
-                        "kind": "expert",
-                        "splits": {split: {**_aggregate([m]), "per_seed": [m], "episodes_list": eps}},
-                    }
-                )
+                row["splits"][split] = {**_aggregate([m]), "per_seed": [m], "episodes_list": eps}
+        return row
+
+    for planner in scale.planners:
+        row = expert_row(f"{planner} planner", planner, scale.eval_splits)
+        if row["splits"]:
+            tables["main"].append(row)
+    for table, split, key in _no_endpoints_experts(scale):
+        method = "landmark planner" + (" w/o endpoints" if key == "landmark_no_endpoints" else "")
+        row = expert_row(method, key, (split,))
+        if row["splits"]:
+            tables[table].append(row)
     by_method: dict[tuple[str, str], dict] = {}
     for r in plan_runs(scale):
         row = by_method.setdefault(
