@@ -255,3 +255,32 @@ def test_wrist_images_are_stored_as_the_eval_env_gives_them(tmp_path):
     env.close()
     assert float((pixels - first).abs().max()) < 1e-6
     assert "--wrist-rgb 32" in (root / "README.md").read_text()
+
+
+def test_replan_labels_are_recorded_beside_what_was_executed(tmp_path):
+    """``--labels replan``: the action column is the state-based label, ``executed_action`` what the
+    (DART-perturbed) expert did, ``dagger_round`` 0; the card names the labels."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from genh2r_plugin.demos.generate import GenerateConfig, generate
+
+    root = tmp_path / "ds"
+    cfg = GenerateConfig(
+        "simple_train",
+        "landmark",
+        2,
+        root,
+        "local/replan",
+        labels="replan",
+        dart_fraction=1.0,
+        keep_failures=True,
+    )
+    generate(cfg)
+    ds = LeRobotDataset("local/replan", root=root)
+    cols = ds.hf_dataset.select_columns(["action", "executed_action", "dagger_round"]).with_format("numpy")[:]
+    assert (cols["dagger_round"] == 0).all()
+    reach = cols["action"][:, 6] > 0
+    assert np.abs(cols["action"][reach] - cols["executed_action"][reach]).max() > 0.01  # DART, corrected
+    assert "--labels replan" in (root / "README.md").read_text()
+    with pytest.raises(ValueError, match="labels"):
+        GenerateConfig("simple_train", "landmark", 1, root, "x", labels="oracle").validate()

@@ -178,3 +178,45 @@ def test_the_planner_backs_away_when_the_hand_will_be_where_the_arm_goes_next(t0
     )
     planner.act()  # the hand has gone: it plans again at once and follows the new path
     assert not planner.replan_now and planner.waypoints and planner.guard_count == 1
+
+
+def test_the_state_based_label_equals_the_expert_where_it_has_just_planned_afresh(simple_env):
+    """``label()`` plans from the state alone: where the expert has just replanned to the grasp a fresh
+    choice picks, its action is the one the expert executes (the same target, IK seeds, path and guard)."""
+    simple_env.reset(options={"scene_index": 0})
+    expert = HandoverPlanner(simple_env, PlannerConfig("landmark"))
+    compared = 0
+    for _ in range(40):
+        label = expert.label()
+        plans = expert.plan_count
+        action = expert.act()
+        replanned = expert.plan_count > plans and expert.phase == "reach" and expert.waypoints
+        same_grasp = label.grasp_in_object is not None and expert.grasp_in_object is not None
+        if replanned and same_grasp and np.allclose(label.grasp_in_object, expert.grasp_in_object):
+            np.testing.assert_allclose(label.action, action, atol=1e-6)
+            compared += 1
+        if replanned and expert.last_plan_fresh:
+            assert label.phase == "reach" and same_grasp  # a fresh plan is the label's own choice
+        *_, term, trunc, _ = simple_env.step(action)
+        if term or trunc:
+            break
+    assert compared >= 2
+
+
+def test_the_label_reads_its_phase_from_the_state_and_leaves_the_plan_alone(simple_env):
+    """The expert's own plan, phase and counters are untouched by ``label()``; at the stand-off of the
+    grasp the expert inserts into, the label inserts too, and at the grasp it closes."""
+    simple_env.reset(options={"scene_index": 0})
+    expert = HandoverPlanner(simple_env, PlannerConfig("landmark"))
+    phases = []
+    for _ in range(60):
+        before = (expert.phase, expert.step, expert.plan_count, len(expert.waypoints), expert.counter)
+        label = expert.label()
+        assert (expert.phase, expert.step, expert.plan_count, len(expert.waypoints), expert.counter) == before
+        action = expert.act()
+        if expert.phase == "insert":
+            phases.append(label.phase)
+        *_, term, trunc, _ = simple_env.step(action)
+        if term or trunc or action[6] < 0:
+            break
+    assert phases and phases.count("insert") >= len(phases) - 1, phases

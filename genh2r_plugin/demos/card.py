@@ -35,6 +35,7 @@ def episode_metadata(state: dict, kept_scenes: list[int], split: str, planner: s
                 "outcome": attempt["outcome"],
                 "time": attempt["time"],
                 "dart": attempt.get("dart", False),
+                "dagger_round": attempt.get("dagger_round", 0),
             }
         )
     return out
@@ -74,6 +75,24 @@ def card_kwargs(config: dict, report: dict) -> dict:
             cmd += f" --{name.replace('_', '-')} {config[name]}"
     if str(config.get("keep_failures", False)) == "True":
         cmd += " --keep-failures"
+    replan = config.get("labels", "plan") == "replan"
+    if replan:
+        cmd += " --labels replan"
+    labels = (
+        "the expert's state-based label (`--labels replan`): the action it takes when it plans afresh "
+        "from the frame's state, with no memory of an earlier plan; what was executed is "
+        "`executed_action`, the DAgger round `dagger_round`"
+        if replan
+        else "the action the expert executed from its current plan (DART noise, where applied, is not in it)"
+    )
+    rounds = config.get("dagger_rounds") or {}
+    dagger = "".join(
+        f"\n  - round {k}: scenes {r['scenes']}, driven by `{r['checkpoint']}` (the expert's label executed "
+        f"with probability {r['beta']}); outcomes are the driven episodes', all kept"
+        for k, r in sorted(rounds.items(), key=lambda kv: int(kv[0]))
+    )
+    if dagger:
+        dagger = f"\n- **DAgger rounds** (`genh2r-dagger`; round 0 is the expert's own episodes):{dagger}"
     wrist = int(config.get("wrist_rgb", 0))
     images = (
         f"\n  `observation.images.wrist` uint8 ({wrist}, {wrist}, 3): the wrist camera's RGB, for image "
@@ -94,6 +113,7 @@ LeRobot plugin, a reimplementation of GenH2R, CVPR 2024), on procedural objects 
   are kept unless `--keep-failures`; every attempt is in `meta/{EPISODES_FILE}` (kept episodes) and the
   generation report.
 - **Expert results on these scenes**: {report.get("summary") or "n/a"}
+- **Labels** (`action`): {labels}.{dagger}
 - **Frames** (one per 0.13 s control step): `observation.pointcloud` int16 ({points}, 4) (xyz in the
   end-effector frame in mm, label 0 none / 1 object / 2 hand), `observation.state` (9 joints + TCP pose),
   `observation.environment_state` (privileged object and hand poses), `action` (egocentric delta pose +

@@ -23,6 +23,7 @@ import time
 import zlib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -47,7 +48,13 @@ RECIPE_FIELDS = (
     "dart_rotation",
     "endpoints",
     "wrist_rgb",
+    "labels",
 )
+# What the ``action`` column holds: "plan", the action the expert executed from its current plan (the
+# paper's); "replan", the expert's state-based label (``HandoverPlanner.label``: planned afresh from the
+# frame's state, so DART's perturbed frames carry the correction the frame shows). A "replan" dataset
+# also records what was executed and the DAgger round each episode comes from.
+LABELS = ("plan", "replan")
 
 
 @dataclass(frozen=True)
@@ -71,6 +78,11 @@ class GenerateConfig:
     push_to_hub: bool = False
     endpoints: str = "forecast"  # landmark's endpoints: forecast | true | none
     wrist_rgb: int = 0  # > 0: also store the wrist camera's RGB, this many pixels square (camera "sapien")
+    labels: str = "plan"  # LABELS
+    # DAgger (genh2r-dagger): who drives the episodes instead of the expert (a picklable spec with
+    # ``make(env)``, see ``EpisodeDriver``), and the round number recorded in ``dagger_round``
+    driver: object | None = None
+    dagger_round: int = 0
 
     def validate(self) -> None:
         """Every option is checked before any work starts."""
@@ -92,6 +104,10 @@ class GenerateConfig:
             raise ValueError(f"--dart-fraction must be in [0, 1], got {self.dart_fraction}")
         if self.dart_steps < 0 or self.dart_translation < 0 or self.dart_rotation < 0:
             raise ValueError("--dart-steps, --dart-translation and --dart-rotation must be >= 0")
+        if self.labels not in LABELS:
+            raise ValueError(f"unknown labels {self.labels!r}; allowed: {list(LABELS)}")
+        if self.driver is not None and (self.labels != "replan" or self.planner == "scripted"):
+            raise ValueError("a driven (DAgger) run needs --labels replan and a planner (not 'scripted')")
         if self.checkpoint_every < 1:
             raise ValueError(f"--checkpoint-every must be >= 1, got {self.checkpoint_every}")
         if not 0 <= self.start or self.start + self.num_scenes > info.size:
@@ -157,6 +173,19 @@ def dart_for_scene(cfg: GenerateConfig, index: int) -> Dart | None:
     return Dart(cfg.dart_steps, cfg.dart_translation, cfg.dart_rotation, seed)
 
 
+class EpisodeDriver(Protocol):
+    """What drives a DAgger episode in place of the expert (built in the worker by ``spec.make(env)``)."""
+
+    def start(self, scene_index: int) -> None: ...
+
+    def act(self, obs: dict, label: np.ndarray, phase: str) -> np.ndarray:
+        """The action executed from ``obs``, given the expert's state-based label and its phase."""
+
+    @property
+    def closed(self) -> bool:
+        """Whether the driver's own grasp script has taken over (later frames carry no expert label)."""
+
+
 def run_episode(
     split: str,
     index: int,
@@ -167,10 +196,17 @@ def run_episode(
     endpoints: str = "forecast",
     keep_failures: bool = True,
     wrist_rgb: int = 0,
+    labels: str = "plan",
+    driver_spec=None,
+    dagger_round: int = 0,
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
     (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back). With
-    ``wrist_rgb`` pixels, the wrist camera renders at that size and each frame also holds its RGB."""
+    ``wrist_rgb`` pixels, the wrist camera renders at that size and each frame also holds its RGB.
+
+    With ``labels="replan"`` each frame's label is the expert's state-based one until the expert (or the
+    driver) closes the gripper; with a ``driver_spec`` (DAgger) the driver's actions are executed, no
+    DART noise is added, and the episode is kept whatever its outcome (its failures are the point)."""
     import gymnasium as gym
     import torch
 
@@ -197,12 +233,32 @@ def run_episode(
         if planner == "scripted"
         else HandoverPlanner(env, PlannerConfig(planner, endpoints=endpoints))
     )
-    frames, steps = [], 0
+    driver = None
+    if driver_spec is not None:
+        driver, dart, keep_failures = driver_spec.make(env), None, True
+        driver.start(index)
+    frames, steps, closed = [], 0, False
     rng = np.random.default_rng(dart.seed) if dart else None
     while True:
-        action = expert.act()
-        frames.append(frame_from_step(env, obs, info, action, bool(wrist_rgb)))  # label: the expert's action
-        executed = action + dart.noise(rng) if dart and steps < dart.steps else action
+        if driver is not None:
+            label = expert.label() if not driver.closed else None
+            executed = driver.act(obs, label.action if label else None, label.phase if label else "")
+            action = label.action if label is not None else executed
+        else:
+            fresh = expert.label() if labels == "replan" and not closed else None
+            action = expert.act()
+            closed = closed or action[6] < 0
+            if fresh is not None and not closed:
+                action_label = fresh.action
+            else:
+                action_label = action
+            executed = action + dart.noise(rng) if dart and steps < dart.steps else action
+            action = action_label
+        frame = frame_from_step(env, obs, info, action, bool(wrist_rgb))  # label: the expert's action
+        if labels == "replan":
+            frame["executed_action"] = np.asarray(executed, np.float32)
+            frame["dagger_round"] = np.array([dagger_round], np.int64)
+        frames.append(frame)
         obs, _, term, trunc, info = env.step(executed)
         steps += 1
         if term or trunc:
@@ -347,6 +403,9 @@ def _episode_results(cfg: GenerateConfig, todo: list[int]):
             cfg.endpoints,
             cfg.keep_failures,
             cfg.wrist_rgb,
+            cfg.labels,
+            cfg.driver,
+            cfg.dagger_round,
         )
         for i in todo
     ]
@@ -389,6 +448,12 @@ def generate(cfg: GenerateConfig) -> dict:
     done, state = _done_scenes(cfg.root)
     _check_expert_version(cfg.root, state)
     _record_config(cfg.root, state, cfg)
+    if cfg.driver is not None:  # what drove this round's episodes, for the card
+        state.setdefault("dagger_rounds", {})[str(cfg.dagger_round)] = {
+            "scenes": f"{cfg.start}..{cfg.start + cfg.num_scenes - 1}",
+            "checkpoint": str(getattr(cfg.driver, "checkpoint", cfg.driver)),
+            "beta": getattr(cfg.driver, "beta", None),
+        }
     state["format"] = STATE_FORMAT
     _write_state(cfg.root, state)  # from now on, an interruption is recognised as one
     todo = [i for i in range(cfg.start, cfg.start + cfg.num_scenes) if i not in done]
@@ -400,7 +465,7 @@ def generate(cfg: GenerateConfig) -> dict:
         return LeRobotDataset.create(
             cfg.repo_id,
             fps=FPS,
-            features=dataset_features(cfg.num_points, cfg.wrist_rgb),
+            features=dataset_features(cfg.num_points, cfg.wrist_rgb, dagger=cfg.labels == "replan"),
             root=cfg.root,
             use_videos=False,
             robot_type="panda",
@@ -410,7 +475,7 @@ def generate(cfg: GenerateConfig) -> dict:
     bar = tqdm(total=len(todo), desc=f"{cfg.planner} on {cfg.split}", unit="scene")
     try:
         for rec in _episode_results(cfg, todo):
-            if rec.outcome == "success" or cfg.keep_failures:
+            if rec.frames:  # kept (a driven episode always is)
                 ds = ds or open_dataset()
                 for frame in rec.frames:
                     ds.add_frame(frame)
@@ -423,6 +488,7 @@ def generate(cfg: GenerateConfig) -> dict:
                 "steps": rec.steps,
                 "wall_s": rec.wall_s,
                 "dart": rec.dart,
+                **({"dagger_round": cfg.dagger_round} if cfg.driver is not None else {}),
             }
             if since_checkpoint >= cfg.checkpoint_every:
                 ds.finalize()
@@ -463,7 +529,11 @@ def _write_card_and_metadata(cfg: GenerateConfig, state: dict, report: dict) -> 
 def _card_config(state: dict) -> dict:
     from .card import scene_ranges
 
-    return {**state["config"], "scenes": scene_ranges([int(k) for k in state["attempts"]])}
+    return {
+        **state["config"],
+        "scenes": scene_ranges([int(k) for k, v in state["attempts"].items() if not v.get("dagger_round")]),
+        "dagger_rounds": state.get("dagger_rounds", {}),
+    }
 
 
 def _report(cfg: GenerateConfig, state: dict, wall: float) -> dict:
@@ -514,6 +584,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--dart-rotation", type=float, default=0.2)
     p.add_argument("--endpoints", default="forecast", help="landmark endpoints: forecast | true | none")
     p.add_argument(
+        "--labels",
+        default="plan",
+        help="the action column: plan (the expert's executed plan) | replan (its state-based label, "
+        "planned afresh from every frame; adds executed_action and dagger_round)",
+    )
+    p.add_argument(
         "--wrist-rgb",
         type=int,
         default=0,
@@ -542,6 +618,7 @@ def main(argv: list[str] | None = None) -> None:
         push_to_hub=a.push_to_hub,
         endpoints=a.endpoints,
         wrist_rgb=a.wrist_rgb,
+        labels=a.labels,
     )
     try:
         cfg.validate()

@@ -31,6 +31,7 @@ from ..scenes.hand import hand_mesh
 from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
 from ..sim.rules import GOAL_CENTER
+from ..sim.task import READY_QPOS
 from .grasps import scene_grasps
 from .ik import ArmIK
 from .optimizer import Obstacle, RobotPoints, clearance, mesh_obstacle, optimize_path, resample_path
@@ -54,6 +55,9 @@ class PlannerConfig:
     step_clearance: float = 0.01
     back_away: float = 0.03
     resample_step: float = 0.08  # joint-space distance between executed waypoints (supp. eq. 2)
+    # the state-based label's insertion corridor: (lateral metres, metres past the stand-off, radians) a
+    # TCP may be off a grasp's approach axis and still insert, as ``act`` does from 2 cm of the stand-off
+    insert_corridor: tuple[float, float, float] = (0.02, 0.02, 0.3)
     # landmark foresight is capped at the next endpoint: from the forecaster (the paper's), the scene's
     # true segment ends, or none (the "w/o endpoints" ablation)
     endpoints: str = "forecast"
@@ -68,6 +72,20 @@ class PlannerConfig:
             raise ValueError(f"unknown endpoints {self.endpoints!r}; allowed: {list(ENDPOINTS)}")
 
 
+READY_QPOS_ARRAY = np.asarray(READY_QPOS, np.float64)
+_WAIT = np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)  # hold still, gripper open
+
+
+@dataclass(frozen=True)
+class ExpertLabel:
+    """The expert's state-based label (``HandoverPlanner.label``): the action, the phase it was read
+    from (reach, back_away, wait, insert, close) and the grasp it aims for (object frame; None: none)."""
+
+    action: np.ndarray
+    phase: str
+    grasp_in_object: np.ndarray | None
+
+
 def select_grasp(
     obj_pose: np.ndarray,
     object_id: int,
@@ -80,6 +98,7 @@ def select_grasp(
     limit_margin: float = 0.0,
     clear_of: Callable[..., float] | None = None,
     min_clearance: float = 0.0,
+    extra_seeds: tuple[np.ndarray, ...] = (),
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """(grasp pose, IK solution) of the nearest reachable candidate grasp for the object at ``obj_pose``.
 
@@ -87,7 +106,7 @@ def select_grasp(
     candidate is passed over if the whole arm at its stand-off, or the arm less the fingers at the grasp,
     comes closer than ``min_clearance``; if every candidate does, the clearest one above a third of it
     is taken. (At the grasp the fingers are near the hand by design; the grasp filter keeps them 6 mm
-    clear with their exact shapes.)
+    clear with their exact shapes.) IK is seeded with ``q0``, then with each of ``extra_seeds``.
     """
     grasps = scene_grasps(object_id, hand_grasp)
     if len(grasps) == 0:
@@ -102,8 +121,12 @@ def select_grasp(
     rot = np.arccos(np.clip((np.einsum("nij,ij->n", world[:, :3, :3], tcp_pose[:3, :3]) - 1) / 2, -1, 1))
     dist = np.linalg.norm(world[:, :3, 3] - tcp_pose[:3, 3], axis=1) + 0.1 * rot
     best, best_clear = None, min_clearance / 3  # none clear enough: the clearest above a third of it
+    seeds = [q0, *extra_seeds]
     for k in np.argsort(dist)[:max_tries]:
-        q_pre = ik.solve(world[k] @ make_pose(translation=[0, 0, -standoff]), q0, limit_margin=limit_margin)
+        pre = world[k] @ make_pose(translation=[0, 0, -standoff])
+        q_pre = next(
+            (q for q in (ik.solve(pre, s, limit_margin=limit_margin) for s in seeds) if q is not None), None
+        )
         if q_pre is None:
             continue
         q_grasp = ik.solve(world[k], q_pre, limit_margin=limit_margin)
@@ -131,7 +154,7 @@ class HandoverPlanner:
     def reset(self) -> None:
         self.phase, self.step, self.waypoints, self.grasp_in_object = "reach", 0, [], None
         self.plan_count, self.counter, self.guard_count, self.replan_now = 0, 0, 0, False
-        self.hand_center = None
+        self.hand_center, self.last_plan_fresh = None, False
         self.endpoints = self._endpoints() if self.cfg.kind == "landmark" else ()
         self._meshes = None  # the scene's hand and object obstacles, built on the first plan
 
@@ -175,8 +198,8 @@ class HandoverPlanner:
     # -- what to plan for
     def _target_time(self) -> float:
         env, spec = self.env, self.env.scene_specs[0]
-        t = float(env._human_t[0])
-        if env._stopped[0]:
+        t = env.person_time(0)
+        if env.person_stopped(0):
             return t  # the person waits: plan for where the object is
         if self.cfg.kind == "destination":
             return spec.trajectory.duration
@@ -196,6 +219,7 @@ class HandoverPlanner:
 
     def _plan(self) -> None:
         env, spec = self.env, self.env.scene_specs[0]
+        self.last_plan_fresh = self.grasp_in_object is None
         obj_pose = object_pose_at(spec.trajectory, self._target_time())
         q_now = env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
         tcp = env.tcp_world_pose(0)
@@ -207,18 +231,7 @@ class HandoverPlanner:
             if q_pre is not None and (clear_of is None or clear_of(q_pre) >= self.cfg.hand_clearance):
                 choice = (grasp, q_pre)
         if choice is None:
-            choice = select_grasp(
-                obj_pose,
-                spec.object_id,
-                spec.hand,
-                tcp,
-                self.ik,
-                q_now,
-                self.cfg.standoff,
-                limit_margin=self.cfg.limit_margin,
-                clear_of=clear_of,
-                min_clearance=self.cfg.hand_clearance,
-            )
+            choice = self._fresh_choice(obj_pose, q_now, tcp)
         self.plan_count += 1
         if choice is None:  # keep the previous plan while it stays clear of the hand, else wait
             if clear_of is not None and any(clear_of(q) < self.cfg.hand_clearance for q in self.waypoints):
@@ -226,37 +239,135 @@ class HandoverPlanner:
             return
         grasp, q_pre = choice
         self.grasp_in_object = np.linalg.inv(obj_pose) @ grasp
+        self.waypoints = self._path(q_now, q_pre, obj_pose)
+
+    def _path(self, q_now: np.ndarray, q_pre: np.ndarray, obj_pose: np.ndarray) -> list[np.ndarray]:
+        """The optimised joint path from ``q_now`` to the stand-off ``q_pre``, at the constant step."""
         path, _ = optimize_path(
             self.points, q_now[:7], q_pre[:7], self._obstacles(obj_pose), self.ik.lower, self.ik.upper
         )
-        self.waypoints = list(resample_path(path, self.cfg.resample_step))
+        return list(resample_path(path, self.cfg.resample_step))
+
+    def _fresh_choice(
+        self, obj_pose: np.ndarray, q_now: np.ndarray, tcp: np.ndarray, extra_seeds=(), margin=None
+    ):
+        """(grasp pose, IK at its stand-off) of the nearest reachable, hand-clear grasp, chosen afresh."""
+        return select_grasp(
+            obj_pose,
+            self.env.scene_specs[0].object_id,
+            self.env.scene_specs[0].hand,
+            tcp,
+            self.ik,
+            q_now,
+            self.cfg.standoff,
+            limit_margin=self.cfg.limit_margin if margin is None else margin,
+            clear_of=self._hand_clearance(obj_pose),
+            min_clearance=self.cfg.hand_clearance,
+            extra_seeds=extra_seeds,
+        )
 
     def _hand_next_step(self) -> Obstacle:
         """The hand where it will be at the next control step (privileged: the person's trajectory)."""
         env, spec = self.env, self.env.scene_specs[0]
-        t = float(env._human_t[0]) + (0.0 if env._stopped[0] else CONTROL_DT)
+        t = env.person_time(0) + (0.0 if env.person_stopped(0) else CONTROL_DT)
         obj_pose = object_pose_at(spec.trajectory, min(t, spec.trajectory.duration))
         return self._obstacles(obj_pose)[1]
 
     def _guard(self, tcp: np.ndarray) -> np.ndarray | None:
         """An action that backs the TCP away from the hand when the arm's next configuration would come
-        within ``step_clearance`` of it; None when the next step is clear."""
+        within ``step_clearance`` of it (then the plan is dropped and the expert replans); None when clear."""
+        action = self._guard_action(tcp, self.waypoints[0] if self.waypoints else None)
+        if action is not None:
+            self.waypoints, self.replan_now = [], True
+            self.guard_count += 1
+        return action
+
+    def _guard_action(self, tcp: np.ndarray, q_next: np.ndarray | None) -> np.ndarray | None:
+        """The back-away action if the arm at ``q_next`` (None: where it is) would come within
+        ``step_clearance`` of where the hand will be one step later; None when that step is clear."""
         if self.cfg.step_clearance <= 0:
             return None
         q = self.env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)[:7]
-        q_next = self.waypoints[0][:7] if self.waypoints else q
+        q_next = q if q_next is None else q_next[:7]
         hand = self._hand_next_step()
         d, g = clearance([hand], self.points.world(q_next), 2 * self.cfg.step_clearance)
         if d.min() >= self.cfg.step_clearance:
             return None
         d, g = clearance([hand], self.points.world(q), 4 * self.cfg.step_clearance)
         away = g[np.argmin(d)]  # the hand's outward normal at the arm's nearest point
-        self.waypoints, self.replan_now = [], True
-        self.guard_count += 1
         target = make_pose(
             tcp[:3, :3], tcp[:3, 3] + self.cfg.back_away * away / max(np.linalg.norm(away), 1e-9)
         )
         return bounded_action(tcp, target, 1.0)
+
+    # -- the state-based label
+    def label(self) -> ExpertLabel:
+        """The action this expert takes from the env's current state if it plans from here: the same
+        target pose, grasp choice, path optimiser and hand guard as ``act``, with no memory of an earlier
+        plan (DART's perturbed states and a learner's states get a correction the frame itself shows).
+
+        The phase is read from the state: the TCP at a hand-clear candidate grasp -> close; inside a
+        grasp's insertion corridor (behind it along its approach axis, within ``insert_corridor``) ->
+        insert; else reach: plan to the nearest reachable grasp's stand-off and take the path's first step.
+        Nothing of the planner's own episode state (``act``'s plan, phase, counters) is read or changed.
+        """
+        env = self.env
+        tcp = env.tcp_world_pose(0)
+        obj_now = env.object_world_pose(0)
+        inside = self._grasp_around(tcp, obj_now)
+        if inside is not None:
+            grasp_in_object, at_grasp = inside
+            if at_grasp:
+                return ExpertLabel(self.cfg.post_grasp.action(tcp, 0), "close", grasp_in_object)
+            grasp = obj_now @ grasp_in_object
+            return ExpertLabel(bounded_action(tcp, grasp, 1.0, max_pos=0.03), "insert", grasp_in_object)
+        q_now = env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+        # The pose planned for, then (where no grasp there is reachable: a person still reaching is often
+        # beyond the arm's reach at t + 0.65 s, which ``act`` rides out on its earlier plan) the object's
+        # pose now. IK is seeded from here, then from the ready pose every episode starts at (a constant,
+        # not a memory): mid-reach, a solve from the current joints often ends within the limit margin.
+        # Last, the object now with a quarter of the limit margin: an arm stretched toward a person still
+        # reaching in has its elbow near its limit, and would otherwise wait where ``act`` moves on.
+        traj, choice, margin = env.scene_specs[0].trajectory, None, self.cfg.limit_margin
+        now = env.person_time(0)
+        for t, m in dict.fromkeys(((self._target_time(), margin), (now, margin), (now, margin / 4))):
+            obj_pose = object_pose_at(traj, t)
+            choice = self._fresh_choice(obj_pose, q_now, tcp, (READY_QPOS_ARRAY,), m)
+            if choice is not None:
+                break
+        if choice is None:
+            guard = self._guard_action(tcp, None)
+            return ExpertLabel(guard if guard is not None else _WAIT.copy(), "wait", None)
+        grasp, q_pre = choice
+        waypoints = self._path(q_now, q_pre, obj_pose)
+        guard = self._guard_action(tcp, waypoints[0] if waypoints else None)
+        grasp_in_object = np.linalg.inv(obj_pose) @ grasp
+        if guard is not None:
+            return ExpertLabel(guard, "back_away", grasp_in_object)
+        pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
+        target = self.ik.fk(waypoints[0]) if waypoints else pre
+        return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object)
+
+    def _grasp_around(self, tcp: np.ndarray, obj_pose: np.ndarray) -> tuple[np.ndarray, bool] | None:
+        """(grasp in the object frame, whether the TCP is at it) of the candidate grasp whose insertion
+        corridor holds the TCP now, the deepest in if several; None when the TCP is in none."""
+        spec = self.env.scene_specs[0]
+        grasps = scene_grasps(spec.object_id, spec.hand)
+        if len(grasps) == 0:
+            return None
+        flip = make_pose(np.diag([-1.0, -1.0, 1.0]))
+        in_object = np.concatenate([grasps, grasps @ flip])
+        rel = np.linalg.inv(obj_pose @ in_object) @ tcp  # the TCP in each grasp's frame
+        lateral = np.linalg.norm(rel[:, :2, 3], axis=1)
+        depth = rel[:, 2, 3]  # < 0: behind the grasp, on its approach axis
+        angle = np.arccos(np.clip((np.einsum("nii->n", rel[:, :3, :3]) - 1) / 2, -1, 1))
+        width, reach, turn = self.cfg.insert_corridor
+        ok = (lateral < width) & (depth > -(self.cfg.standoff + reach)) & (depth < width) & (angle < turn)
+        if not ok.any():
+            return None
+        k = np.flatnonzero(ok)[np.argmax(depth[ok])]
+        at_grasp = float(np.linalg.norm(rel[k, :3, 3])) < 0.01
+        return in_object[k], at_grasp
 
     # -- the action
     def act(self) -> np.ndarray:
@@ -271,11 +382,11 @@ class HandoverPlanner:
             if guard is not None:
                 return guard
             if self.grasp_in_object is None:
-                return np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)
+                return _WAIT.copy()
             grasp = env.object_world_pose(0) @ self.grasp_in_object
             pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
             near = np.linalg.norm(tcp[:3, 3] - pre[:3, 3]) < 0.02
-            if near or (env._stopped[0] and not self.waypoints):
+            if near or (env.person_stopped(0) and not self.waypoints):
                 self.phase, self.counter = "insert", 0
             elif self.waypoints:
                 return bounded_action(tcp, self.ik.fk(self.waypoints.pop(0)), 1.0)

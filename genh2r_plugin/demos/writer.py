@@ -30,8 +30,21 @@ TASK = "take the object from the person's hand and bring it to the goal"
 WRIST_IMAGE_KEY = "observation.images.wrist"  # lerobot-eval's name for the env's ``pixels/wrist``
 
 
-def dataset_features(num_points: int = 1024, wrist_rgb: int = 0) -> dict:
-    """LeRobot features of the frames; ``wrist_rgb`` > 0 adds the wrist image (PNG, in the parquet)."""
+DAGGER_FEATURES = {
+    # what was executed from the frame (the expert's plan with DART noise, or the learner in DAgger) where
+    # ``action`` is the expert's state-based label; and the DAgger round the episode was collected in
+    "executed_action": {
+        "dtype": "float32",
+        "shape": (7,),
+        "names": ["dx", "dy", "dz", "rx", "ry", "rz", "gripper"],
+    },
+    "dagger_round": {"dtype": "int64", "shape": (1,), "names": None},
+}
+
+
+def dataset_features(num_points: int = 1024, wrist_rgb: int = 0, dagger: bool = False) -> dict:
+    """LeRobot features of the frames; ``wrist_rgb`` > 0 adds the wrist image (PNG, in the parquet);
+    ``dagger`` the columns of state-based labels (``DAGGER_FEATURES``)."""
     pose = POSE_NAMES
     images = {
         WRIST_IMAGE_KEY: {
@@ -65,6 +78,7 @@ def dataset_features(num_points: int = 1024, wrist_rgb: int = 0) -> dict:
         "future_object_poses": {"dtype": "float32", "shape": (3, 7), "names": pose},
         "past_object_motion": {"dtype": "float32", "shape": (MOTION_HISTORY, 7), "names": pose},
         "scene_index": {"dtype": "int64", "shape": (1,), "names": None},
+        **(DAGGER_FEATURES if dagger else {}),
     }
 
 

@@ -339,6 +339,14 @@ class HandoverEnv(BaseEnv):
     def tcp_world_pose(self, i: int) -> np.ndarray:
         return _sapien_to_matrix(self._tcp._objs[i].entity_pose)
 
+    def person_time(self, i: int) -> float:
+        """Seconds along sub-scene ``i``'s trajectory the person has come (it stops once stopped)."""
+        return float(self._human_t[i])
+
+    def person_stopped(self, i: int) -> bool:
+        """Whether the person in sub-scene ``i`` has stopped for the gripper (the reactive rule)."""
+        return bool(self._stopped[i])
+
     def _before_control_step(self):
         # The person's poses for every sub-step of this control step, computed at once (vectorised).
         ticks = np.arange(1, SUBSTEPS + 1) / SIM_FREQ

@@ -209,6 +209,10 @@ class GenH2RPolicy(PreTrainedPolicy):
             self._grasp_step[i] += 1
         return action
 
+    def grasp_started(self, i: int = 0) -> bool:
+        """Whether env ``i``'s grasp rule has fired this episode (its actions are now the grasp script's)."""
+        return self._grasp_step is not None and i < len(self._grasp_step) and bool(self._grasp_step[i] >= 0)
+
     # ------------------------------------------------------------------ the network
     def _check_training_targets(self, batch: dict[str, Tensor]) -> None:
         """The dataset columns that training reads beside the observations, or an error that says why
