@@ -56,6 +56,20 @@ if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   touch "$STAMP"
 fi
 
+# --- FFmpeg's shared libraries for torchcodec ---------------------------------------------
+# LeRobot picks its video backend at import: torchcodec (a pip wheel) needs the system's FFmpeg 4-7
+# libraries; without them every lerobot command printed a traceback per FFmpeg version and fell back to
+# pyav. Install the newest libavdevice the distribution has (it pulls avcodec, avformat, avutil, ...).
+if ! .venv/bin/python -c 'import torchcodec' >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
+  if [ "$APT_UPDATED" -eq 0 ]; then $SUDO apt-get update -qq; APT_UPDATED=1; fi
+  for pkg in libavdevice61 libavdevice60 libavdevice59 libavdevice58; do
+    if apt-cache show "$pkg" >/dev/null 2>&1; then
+      log "installing FFmpeg's libraries ($pkg) for torchcodec"; apt_install "$pkg"; break
+    fi
+  done
+  .venv/bin/python -c 'import torchcodec' >/dev/null 2>&1 || log "torchcodec still does not load: LeRobot falls back to pyav"
+fi
+
 # --- a render device SAPIEN accepts -------------------------------------------------------
 has_render_device() { .venv/bin/python -m genh2r_plugin.sim.render_check >/dev/null 2>&1; }
 if ! has_render_device; then
