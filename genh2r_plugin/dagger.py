@@ -386,6 +386,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--recipe", type=Path, required=True, help="a recipe: datasets/dagger_*.json")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--device", default="cpu")
+    p.add_argument(
+        "--ship",
+        type=Path,
+        default=None,
+        help="after the run, copy its last checkpoint here with a model card (e.g. policies/genh2r/NAME)",
+    )
     a = p.parse_args(argv)
     try:
         recipe = DaggerRecipe.load(a.recipe)
@@ -393,7 +399,84 @@ def main(argv: list[str] | None = None) -> None:
     except ValueError as exc:
         p.error(str(exc))
     print(json.dumps(run.run(), indent=1))
+    if a.ship is not None:
+        print(f"shipped {ship(a.out, a.ship, str(a.recipe))}")
 
 
 if __name__ == "__main__":
     main()
+
+
+# ----------------------------------------------------------------------------------------- shipping
+
+MODEL_CARD = """---
+library_name: lerobot
+tags: [genh2r, handover, point-cloud, maniskill, dagger]
+license: apache-2.0
+---
+# {name}: the genh2r policy after {rounds} DAgger rounds on `{split}`
+
+The forecast-aided 4D point-cloud policy of GenH2R (`--policy.type=genh2r`, genh2r-lerobot), trained on a
+2-core CPU from nothing by `genh2r-dagger` with the recipe below: the landmark expert's demonstrations with
+state-based labels, then rounds of the policy driving and the expert labelling.
+
+```bash
+lerobot-eval --policy.path=policies/genh2r/{name} --env.type=genh2r --env.split=simple_test \\
+    --env.num_scenes=100 --eval.n_episodes=100 --eval.batch_size=2 --output_dir=outputs/eval_{name}
+```
+
+## How it was made
+
+`genh2r-dagger --recipe {recipe_path} --out DIR` (commit `{commit}`), {wall_min:.0f} min on 2 CPU cores:
+
+```json
+{recipe}
+```
+
+## After each round (held out: `{eval_split}` scenes 0-{last_eval})
+
+| round | wall time (min) | S | AS | hand contact | drop | timeout |
+|---|---|---|---|---|---|---|
+{curve_rows}
+
+The reported results on 100 scenes of each test split are in the project's `docs/results.md`
+("DAgger on the CPU recipe").
+"""
+
+
+def ship(run_dir: Path, dest: Path, recipe_path: str) -> Path:
+    """Copy a finished run's last checkpoint to ``dest`` (LeRobot's pretrained folder) with a model card."""
+    run_dir, dest = Path(run_dir), Path(dest)
+    state = json.loads((run_dir / STATE_FILE).read_text())
+    recipe = state["recipe"]
+    last = len(recipe["rounds"])
+    source = run_dir / "train" / f"round_{last}" / "checkpoints" / "last" / "pretrained_model"
+    if not (source / "model.safetensors").exists():
+        raise FileNotFoundError(f"{source}: the run's last round has no checkpoint yet")
+    if dest.exists():
+        shutil.rmtree(dest)
+    shutil.copytree(source, dest, ignore=shutil.ignore_patterns("train_config.json"))
+    curve = json.loads((run_dir / CURVE_FILE).read_text())
+    rows = "\n".join(
+        f"| {p['round']} | {p['wall_min']:.0f} | {p['success_rate']:.1f} | {p['average_success']:.1f} | "
+        f"{p['hand_contact_rate']:.1f} | {p['drop_rate']:.1f} | {p['timeout_rate']:.1f} |"
+        for p in curve
+    )
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
+    ).stdout.strip()
+    (dest / "README.md").write_text(
+        MODEL_CARD.format(
+            name=dest.name,
+            rounds=last,
+            split=recipe["split"],
+            recipe_path=recipe_path,
+            commit=commit or "unknown",
+            wall_min=sum(s["wall_s"] for s in state["stages"].values()) / 60,
+            recipe=json.dumps(recipe, indent=1),
+            eval_split=recipe["eval_split"],
+            last_eval=recipe["eval_scenes"] - 1,
+            curve_rows=rows,
+        )
+    )
+    return dest

@@ -55,6 +55,7 @@ def _frames(root, repo_id) -> dict[int, dict[str, np.ndarray]]:
     return out
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_moments_then_resume_gives_the_uninterrupted_dataset(tmp_path):
     root = tmp_path / "crash"
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}

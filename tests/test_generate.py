@@ -33,6 +33,7 @@ def _scenes(root) -> list[int]:
     return sorted(int(x) for x in np.unique(episode_and_scene_indices(ds)[1]))
 
 
+@pytest.mark.slow
 def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
     root = tmp_path / "scripted"
     first = generate(

@@ -20,6 +20,8 @@ from genh2r_plugin.reproduce import POINT_CLOUD_FEATURES, Pipeline, _state_only_
 
 BIN = Path(sys.executable).parent  # the console scripts of the environment running the tests
 
+pytestmark = pytest.mark.slow  # real lerobot-train / lerobot-eval processes
+
 
 def _run(args: list[str], log: Path, timeout: int = 600) -> None:
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}

@@ -378,6 +378,7 @@ def test_grasp_rule_fires_where_the_landmark_expert_closes(scene):
     assert first is not None and close - 2 <= first <= close, (first, close)
 
 
+@pytest.mark.slow
 def test_the_policy_grasp_rule_takes_the_object_on_the_expert_approach(tmp_path):
     """scripts/expert_with_grasp_rule.py: the policy's own select_action, driven by the expert's motion,
     closes by its rule and hands the object over (scene 0 of simple_test, where the expert succeeds)."""
