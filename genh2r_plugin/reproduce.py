@@ -47,6 +47,9 @@ RESULT_FILES = (
 # (the same states as the expert's own episodes it is also scored on)
 TRAINING_SET = "training demonstrations"
 CLEAN_TRAINING_SET = "clean training episodes"
+# the checkpoint the repository ships (genh2r-dagger's CPU recipe; policies/genh2r/README.md)
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parents[1] / "policies" / "genh2r" / "dagger_simple_cpu"
+SHIPPED_METHOD = "genh2r, shipped checkpoint (policies/genh2r/dagger_simple_cpu)"
 RECORD_DIR = "results_record"  # under --publish: what a run on another machine resumes from
 # the paper's own t0 row for its method (Table 1), shown beside ours and labelled as the paper's
 PAPER_T0_GENH2R = {"S": 41.43, "AS": 22.3}
@@ -73,11 +76,25 @@ class Scale:
     # landmark demonstrations with and without them, each row trained there (table "endpoints")
     endpoints_pair: tuple[str, str] | None = None
     video_size: int = 256  # LeRobot's eval videos (its first 10 episodes)
+    # also evaluate the shipped genh2r checkpoint (SHIPPED_CHECKPOINT) on this many scenes of the first
+    # evaluation split, beside what the run trains (0: not)
+    shipped_episodes: int = 0
 
 
 SCALES = {
     # CI-sized minutes: a smoke test of every stage
-    "tiny": Scale("simple_train", 16, ("landmark",), 40, 16, ("simple_test",), 4, 4, dart_fraction=0.0),
+    "tiny": Scale(
+        "simple_train",
+        16,
+        ("landmark",),
+        40,
+        16,
+        ("simple_test",),
+        4,
+        4,
+        dart_fraction=0.0,
+        shipped_episodes=8,
+    ),
     # 2 CPU cores, about 210 min (184 measured alone, and about 25 for the w/o-endpoints pair on t0): trained
     # on the simple split at a very small training budget; every table on simple_test, the main one also on
     # t0_test and unseen_test (what a simple-trained policy carries over)
@@ -448,6 +465,13 @@ def run(
         n, extra = scale.expert_eval_episodes, _planner_args(key)
         p.generate(f"expert_{split}_{key}", split, "landmark", n, root, True, extra)
     write_results(out, scale, state)
+    if scale.shipped_episodes:  # what a trained policy does, within the small run's minutes
+        if (SHIPPED_CHECKPOINT / "model.safetensors").exists():
+            split = scale.eval_splits[0]
+            p.evaluate(f"shipped_genh2r_{split}", SHIPPED_CHECKPOINT, split, scale.shipped_episodes)
+            write_results(out, scale, state)
+        else:
+            log.warning("no shipped checkpoint at %s: its row is left out", SHIPPED_CHECKPOINT)
     for r in plan_runs(scale):
         evaluations = _evaluations(scale, r)
         # a data-fraction run's recorded episodes, to compare like with like
@@ -798,6 +822,16 @@ def collect(out: Path, scale: Scale) -> dict:
         row = expert_row(method, key, (split,))
         if row["splits"]:
             tables[table].append(row)
+    if scale.shipped_episodes:
+        split = scale.eval_splits[0]
+        m = _eval_metrics(out, f"shipped_genh2r_{split}")
+        if m is not None:
+            per = {k: m[k] for k in (*KEYS, "num_episodes", "mean_planning_time")}
+            cell = {"per_seed": [per], "episodes_list": m["episodes"], "seed_values": [None]}
+            cell.update(_aggregate([per]))
+            tables["main"].append(
+                {"method": SHIPPED_METHOD, "kind": "genh2r", "splits": {split: cell}, "runs": []}
+            )
     by_method: dict[tuple[str, str], dict] = {}
     for r in plan_runs(scale):
         row = by_method.setdefault(

@@ -388,3 +388,17 @@ def test_the_columns_after_the_first_get_their_own_failure_breakdown():
     assert "| genh2r | 50.0 | 5.00 | " in "\n".join(_table(rows, ("simple_test", "t0_test")))
     assert _failure_table(rows, ("simple_test",)) == []  # one column: Table 1 has its failures
     assert _failure_table(rows[1:], ("simple_test", "t0_test")) == []  # no later column measured yet
+
+
+def test_the_shipped_checkpoint_gets_a_row_where_the_scale_evaluates_it(tmp_path):
+    from genh2r_plugin.reproduce import SHIPPED_METHOD
+
+    scale = Scale("simple_train", 4, ("landmark",), 2, 2, ("simple_test",), 2, 2, (), shipped_episodes=2)
+    out = tmp_path / "run"
+    (out / "stages").mkdir(parents=True)
+    _fake_eval(out, "shipped_genh2r_simple_test", [("success", 6.5), ("drop", 4.0)])
+    results = write_results(out, scale, {"scale": "x", "command": "genh2r-reproduce"})
+    main = {r["method"]: r for r in results["tables"]["main"]}
+    assert main[SHIPPED_METHOD]["splits"]["simple_test"]["success_rate"] == 50.0
+    assert SHIPPED_METHOD in (out / "results.md").read_text()
+    assert SCALES["tiny"].shipped_episodes > 0 and SCALES["small"].shipped_episodes == 0
