@@ -220,3 +220,24 @@ def test_the_label_reads_its_phase_from_the_state_and_leaves_the_plan_alone(simp
         if term or trunc or action[6] < 0:
             break
     assert phases and phases.count("insert") >= len(phases) - 1, phases
+
+
+def test_where_no_grasp_is_reachable_the_label_heads_back_to_the_ready_pose(simple_env, monkeypatch):
+    """A learner that drifted where nothing is reachable is told to go back where plans start (a quarter
+    of DAgger's labels were "stand still" there, and the policy learnt to stop); at the ready pose: wait."""
+    simple_env.reset(options={"scene_index": 0})
+    expert = HandoverPlanner(simple_env, PlannerConfig("landmark"))
+    monkeypatch.setattr(expert, "_fresh_choice", lambda *a, **k: None)
+    monkeypatch.setattr(expert, "_guard_action", lambda *a, **k: None)
+    at_ready = expert.label()
+    assert at_ready.phase == "wait" and np.allclose(at_ready.action, [0, 0, 0, 0, 0, 0, 1])
+    for _ in range(4):  # drift 16 cm along the approach axis
+        simple_env.step(np.array([0, 0, 0.04, 0, 0, 0, 1.0], np.float32))
+    u = simple_env.unwrapped
+    before = np.linalg.norm(u.tcp_world_pose(0)[:3, 3] - expert._ready_tcp[:3, 3])
+    label = expert.label()
+    assert label.phase == "wait" and label.action[6] == 1.0 and np.linalg.norm(label.action[:3]) > 0.02
+    for _ in range(3):
+        simple_env.step(expert.label().action)
+    after = np.linalg.norm(u.tcp_world_pose(0)[:3, 3] - expert._ready_tcp[:3, 3])
+    assert after < before - 0.05, (before, after)

@@ -58,6 +58,8 @@ class PlannerConfig:
     # the state-based label's insertion corridor: (lateral metres, metres past the stand-off, radians) a
     # TCP may be off a grasp's approach axis and still insert, as ``act`` does from 2 cm of the stand-off
     insert_corridor: tuple[float, float, float] = (0.02, 0.02, 0.3)
+    # where no grasp is reachable from the state, the label steps this far toward the ready pose's TCP
+    ready_step: float = 0.03
     # landmark foresight is capped at the next endpoint: from the forecaster (the paper's), the scene's
     # true segment ends, or none (the "w/o endpoints" ablation)
     endpoints: str = "forecast"
@@ -157,6 +159,7 @@ class HandoverPlanner:
         self.hand_center, self.last_plan_fresh = None, False
         self.endpoints = self._endpoints() if self.cfg.kind == "landmark" else ()
         self._meshes = None  # the scene's hand and object obstacles, built on the first plan
+        self._ready_tcp = None
 
     def _obstacles(self, obj_pose: np.ndarray) -> list[Obstacle]:
         """Table, hand and object at the planned object pose (the meshes' distance fields built once)."""
@@ -335,9 +338,11 @@ class HandoverPlanner:
             choice = self._fresh_choice(obj_pose, q_now, tcp, (READY_QPOS_ARRAY,), m)
             if choice is not None:
                 break
-        if choice is None:
+        if choice is None:  # nothing reachable from here: back toward the ready pose, where plans start
             guard = self._guard_action(tcp, None)
-            return ExpertLabel(guard if guard is not None else _WAIT.copy(), "wait", None)
+            if guard is not None:
+                return ExpertLabel(guard, "back_away", None)
+            return ExpertLabel(self._toward_ready(tcp), "wait", None)
         grasp, q_pre = choice
         waypoints = self._path(q_now, q_pre, obj_pose)
         guard = self._guard_action(tcp, waypoints[0] if waypoints else None)
@@ -347,6 +352,18 @@ class HandoverPlanner:
         pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
         target = self.ik.fk(waypoints[0]) if waypoints else pre
         return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object)
+
+    def _toward_ready(self, tcp: np.ndarray) -> np.ndarray:
+        """A step of at most ``ready_step`` toward the TCP pose of the ready configuration (gripper open);
+        no motion once within ``ready_step`` of it. Standing still where no grasp is reachable left a
+        learner that had drifted off the expert's states with a quarter of its DAgger labels "wait", and
+        it learnt to stop (genh2r-dagger round 1: 22 % of the labels, 62.5 % timeouts)."""
+        if self._ready_tcp is None:
+            self._ready_tcp = self.ik.fk(READY_QPOS_ARRAY[:7])
+        ready, step = self._ready_tcp, self.cfg.ready_step
+        if np.linalg.norm(tcp[:3, 3] - ready[:3, 3]) <= step:
+            return _WAIT.copy()
+        return bounded_action(tcp, ready, 1.0, max_pos=step)
 
     def _grasp_around(self, tcp: np.ndarray, obj_pose: np.ndarray) -> tuple[np.ndarray, bool] | None:
         """(grasp in the object frame, whether the TCP is at it) of the candidate grasp whose insertion
