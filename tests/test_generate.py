@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -285,3 +286,19 @@ def test_replan_labels_are_recorded_beside_what_was_executed(tmp_path):
     assert "--labels replan" in (root / "README.md").read_text()
     with pytest.raises(ValueError, match="labels"):
         GenerateConfig("simple_train", "landmark", 1, root, "x", labels="oracle").validate()
+
+
+def test_state_based_labels_of_another_labeller_version_are_not_mixed_in(tmp_path):
+    from genh2r_plugin.demos.generate import ExpertVersionError, GenerateConfig, generate, sidecar
+
+    root = tmp_path / "ds"
+    cfg = GenerateConfig("simple_train", "landmark", 1, root, "local/v", labels="replan", keep_failures=True)
+    generate(cfg)
+    path = sidecar(root) / "generation_state.json"
+    state = json.loads(path.read_text())
+    state["label_version"] = 1
+    path.write_text(json.dumps(state))
+    with pytest.raises(ExpertVersionError, match="label_version is 1"):
+        generate(replace(cfg, num_scenes=2))
+    with pytest.raises(ValueError, match="not 'scripted'"):
+        replace(cfg, planner="scripted").validate()

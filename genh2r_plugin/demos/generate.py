@@ -106,6 +106,8 @@ class GenerateConfig:
             raise ValueError("--dart-steps, --dart-translation and --dart-rotation must be >= 0")
         if self.labels not in LABELS:
             raise ValueError(f"unknown labels {self.labels!r}; allowed: {list(LABELS)}")
+        if self.labels == "replan" and self.planner == "scripted":
+            raise ValueError("--labels replan needs a planner (destination, dense, landmark), not 'scripted'")
         if self.driver is not None and (self.labels != "replan" or self.planner == "scripted"):
             raise ValueError("a driven (DAgger) run needs --labels replan and a planner (not 'scripted')")
         if self.checkpoint_every < 1:
@@ -372,6 +374,21 @@ def _record_config(root: Path, state: dict, cfg: GenerateConfig) -> None:
     state["config"] = current  # the scene range, workers and so on of the latest run
 
 
+def _check_label_version(root: Path, state: dict, cfg: GenerateConfig) -> None:
+    """Refuse to add state-based labels of another labeller version to a ``--labels replan`` dataset."""
+    if cfg.labels != "replan":
+        return
+    from .planners import LABEL_VERSION
+
+    started = bool(state["attempts"]) or (root / "meta" / "info.json").exists()
+    version = state.setdefault("label_version", 1 if started else LABEL_VERSION)  # 1: before versions
+    if version != LABEL_VERSION:
+        raise ExpertVersionError(
+            f"{sidecar(root) / STATE_FILE}: label_version is {version}, but this code's state-based labels "
+            f"are version {LABEL_VERSION}; one dataset must not mix them: generate into a new --root"
+        )
+
+
 def _check_expert_version(root: Path, state: dict) -> None:
     """Refuse to add episodes from these experts to a dataset started by experts of another version."""
     from . import EXPERT_VERSION
@@ -447,6 +464,7 @@ def generate(cfg: GenerateConfig) -> dict:
     _recover_interrupted(cfg.root)
     done, state = _done_scenes(cfg.root)
     _check_expert_version(cfg.root, state)
+    _check_label_version(cfg.root, state, cfg)
     _record_config(cfg.root, state, cfg)
     if cfg.driver is not None:  # what drove this round's episodes, for the card
         state.setdefault("dagger_rounds", {})[str(cfg.dagger_round)] = {

@@ -37,6 +37,9 @@ from .ik import ArmIK
 from .optimizer import Obstacle, RobotPoints, clearance, mesh_obstacle, optimize_path, resample_path
 
 PLANNERS = ("destination", "dense", "landmark")
+# Raised whenever ``HandoverPlanner.label`` changes (a --labels replan dataset never mixes two): 2, where no
+# grasp is reachable the label steps toward the ready pose instead of standing still.
+LABEL_VERSION = 2
 ENDPOINTS = ("forecast", "true", "none")
 CONTROL_DT = 0.13
 
