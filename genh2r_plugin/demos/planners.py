@@ -417,13 +417,13 @@ class HandoverPlanner:
             self.counter += 1
             if np.linalg.norm(tcp[:3, 3] - grasp[:3, 3]) < 0.01 or self.counter > 8:
                 self.phase, self.counter = "post_grasp", 0
-                self.hand_center = self._hand_center()
+                self.hand_center = self.hand_center_now()
             else:
                 return bounded_action(tcp, grasp, 1.0, max_pos=0.03)
         self.counter += 1
         return self.cfg.post_grasp.action(tcp, self.counter - 1, self.hand_center)
 
-    def _hand_center(self) -> np.ndarray:
+    def hand_center_now(self) -> np.ndarray:
         """The centre of the person's hand now (world; privileged: the policy uses the hand points it saw)."""
         center = hand_mesh(self.env.scene_specs[0].hand).centroid
         return (self.env.hand_world_pose(0) @ np.append(center, 1.0))[:3]
