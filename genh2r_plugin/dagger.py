@@ -118,7 +118,8 @@ class DaggerRecipe:
         return (0, self.expert_scenes) if round_index == 0 else (start, self.rounds[round_index - 1].scenes)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The recipe as JSON holds it (tuples as lists), so a recorded recipe compares equal to its own."""
+        return json.loads(json.dumps(asdict(self)))
 
 
 # ----------------------------------------------------------------------------------------- the driver

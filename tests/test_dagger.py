@@ -124,3 +124,12 @@ def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     assert again.state["stages"] == stages  # every stage was found done
     with pytest.raises(ValueError, match="recipe differs"):
         DaggerRun(replace(recipe, seed=1), tmp_path / "run")
+
+
+def test_a_recorded_recipe_is_recognised_and_a_changed_one_refused(tmp_path):
+    recipe = DaggerRecipe(expert_scenes=2, rounds=(DaggerRound(scenes=1, beta=0.5, steps=2),))
+    DaggerRun(recipe, tmp_path / "run")._save()
+    # tuples come back from JSON as lists
+    assert DaggerRun(recipe, tmp_path / "run").state["recipe"] == recipe.to_dict()
+    with pytest.raises(ValueError, match="recipe differs"):
+        DaggerRun(replace(recipe, rounds=(DaggerRound(scenes=2, beta=0.5, steps=2),)), tmp_path / "run")

@@ -22,7 +22,9 @@ CITATION = """@inproceedings{wang2024genh2r,
 
 
 def episode_metadata(state: dict, kept_scenes: list[int], split: str, planner: str) -> list[dict]:
-    """One record per dataset episode (in episode order): split, scene index, planner, outcome, time."""
+    """One record per dataset episode (in episode order): split, scene index, planner, outcome, time, and
+    for state-based labels (``--labels replan``) the DAgger round it was collected in."""
+    replan = state.get("config", {}).get("labels") == "replan"
     out = []
     for episode_index, scene in enumerate(kept_scenes):
         attempt = state["attempts"][str(scene)]
@@ -35,7 +37,7 @@ def episode_metadata(state: dict, kept_scenes: list[int], split: str, planner: s
                 "outcome": attempt["outcome"],
                 "time": attempt["time"],
                 "dart": attempt.get("dart", False),
-                "dagger_round": attempt.get("dagger_round", 0),
+                **({"dagger_round": attempt.get("dagger_round", 0)} if replan else {}),
             }
         )
     return out
