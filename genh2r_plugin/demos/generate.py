@@ -374,32 +374,31 @@ def _record_config(root: Path, state: dict, cfg: GenerateConfig) -> None:
     state["config"] = current  # the scene range, workers and so on of the latest run
 
 
+def _check_version(root: Path, state: dict, key: str, current: int, what: str) -> None:
+    """Refuse to add to a dataset whose ``state[key]`` (recorded when it started; 1 for datasets started
+    before versions were recorded) is not this code's ``current``: one dataset must not mix them."""
+    started = bool(state["attempts"]) or (root / "meta" / "info.json").exists()
+    version = state.setdefault(key, 1 if started else current)
+    if version != current:
+        raise ExpertVersionError(
+            f"{sidecar(root) / STATE_FILE}: {key} is {version}, but this code's {what} are version "
+            f"{current}; one dataset must not mix them: generate into a new --root"
+        )
+
+
 def _check_label_version(root: Path, state: dict, cfg: GenerateConfig) -> None:
     """Refuse to add state-based labels of another labeller version to a ``--labels replan`` dataset."""
-    if cfg.labels != "replan":
-        return
-    from .planners import LABEL_VERSION
+    if cfg.labels == "replan":
+        from .planners import LABEL_VERSION
 
-    started = bool(state["attempts"]) or (root / "meta" / "info.json").exists()
-    version = state.setdefault("label_version", 1 if started else LABEL_VERSION)  # 1: before versions
-    if version != LABEL_VERSION:
-        raise ExpertVersionError(
-            f"{sidecar(root) / STATE_FILE}: label_version is {version}, but this code's state-based labels "
-            f"are version {LABEL_VERSION}; one dataset must not mix them: generate into a new --root"
-        )
+        _check_version(root, state, "label_version", LABEL_VERSION, "state-based labels")
 
 
 def _check_expert_version(root: Path, state: dict) -> None:
     """Refuse to add episodes from these experts to a dataset started by experts of another version."""
     from . import EXPERT_VERSION
 
-    started = bool(state["attempts"]) or (root / "meta" / "info.json").exists()
-    version = state.setdefault("expert_version", 1 if started else EXPERT_VERSION)  # 1: before versions
-    if version != EXPERT_VERSION:
-        raise ExpertVersionError(
-            f"{sidecar(root) / STATE_FILE}: expert_version is {version}, but this code's experts are version "
-            f"{EXPERT_VERSION}; one dataset must not mix them: generate into a new --root"
-        )
+    _check_version(root, state, "expert_version", EXPERT_VERSION, "experts")
 
 
 def _write_state(root: Path, state: dict) -> None:
