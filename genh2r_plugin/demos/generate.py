@@ -242,21 +242,17 @@ def run_episode(
     frames, steps, closed = [], 0, False
     rng = np.random.default_rng(dart.seed) if dart else None
     while True:
-        if driver is not None:
-            label = expert.label() if not driver.closed else None
-            executed = driver.act(obs, label.action if label else None, label.phase if label else "")
-            action = label.action if label is not None else executed
-        else:
+        if driver is not None:  # DAgger: the driver acts; the expert labels until the driver closes
+            fresh = None if driver.closed else expert.label()
+            executed = driver.act(obs, fresh.action if fresh else None, fresh.phase if fresh else "")
+            label = fresh.action if fresh is not None else executed
+        else:  # the expert acts on its plan; the label: that action, or the state-based one before the close
             fresh = expert.label() if labels == "replan" and not closed else None
-            action = expert.act()
-            closed = closed or action[6] < 0
-            if fresh is not None and not closed:
-                action_label = fresh.action
-            else:
-                action_label = action
-            executed = action + dart.noise(rng) if dart and steps < dart.steps else action
-            action = action_label
-        frame = frame_from_step(env, obs, info, action, bool(wrist_rgb))  # label: the expert's action
+            planned = expert.act()
+            closed = closed or planned[6] < 0
+            label = fresh.action if fresh is not None and not closed else planned
+            executed = planned + dart.noise(rng) if dart and steps < dart.steps else planned
+        frame = frame_from_step(env, obs, info, label, bool(wrist_rgb))
         if labels == "replan":
             frame["executed_action"] = np.asarray(executed, np.float32)
             frame["dagger_round"] = np.array([dagger_round], np.int64)
