@@ -188,14 +188,14 @@ def test_the_state_based_label_equals_the_expert_where_it_has_just_planned_afres
     compared = 0
     for _ in range(40):
         label = expert.label()
-        plans = expert.plan_count
+        plans, had_grasp = expert.plan_count, expert.grasp_in_object is not None
         action = expert.act()
         replanned = expert.plan_count > plans and expert.phase == "reach" and expert.waypoints
         same_grasp = label.grasp_in_object is not None and expert.grasp_in_object is not None
         if replanned and same_grasp and np.allclose(label.grasp_in_object, expert.grasp_in_object):
             np.testing.assert_allclose(label.action, action, atol=1e-6)
             compared += 1
-        if replanned and expert.last_plan_fresh:
+        if replanned and not had_grasp:  # the expert chose its grasp afresh
             assert label.phase == "reach" and same_grasp  # a fresh plan is the label's own choice
         *_, term, trunc, _ = simple_env.step(action)
         if term or trunc:

@@ -30,8 +30,8 @@ from ..post_grasp import PostGrasp
 from ..scenes.hand import hand_mesh
 from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
+from ..sim.agent import READY_QPOS
 from ..sim.rules import GOAL_CENTER
-from ..sim.task import READY_QPOS
 from .grasps import scene_grasps
 from .ik import ArmIK
 from .optimizer import Obstacle, RobotPoints, clearance, mesh_obstacle, optimize_path, resample_path
@@ -77,8 +77,17 @@ class PlannerConfig:
             raise ValueError(f"unknown endpoints {self.endpoints!r}; allowed: {list(ENDPOINTS)}")
 
 
-READY_QPOS_ARRAY = np.asarray(READY_QPOS, np.float64)
 _WAIT = np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)  # hold still, gripper open
+_FLIP = make_pose(np.diag([-1.0, -1.0, 1.0]))  # a parallel gripper is symmetric under a half turn
+INSERT_STEP = 0.03  # metres per control step from the stand-off into the grasp
+AT_GRASP = 0.01  # metres from the grasp at which the insert is done and the gripper closes
+
+
+def candidate_grasps(object_id: int, hand_grasp) -> np.ndarray:
+    """(2N, 4, 4) the scene's hand-clear robot grasps in the object frame, each also turned half about its
+    approach axis (the same grasp for a parallel gripper); empty where the scene has none."""
+    grasps = scene_grasps(object_id, hand_grasp)
+    return np.concatenate([grasps, grasps @ _FLIP]) if len(grasps) else grasps
 
 
 @dataclass(frozen=True)
@@ -113,11 +122,10 @@ def select_grasp(
     is taken. (At the grasp the fingers are near the hand by design; the grasp filter keeps them 6 mm
     clear with their exact shapes.) IK is seeded with ``q0``, then with each of ``extra_seeds``.
     """
-    grasps = scene_grasps(object_id, hand_grasp)
-    if len(grasps) == 0:
+    in_object = candidate_grasps(object_id, hand_grasp)
+    if len(in_object) == 0:
         return None
-    flip = make_pose(np.diag([-1.0, -1.0, 1.0]))  # a parallel gripper is symmetric under a half turn
-    world = np.concatenate([obj_pose @ grasps, obj_pose @ grasps @ flip])
+    world = obj_pose @ in_object
     toward = world[:, :3, 3] - ik.base_position
     toward /= np.linalg.norm(toward, axis=1, keepdims=True)
     world = world[np.einsum("ij,ij->i", world[:, :3, 2], toward) > 0.2]  # approach from the robot's side
@@ -154,15 +162,15 @@ class HandoverPlanner:
         self.env, self.cfg = env.unwrapped, config
         self.ik = ArmIK(env)
         self.points = RobotPoints(env, self.ik)
+        self._ready_tcp = self.ik.fk(READY_QPOS[:7])  # where every episode starts
         self.reset()
 
     def reset(self) -> None:
         self.phase, self.step, self.waypoints, self.grasp_in_object = "reach", 0, [], None
         self.plan_count, self.counter, self.guard_count, self.replan_now = 0, 0, 0, False
-        self.hand_center, self.last_plan_fresh = None, False
+        self.hand_center = None
         self.endpoints = self._endpoints() if self.cfg.kind == "landmark" else ()
         self._meshes = None  # the scene's hand and object obstacles, built on the first plan
-        self._ready_tcp = None
 
     def _obstacles(self, obj_pose: np.ndarray) -> list[Obstacle]:
         """Table, hand and object at the planned object pose (the meshes' distance fields built once)."""
@@ -225,7 +233,6 @@ class HandoverPlanner:
 
     def _plan(self) -> None:
         env, spec = self.env, self.env.scene_specs[0]
-        self.last_plan_fresh = self.grasp_in_object is None
         obj_pose = object_pose_at(spec.trajectory, self._target_time())
         q_now = env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
         tcp = env.tcp_world_pose(0)
@@ -326,7 +333,8 @@ class HandoverPlanner:
             if at_grasp:
                 return ExpertLabel(self.cfg.post_grasp.action(tcp, 0), "close", grasp_in_object)
             grasp = obj_now @ grasp_in_object
-            return ExpertLabel(bounded_action(tcp, grasp, 1.0, max_pos=0.03), "insert", grasp_in_object)
+            action = bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
+            return ExpertLabel(action, "insert", grasp_in_object)
         q_now = env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
         # The pose planned for, then (where no grasp there is reachable: a person still reaching is often
         # beyond the arm's reach at t + 0.65 s, which ``act`` rides out on its earlier plan) the object's
@@ -338,7 +346,7 @@ class HandoverPlanner:
         now = env.person_time(0)
         for t, m in dict.fromkeys(((self._target_time(), margin), (now, margin), (now, margin / 4))):
             obj_pose = object_pose_at(traj, t)
-            choice = self._fresh_choice(obj_pose, q_now, tcp, (READY_QPOS_ARRAY,), m)
+            choice = self._fresh_choice(obj_pose, q_now, tcp, (READY_QPOS,), m)
             if choice is not None:
                 break
         if choice is None:  # nothing reachable from here: back toward the ready pose, where plans start
@@ -361,8 +369,6 @@ class HandoverPlanner:
         no motion once within ``ready_step`` of it. Standing still where no grasp is reachable left a
         learner that had drifted off the expert's states with a quarter of its DAgger labels "wait", and
         it learnt to stop (genh2r-dagger round 1: 22 % of the labels, 62.5 % timeouts)."""
-        if self._ready_tcp is None:
-            self._ready_tcp = self.ik.fk(READY_QPOS_ARRAY[:7])
         ready, step = self._ready_tcp, self.cfg.ready_step
         if np.linalg.norm(tcp[:3, 3] - ready[:3, 3]) <= step:
             return _WAIT.copy()
@@ -372,11 +378,9 @@ class HandoverPlanner:
         """(grasp in the object frame, whether the TCP is at it) of the candidate grasp whose insertion
         corridor holds the TCP now, the deepest in if several; None when the TCP is in none."""
         spec = self.env.scene_specs[0]
-        grasps = scene_grasps(spec.object_id, spec.hand)
-        if len(grasps) == 0:
+        in_object = candidate_grasps(spec.object_id, spec.hand)
+        if len(in_object) == 0:
             return None
-        flip = make_pose(np.diag([-1.0, -1.0, 1.0]))
-        in_object = np.concatenate([grasps, grasps @ flip])
         rel = np.linalg.inv(obj_pose @ in_object) @ tcp  # the TCP in each grasp's frame
         lateral = np.linalg.norm(rel[:, :2, 3], axis=1)
         depth = rel[:, 2, 3]  # < 0: behind the grasp, on its approach axis
@@ -386,7 +390,7 @@ class HandoverPlanner:
         if not ok.any():
             return None
         k = np.flatnonzero(ok)[np.argmax(depth[ok])]
-        at_grasp = float(np.linalg.norm(rel[k, :3, 3])) < 0.01
+        at_grasp = float(np.linalg.norm(rel[k, :3, 3])) < AT_GRASP
         return in_object[k], at_grasp
 
     # -- the action
@@ -415,11 +419,11 @@ class HandoverPlanner:
         if self.phase == "insert":
             grasp = env.object_world_pose(0) @ self.grasp_in_object
             self.counter += 1
-            if np.linalg.norm(tcp[:3, 3] - grasp[:3, 3]) < 0.01 or self.counter > 8:
+            if np.linalg.norm(tcp[:3, 3] - grasp[:3, 3]) < AT_GRASP or self.counter > 8:
                 self.phase, self.counter = "post_grasp", 0
                 self.hand_center = self.hand_center_now()
             else:
-                return bounded_action(tcp, grasp, 1.0, max_pos=0.03)
+                return bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
         self.counter += 1
         return self.cfg.post_grasp.action(tcp, self.counter - 1, self.hand_center)
 
