@@ -152,7 +152,7 @@ class PolicyDriver:
             _POLICIES.clear()
             _POLICIES[spec.checkpoint] = GenH2RPolicy.from_pretrained(spec.checkpoint).eval()
         self.spec, self.env, self.policy = spec, env, _POLICIES[spec.checkpoint]
-        self.rng = np.random.default_rng(spec.seed)
+        self.rng: np.random.Generator | None = None  # per episode, from the seed and the scene (start)
 
     def start(self, scene_index: int) -> None:
         self.policy.reset()
@@ -231,7 +231,7 @@ class DaggerRun:
             num_scenes=count,
             start=start,
             root=self.dataset,
-            repo_id="local/dagger",
+            repo_id=f"local/{self.dataset.name}",  # as lerobot_train_args names it
             workers=r.workers,
             dart_fraction=r.dart_fraction,  # round 0's; a driven episode has no DART
             endpoints=r.endpoints,
@@ -249,28 +249,17 @@ class DaggerRun:
         self._stage(f"data_round_{k}", marker, work)
 
     def train(self, k: int) -> None:
+        from .reproduce import lerobot_train_args
+
         r, t = self.recipe, self.recipe.train
         out = self.out / "train" / f"round_{k}"
         steps = t.first_steps if k == 0 else r.rounds[k - 1].steps
         peak = t.peak_lr if k == 0 else t.round_lr
         policy = ["--policy.type=genh2r"] if k == 0 else [f"--policy.path={self.checkpoint(k - 1)}"]
-        args = [
-            str(self.bin / "lerobot-train"),
-            "--dataset.repo_id=local/dagger",
-            f"--dataset.root={self.dataset}",
-            *policy,
-            f"--policy.device={self.device}",
-            "--policy.push_to_hub=false",
-            f"--steps={steps}",
-            f"--batch_size={t.batch_size}",
-            f"--output_dir={out}",
-            f"--save_freq={steps}",
-            f"--log_freq={max(1, steps // 20)}",
-            f"--num_workers={t.num_workers}",
-            "--wandb.enable=false",
-            f"--seed={r.seed + k}",
-            *cosine_schedule_args(steps, peak, t.decay_lr),
-        ]
+        args = lerobot_train_args(
+            self.bin, self.dataset, policy, self.device, steps, t.batch_size, out, r.seed + k, t.num_workers
+        )
+        args += cosine_schedule_args(steps, peak, t.decay_lr)
 
         def work():
             if out.exists():
@@ -280,20 +269,13 @@ class DaggerRun:
         self._stage(f"train_round_{k}", self.checkpoint(k), work)
 
     def evaluate(self, k: int) -> None:
+        from .reproduce import lerobot_eval_args
+
         r = self.recipe
         out = self.out / "eval" / f"round_{k}"
-        args = [
-            str(self.bin / "lerobot-eval"),
-            f"--policy.path={self.checkpoint(k)}",
-            f"--policy.device={self.device}",
-            "--env.type=genh2r",
-            f"--env.split={r.eval_split}",
-            f"--env.num_scenes={r.eval_scenes}",
-            "--env.video_size=128",
-            f"--eval.n_episodes={r.eval_scenes}",
-            f"--eval.batch_size={min(r.workers, r.eval_scenes)}",
-            f"--output_dir={out}",
-        ]
+        args = lerobot_eval_args(
+            self.bin, self.checkpoint(k), self.device, r.eval_split, r.eval_scenes, r.workers, 128, out
+        )
 
         def work():
             if out.exists():
@@ -303,12 +285,13 @@ class DaggerRun:
         self._stage(f"eval_round_{k}", out / "genh2r_metrics.json", work)
 
     def run(self) -> list[dict]:
+        points: list[dict] = []
         for k in range(len(self.recipe.rounds) + 1):
             self.generate(k)
             self.train(k)
             self.evaluate(k)
-            self.write_curve()
-        return self.write_curve()
+            points = self.write_curve()
+        return points
 
     def write_curve(self) -> list[dict]:
         """S on the held-out scenes after each round, against the cumulative wall time of the run."""
@@ -320,7 +303,6 @@ class DaggerRun:
             if not metrics.exists():
                 break
             m = json.loads(metrics.read_text())
-            m = m.get("metrics", m)
             points.append({"round": k, "wall_min": wall / 60, **_metric_summary(m)})
         (self.out / CURVE_FILE).write_text(json.dumps(points, indent=1))
         if points:
@@ -463,9 +445,9 @@ def ship(run_dir: Path, dest: Path, recipe_path: str) -> Path:
         f"{p['hand_contact_rate']:.1f} | {p['drop_rate']:.1f} | {p['timeout_rate']:.1f} |"
         for p in curve
     )
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
-    ).stdout.strip()
+    from .reproduce import _commit
+
+    commit = _commit()
     (dest / "README.md").write_text(
         MODEL_CARD.format(
             name=dest.name,

@@ -383,22 +383,7 @@ class Pipeline:
         episodes: list[int] | None = None,
     ) -> tuple[list[str], Path]:
         out = self.out / "train" / name
-        args = [
-            str(self.bin / "lerobot-train"),
-            f"--dataset.repo_id=local/{dataset.name}",
-            f"--dataset.root={dataset}",
-            *policy_args,
-            f"--policy.device={self.device}",
-            "--policy.push_to_hub=false",
-            f"--steps={steps}",
-            f"--batch_size={batch_size}",
-            f"--output_dir={out}",
-            f"--save_freq={steps}",
-            f"--log_freq={max(1, steps // 20)}",
-            "--num_workers=2",
-            "--wandb.enable=false",
-            f"--seed={seed}",
-        ]
+        args = lerobot_train_args(self.bin, dataset, policy_args, self.device, steps, batch_size, out, seed)
         if episodes is not None:
             args.append(f"--dataset.episodes=[{','.join(map(str, episodes))}]")
         return args, out / "checkpoints" / "last" / "pretrained_model"
@@ -409,19 +394,9 @@ class Pipeline:
         out = self.out / "eval" / name
         self.stage(
             f"eval_{name}",
-            [
-                str(self.bin / "lerobot-eval"),
-                f"--policy.path={model}",
-                f"--policy.device={self.device}",
-                *extra,
-                "--env.type=genh2r",
-                f"--env.split={split}",
-                f"--env.num_scenes={episodes}",
-                f"--env.video_size={video_size}",
-                f"--eval.n_episodes={episodes}",
-                f"--eval.batch_size={min(self.workers, episodes)}",
-                f"--output_dir={out}",
-            ],
+            lerobot_eval_args(
+                self.bin, model, self.device, split, episodes, self.workers, video_size, out, extra
+            ),
             out / "genh2r_metrics.json",
         )
         return out
@@ -697,6 +672,64 @@ def _held_out_demos(p: Pipeline, scale: Scale, split: str, expert: str) -> Path:
     planner, extra = _planner_of(expert), _planner_args(expert)
     p.generate(f"heldout_{split}_{expert}", split, planner, scale.expert_eval_episodes, root, False, extra)
     return root
+
+
+def lerobot_train_args(
+    bin_dir: Path,
+    dataset: Path,
+    policy_args: list[str],
+    device: str,
+    steps: int,
+    batch_size: int,
+    out: Path,
+    seed: int,
+    num_workers: int = 2,
+) -> list[str]:
+    """``lerobot-train`` on a local genh2r dataset into ``out``, saving only at the end (what every stage
+    here and every ``genh2r-dagger`` round runs; a recorded stage compares this list)."""
+    return [
+        str(bin_dir / "lerobot-train"),
+        f"--dataset.repo_id=local/{dataset.name}",
+        f"--dataset.root={dataset}",
+        *policy_args,
+        f"--policy.device={device}",
+        "--policy.push_to_hub=false",
+        f"--steps={steps}",
+        f"--batch_size={batch_size}",
+        f"--output_dir={out}",
+        f"--save_freq={steps}",
+        f"--log_freq={max(1, steps // 20)}",
+        f"--num_workers={num_workers}",
+        "--wandb.enable=false",
+        f"--seed={seed}",
+    ]
+
+
+def lerobot_eval_args(
+    bin_dir: Path,
+    model: Path,
+    device: str,
+    split: str,
+    episodes: int,
+    workers: int,
+    video_size: int,
+    out: Path,
+    extra: tuple[str, ...] = (),
+) -> list[str]:
+    """``lerobot-eval`` of ``model`` on the first ``episodes`` scenes of ``split``, ``workers`` at a time."""
+    return [
+        str(bin_dir / "lerobot-eval"),
+        f"--policy.path={model}",
+        f"--policy.device={device}",
+        *extra,
+        "--env.type=genh2r",
+        f"--env.split={split}",
+        f"--env.num_scenes={episodes}",
+        f"--env.video_size={video_size}",
+        f"--eval.n_episodes={episodes}",
+        f"--eval.batch_size={min(workers, episodes)}",
+        f"--output_dir={out}",
+    ]
 
 
 def _commit() -> str:

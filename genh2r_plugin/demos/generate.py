@@ -108,8 +108,8 @@ class GenerateConfig:
             raise ValueError(f"unknown labels {self.labels!r}; allowed: {list(LABELS)}")
         if self.labels == "replan" and self.planner == "scripted":
             raise ValueError("--labels replan needs a planner (destination, dense, landmark), not 'scripted'")
-        if self.driver is not None and (self.labels != "replan" or self.planner == "scripted"):
-            raise ValueError("a driven (DAgger) run needs --labels replan and a planner (not 'scripted')")
+        if self.driver is not None and self.labels != "replan":
+            raise ValueError("a driven (DAgger) run needs --labels replan: the expert labels what it visits")
         if self.checkpoint_every < 1:
             raise ValueError(f"--checkpoint-every must be >= 1, got {self.checkpoint_every}")
         if not 0 <= self.start or self.start + self.num_scenes > info.size:
