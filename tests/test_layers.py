@@ -21,6 +21,7 @@ LAYERS = {
     "scenes": 1,
     "sim": 2,
     "demos": 3,
+    "lerobot_compat": 4,  # patches to LeRobot internals, applied by the policy package
     "policies": 4,
     "lerobot_env": 5,
     "dagger": 5,

@@ -217,7 +217,7 @@ class GenH2RPolicy(PreTrainedPolicy):
     def _check_training_targets(self, batch: dict[str, Tensor]) -> None:
         """The dataset columns that training reads beside the observations, or an error that says why
         they are missing: demonstrations written before a column existed, or a LeRobot whose batch
-        converter drops them (``processor_genh2r.keep_training_targets_in_lerobot_batches``)."""
+        converter drops them (``lerobot_compat.keep_batch_keys``)."""
         cfg = self.config
         needed = [FUTURE_OBJECT_POSES] if cfg.use_prediction else []
         if cfg.use_flow and cfg.flow_from_dataset:
@@ -229,7 +229,7 @@ class GenH2RPolicy(PreTrainedPolicy):
             raise ValueError(
                 f"the training batch has no {missing}: this LeRobot's batch converter "
                 "(lerobot.processor.converters.batch_to_transition) has no list of extra keys to keep any "
-                "more, so keep_training_targets_in_lerobot_batches() could not register them and the "
+                "more, so lerobot_compat.keep_batch_keys() could not register them and the "
                 "preprocessor dropped them; the plugin does not support this LeRobot version"
             )
         hint = (

@@ -1,13 +1,25 @@
 """PointNet++ set abstraction in plain torch (no CUDA-only ops), as GenH2R's / GA-DDPG's backbone.
 
 Farthest point sampling picks the centres, a ball query groups up to ``samples`` neighbours within
-``radius`` (padding with the first neighbour found, as the CUDA op does), a shared MLP (1x1 convs with
-BatchNorm) runs on the local coordinates and features, and a max pool gives each centre's feature.
+``radius`` (padding with the first neighbour found, as the CUDA op does), a shared MLP (pointwise
+linear layers with BatchNorm) runs on the local coordinates and features, and a max pool gives each
+centre's feature.
+
+The padding only repeats a member, so the set abstraction computes each distinct (centre, point) pair
+once: the shared MLP runs on the packed pairs, BatchNorm weighs each pair by how often the padded group
+holds it, and the max pool reduces each group's pairs. On wrist clouds about 60 % of SA1's and 18 % of
+SA2's padded slots are distinct, so this is the padded network's arithmetic (the same outputs,
+gradients and running statistics, to float rounding) at a third of its cost. The first layer is linear
+in (point - centre, features), so it is computed once per point and shifted per centre. Where every
+point is a centre (SA2: 32 of 32), the sampling's order is skipped: nothing downstream depends on it.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 
@@ -31,16 +43,55 @@ def ball_query(xyz: Tensor, centres: Tensor, radius: float, samples: int) -> Ten
 
     K = min(samples, N): with fewer points than samples every group holds all its in-radius points and
     the padding only repeats one of them, which the max pool ignores (the CUDA op's output exactly).
+    The network uses ``ball_groups`` (the same groups without the padding); this is its reference.
     """
     n = xyz.shape[1]
     k = min(samples, n)
-    d2 = torch.cdist(centres, xyz) ** 2  # (B, S, N)
-    ids = torch.arange(n, device=xyz.device).expand_as(d2)
-    ids = torch.where(d2 <= radius * radius, ids, n)
+    ids = torch.arange(n, device=xyz.device).expand(*centres.shape[:2], n)
+    ids = torch.where(in_ball(xyz, centres, radius), ids, n)
     ids = ids.sort(-1).values[..., :k]
     first = ids[..., :1].expand_as(ids)
     ids = torch.where(ids == n, first, ids)
     return torch.where(ids == n, 0, ids)  # a centre always lies in its own ball; guard anyway
+
+
+def in_ball(xyz: Tensor, centres: Tensor, radius: float) -> Tensor:
+    """(B, S, N) whether each point lies within ``radius`` of each centre."""
+    return torch.cdist(centres, xyz) ** 2 <= radius * radius
+
+
+class BallGroups(NamedTuple):
+    """The distinct members of every padded ball-query group, packed group after group.
+
+    Group g = b * S + s holds ``lengths[g]`` pairs; pair p joins centre ``centre[p]`` (a flat b * S + s
+    index) and point ``point[p]`` (a flat b * N + n index), and the padded group holds it ``weight[p]``
+    times (1, or 1 + the padding for a group's first member). ``slots`` = B * S * K padded slots in all.
+    """
+
+    centre: Tensor
+    point: Tensor
+    weight: Tensor
+    lengths: Tensor
+    slots: int
+
+
+@torch.no_grad()
+def ball_groups(xyz: Tensor, centres: Tensor, radius: float, samples: int) -> BallGroups:
+    """``ball_query``'s groups as distinct pairs with multiplicities (same members, same padding)."""
+    b, n, _ = xyz.shape
+    s = centres.shape[1]
+    k = min(samples, n)
+    member = in_ball(xyz, centres, radius)
+    member &= member.cumsum(-1) <= k  # the k lowest-index points in the ball, as the query keeps
+    empty = ~member.any(-1)
+    member[..., 0] |= empty  # no point in the ball: the query's guard groups point 0 alone
+    lengths = member.sum(-1).reshape(-1)
+    group, point = member.reshape(b * s, n).nonzero(as_tuple=True)
+    weight = torch.ones(len(group), dtype=xyz.dtype, device=xyz.device)
+    first = torch.cumsum(lengths, 0) - lengths
+    weight[first] += (k - lengths).to(xyz.dtype)
+    batch = torch.div(group, s, rounding_mode="floor")
+    return BallGroups(group, batch * n + point, weight, lengths, b * s * k)
 
 
 def gather(points: Tensor, idx: Tensor) -> Tensor:
@@ -51,12 +102,65 @@ def gather(points: Tensor, idx: Tensor) -> Tensor:
     return out.reshape(*idx.shape, points.shape[-1])
 
 
-def shared_mlp(dims: list[int], conv: type[nn.Module]) -> nn.Sequential:
-    bn = nn.BatchNorm2d if conv is nn.Conv2d else nn.BatchNorm1d
+def shared_mlp(dims: list[int]) -> nn.Sequential:
+    """Pointwise linear layers (no bias: BatchNorm follows), BatchNorm and ReLU, on (M, C) rows."""
     layers: list[nn.Module] = []
     for a, c in zip(dims[:-1], dims[1:], strict=True):
-        layers += [conv(a, c, 1, bias=False), bn(c), nn.ReLU(inplace=True)]
+        layers += [nn.Linear(a, c, bias=False), nn.BatchNorm1d(c), nn.ReLU(inplace=True)]
     return nn.Sequential(*layers)
+
+
+class _WeightedBatchNormReLU(torch.autograd.Function):
+    """relu(BatchNorm(x)) in training, with weighted statistics. The normalisation and its backward are
+    ATen's fused eval-mode kernels (statistics held fixed), plus the statistics' own terms: about a
+    third of the passes over the rows that autograd through the statistics makes."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, slots: int, gamma: Tensor, beta: Tensor, eps: float):
+        mean = weight @ x / slots
+        var = weight @ (x - mean).square_() / slots
+        out = F.batch_norm(x, mean, var, gamma, beta, False, 0.0, eps).relu_()
+        ctx.save_for_backward(x, out, weight, mean, var, gamma)
+        ctx.slots, ctx.eps = slots, eps
+        ctx.mark_non_differentiable(mean, var)
+        return out, mean, var
+
+    @staticmethod
+    def backward(ctx, grad_out: Tensor, _mean, _var):
+        x, out, weight, mean, var, gamma = ctx.saved_tensors
+        grad_y = torch.ops.aten.threshold_backward(grad_out, out, 0)
+        # with the statistics fixed: gamma * inv_std * g, sum g * normed, sum g
+        grad_x, grad_gamma, grad_beta = torch.ops.aten.native_batch_norm_backward(
+            grad_y, x, gamma, mean, var, None, None, False, ctx.eps, [True, True, True]
+        )
+        # the statistics' terms: - w_i * gamma * inv_std * (sum g + normed_i * sum g normed) / slots,
+        # with normed_i = (x_i - mean) * inv_std, as a per-channel affine function of x_i
+        inv_std = torch.rsqrt(var + ctx.eps)
+        scale = gamma * inv_std / ctx.slots
+        slope = scale * inv_std * grad_gamma
+        offset = scale * grad_beta - slope * mean
+        correction = torch.addcmul(offset, x, slope)
+        return grad_x.addcmul_(correction, weight[:, None], value=-1), None, None, grad_gamma, grad_beta, None
+
+
+def weighted_batch_norm_relu(x: Tensor, weight: Tensor, slots: int, bn: nn.BatchNorm1d) -> Tensor:
+    """relu(BatchNorm(x)) of (M, C) rows, each standing for ``weight`` identical rows of a ``slots``-row
+    batch: the statistics (and the running ones) are those ``bn`` computes on the padded batch."""
+    if not bn.training:
+        normed = F.batch_norm(x, bn.running_mean, bn.running_var, bn.weight, bn.bias, False, 0.0, bn.eps)
+        return torch.relu(normed)
+    out, mean, var = _WeightedBatchNormReLU.apply(x, weight, slots, bn.weight, bn.bias, bn.eps)
+    with torch.no_grad():
+        bn.num_batches_tracked.add_(1)
+        momentum = bn.momentum if bn.momentum is not None else 1.0 / float(bn.num_batches_tracked)
+        bn.running_mean.lerp_(mean, momentum)
+        bn.running_var.lerp_(var * (slots / max(slots - 1, 1)), momentum)
+    return out
+
+
+def _layers(mlp: nn.Sequential) -> list[tuple[nn.Linear, nn.BatchNorm1d]]:
+    mods = list(mlp)
+    return [(mods[i], mods[i + 1]) for i in range(0, len(mods), 3)]
 
 
 class SetAbstraction(nn.Module):
@@ -65,16 +169,39 @@ class SetAbstraction(nn.Module):
     def __init__(self, centres: int, radius: float, samples: int, in_dim: int, mlp: tuple[int, ...]):
         super().__init__()
         self.centres, self.radius, self.samples = centres, radius, samples
-        self.mlp = shared_mlp([in_dim + 3, *mlp], nn.Conv2d)
+        self.mlp = shared_mlp([in_dim + 3, *mlp])
 
     def forward(self, xyz: Tensor, features: Tensor) -> tuple[Tensor, Tensor]:
         """xyz (B, N, 3), features (B, N, C) -> centres (B, S, 3), features (B, S, C')."""
+        b, n, _ = xyz.shape
+        if self.centres == n:  # every point a centre (SA2): the sampling only orders them, which the
+            centres = xyz  # groups, BatchNorm and SA3's global pool do not see
+        else:
+            with torch.no_grad():
+                centres = gather(xyz, farthest_point_sample(xyz, self.centres))
+        groups = ball_groups(xyz, centres, self.radius, self.samples)
+        layers = _layers(self.mlp)
+        # layer 1 on (point - centre, features) = W_xyz point + W_f features - W_xyz centre
+        w = layers[0][0].weight
+        per_point = (F.linear(xyz, w[:, :3]) + F.linear(features, w[:, 3:])).reshape(b * n, -1)
+        per_centre = F.linear(centres, w[:, :3]).reshape(-1, w.shape[0])
+        x = per_point.index_select(0, groups.point) - per_centre.index_select(0, groups.centre)
+        for i, (linear, bn) in enumerate(layers):
+            if i:
+                x = linear(x)
+            x = weighted_batch_norm_relu(x, groups.weight, groups.slots, bn)
+        pooled = torch.segment_reduce(x, "max", lengths=groups.lengths)
+        return centres, pooled.reshape(b, self.centres, -1)
+
+    def forward_padded(self, xyz: Tensor, features: Tensor) -> tuple[Tensor, Tensor]:
+        """``forward`` as the CUDA op's formulation computes it, on every padded slot: the reference the
+        packed groups are tested and benchmarked against."""
         centres = gather(xyz, farthest_point_sample(xyz, self.centres))
         idx = ball_query(xyz, centres, self.radius, self.samples)
         local = gather(xyz, idx) - centres[:, :, None]  # (B, S, K, 3)
-        grouped = torch.cat([local, gather(features, idx)], -1)  # (B, S, K, 3 + C)
-        out = self.mlp(grouped.permute(0, 3, 1, 2))  # (B, C', S, K)
-        return centres, out.max(-1).values.transpose(1, 2)
+        x = torch.cat([local, gather(features, idx)], -1)  # (B, S, K, 3 + C)
+        out = self.mlp(x.flatten(0, 2)).reshape(*x.shape[:3], -1)
+        return centres, out.max(2).values
 
 
 class GlobalAbstraction(nn.Module):
@@ -82,11 +209,19 @@ class GlobalAbstraction(nn.Module):
 
     def __init__(self, in_dim: int, mlp: tuple[int, ...]):
         super().__init__()
-        self.mlp = shared_mlp([in_dim + 3, *mlp], nn.Conv1d)
+        self.mlp = shared_mlp([in_dim + 3, *mlp])
 
     def forward(self, xyz: Tensor, features: Tensor) -> Tensor:
-        x = torch.cat([xyz, features], -1).transpose(1, 2)  # (B, 3 + C, S)
-        return self.mlp(x).max(-1).values
+        x = torch.cat([xyz, features], -1)  # (B, S, 3 + C)
+        return self.mlp(x.flatten(0, 1)).reshape(*x.shape[:2], -1).max(1).values
+
+
+def _squeeze_pointwise_conv_weights(state_dict: dict, prefix: str, *args) -> None:
+    """Checkpoints saved when the shared MLPs were 1x1 convolutions hold (out, in, 1[, 1]) weights: the
+    same numbers as the linear layers' (out, in)."""
+    for key, value in state_dict.items():
+        if key.startswith(prefix) and key.endswith(".weight") and value.dim() > 2:
+            state_dict[key] = value.flatten(1)
 
 
 class PointNet2Encoder(nn.Module):
@@ -98,8 +233,11 @@ class PointNet2Encoder(nn.Module):
         self.sa2 = SetAbstraction(sa2[0], sa2[1], sa2[2], sa1[3][-1], tuple(sa2[3]))
         self.sa3 = GlobalAbstraction(sa2[3][-1], tuple(sa3_mlp))
         self.out_dim = sa3_mlp[-1]
+        self._register_load_state_dict_pre_hook(_squeeze_pointwise_conv_weights)
 
-    def forward(self, xyz: Tensor, features: Tensor) -> Tensor:
-        xyz, features = self.sa1(xyz, features)
-        xyz, features = self.sa2(xyz, features)
+    def forward(self, xyz: Tensor, features: Tensor, padded: bool = False) -> Tensor:
+        """``padded``: the reference formulation (``SetAbstraction.forward_padded``), same numbers."""
+        sa1, sa2 = (self.sa1.forward_padded, self.sa2.forward_padded) if padded else (self.sa1, self.sa2)
+        xyz, features = sa1(xyz, features)
+        xyz, features = sa2(xyz, features)
         return self.sa3(xyz, features)

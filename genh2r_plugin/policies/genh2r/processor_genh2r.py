@@ -5,7 +5,7 @@ float from the env) into the network's layout (N, 5: xyz in metres + one-hot obj
 else is LeRobot's: rename, batch, device, (identity) normalisation. The training batch also carries the
 dataset's ``future_object_poses`` (the forecasting loss's target) and ``past_object_motion`` (the
 tracker's motions, the flow's input at training): neither is an observation the env gives, so LeRobot's
-batch converter is told to keep them (``keep_training_targets_in_lerobot_batches``).
+batch converter is told to keep them (``lerobot_compat.keep_batch_keys``).
 """
 
 from __future__ import annotations
@@ -20,10 +20,10 @@ from lerobot.processor import (
     PolicyAction,
     PolicyProcessorPipeline,
     ProcessorStepRegistry,
-    converters,
 )
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 
+from ... import lerobot_compat
 from .configuration_genh2r import OBS_POINTCLOUD, GenH2RConfig
 
 FUTURE_OBJECT_POSES = "future_object_poses"
@@ -78,26 +78,16 @@ def network_batch(pointcloud, state) -> dict[str, torch.Tensor]:
     return {OBS_POINTCLOUD: cloud, "observation.state": torch.as_tensor(state)[None]}
 
 
-def keep_training_targets_in_lerobot_batches() -> None:
-    """Add the training-only columns to the metadata keys LeRobot's ``batch_to_transition`` keeps.
-
-    Every preprocessor LeRobot builds, ours from scratch and the one it rebuilds from a checkpoint for
-    ``lerobot-train --resume=true`` or ``--policy.path`` fine-tuning, converts a batch with that function,
-    which keeps observations, the action, padding flags and a fixed tuple of metadata keys and drops the
-    rest. LeRobot has no public hook for extra keys, so the tuple is extended once, when this plugin is
-    imported (LeRobot's plugin discovery imports it before any pipeline is built). Where a LeRobot
-    version no longer has the tuple, training stops with the cause (``GenH2RPolicy._check_training_targets``).
-    """
-    keys = getattr(converters, "_COMPLEMENTARY_KEYS", None)
-    if isinstance(keys, tuple):
-        converters._COMPLEMENTARY_KEYS = keys + tuple(k for k in TRAINING_TARGETS if k not in keys)
-
-
 def training_targets_are_kept() -> bool:
-    return set(TRAINING_TARGETS) <= set(getattr(converters, "_COMPLEMENTARY_KEYS", ()))
+    """Whether LeRobot's batch converter keeps the training targets (``lerobot_compat.keep_batch_keys``)."""
+    return lerobot_compat.batch_keys_are_kept(TRAINING_TARGETS)
 
 
-keep_training_targets_in_lerobot_batches()
+# LeRobot's plugin discovery imports this before any dataset or pipeline is built: every preprocessor,
+# ours from scratch and the one rebuilt from a checkpoint for --resume / --policy.path, keeps the targets,
+# and our point-cloud datasets read straight from Arrow.
+lerobot_compat.keep_batch_keys(TRAINING_TARGETS)
+lerobot_compat.load_point_cloud_datasets_as_tensors()
 
 
 def make_genh2r_pre_post_processors(

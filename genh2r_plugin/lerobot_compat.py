@@ -1,0 +1,151 @@
+"""Every patch this plugin makes to LeRobot internals, in one place.
+
+LeRobot has no public hook for either, so each is applied once, when the plugin is imported (LeRobot's
+plugin discovery imports it before any dataset or pipeline is built), and each checks that the internal
+it patches still exists. ``tests/test_lerobot_compat.py`` pins the LeRobot version these were written
+against, so an upgrade is noticed and the patches are re-read.
+
+- ``keep_batch_keys``: LeRobot's ``batch_to_transition`` keeps observations, the action, padding flags
+  and a fixed tuple of metadata keys and drops the rest; the policy's training targets are added to it.
+- ``load_point_cloud_datasets_as_tensors``: LeRobot reads every frame as Python lists and converts them
+  with ``torch.tensor`` (4 ms a frame for a 1024-point cloud, the most of a DataLoader worker's time);
+  a point-cloud dataset of plain numeric columns is read straight from its Arrow buffers instead, by a
+  ``datasets`` formatter registered here (``ArrowTensorFormatter``): the same tensors, dtypes and
+  shapes, at about a tenth of the cost.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import datasets
+import datasets.formatting
+import lerobot
+import numpy as np
+import pyarrow as pa
+import torch
+from lerobot.datasets import dataset_reader
+from lerobot.processor import converters
+
+LEROBOT_VERSION = "0.6.1"  # the version these patches were written against (tests/test_lerobot_compat.py)
+
+POINT_CLOUD_KEY = "observation.pointcloud"
+TENSOR_FORMAT = "genh2r_arrow_tensors"
+_NUMERIC_DTYPES = ("int", "uint", "float", "bool")
+
+
+def keep_batch_keys(keys: Iterable[str]) -> None:
+    """Add ``keys`` to the metadata keys LeRobot's ``batch_to_transition`` keeps, where it still has the
+    tuple (``batch_keys_are_kept`` says whether it did)."""
+    kept = getattr(converters, "_COMPLEMENTARY_KEYS", None)
+    if isinstance(kept, tuple):
+        converters._COMPLEMENTARY_KEYS = kept + tuple(k for k in keys if k not in kept)
+
+
+def batch_keys_are_kept(keys: Iterable[str]) -> bool:
+    return set(keys) <= set(getattr(converters, "_COMPLEMENTARY_KEYS", ()))
+
+
+def _numeric(features: dict[str, Any]) -> bool:
+    """Whether every column is a plain numeric array (no image, video, string or language column)."""
+    return all(
+        spec.get("dtype", "").startswith(_NUMERIC_DTYPES) and spec["dtype"] not in ("image", "video")
+        for spec in features.values()
+    )
+
+
+def reads_as_tensors(features: dict[str, Any]) -> bool:
+    """The datasets ``load_point_cloud_datasets_as_tensors`` reads with the torch format: point-cloud
+    datasets (ours) of numeric columns. Every other dataset is left to LeRobot's own reading."""
+    return POINT_CLOUD_KEY in features and _numeric(features)
+
+
+Tensor = torch.Tensor
+
+
+def _feature_shape(feature: Any) -> tuple[int, ...]:
+    """A row's shape under a numeric ``datasets`` feature: a scalar, a fixed-length list or an ArrayND."""
+    if isinstance(feature, datasets.Value):
+        return ()
+    if hasattr(feature, "shape"):  # Array2D ... Array5D
+        return tuple(feature.shape)
+    length = getattr(feature, "length", -1)
+    if length is None or length < 0:
+        raise TypeError(f"feature {feature} has rows of different lengths")
+    return (length, *_feature_shape(feature.feature))
+
+
+def _column_tensor(column: pa.ChunkedArray, shape: tuple[int, ...]) -> Tensor:
+    """(rows, *shape) tensor of a numeric column: its values, unnested, typed as LeRobot's reading types
+    them (integers int64, floats float32, as ``torch.tensor`` makes them from Python numbers)."""
+    arr = column.chunk(0) if column.num_chunks == 1 else column.combine_chunks()
+    if isinstance(arr, pa.ExtensionArray):  # datasets' ArrayND: lists of lists
+        arr = arr.storage
+    while pa.types.is_list(arr.type) or pa.types.is_fixed_size_list(arr.type):
+        arr = arr.flatten()
+    values = arr.to_numpy(zero_copy_only=False).reshape(len(column), *shape)
+    kind = values.dtype.kind
+    dtype = np.int64 if kind in "iu" else np.float32 if kind == "f" else values.dtype
+    return torch.from_numpy(values.astype(dtype, copy=True))
+
+
+class ArrowTensorFormatter(datasets.formatting.Formatter):
+    """Rows, columns and batches of a numeric dataset as tensors, straight from the Arrow buffers."""
+
+    def _columns(self, pa_table: pa.Table) -> dict[str, Tensor]:
+        return {
+            name: _column_tensor(col, _feature_shape(self.features[name]))
+            for name, col in zip(pa_table.column_names, pa_table.columns)
+        }
+
+    def format_row(self, pa_table: pa.Table) -> dict[str, Tensor]:
+        return {name: value[0] for name, value in self._columns(pa_table).items()}
+
+    def format_column(self, pa_table: pa.Table) -> Tensor:
+        return next(iter(self._columns(pa_table).values()))
+
+    def format_batch(self, pa_table: pa.Table) -> dict[str, Tensor]:
+        return self._columns(pa_table)
+
+
+datasets.formatting._register_formatter(ArrowTensorFormatter, TENSOR_FORMAT)
+
+
+def load_point_cloud_datasets_as_tensors() -> None:
+    """Wrap ``DatasetReader._load_hf_dataset`` so that a point-cloud dataset reads with the torch format,
+    and ``_query_hf_dataset`` (the past and future frames of ``delta_timestamps``), which stacks the
+    per-frame tensors the Python-list reading gives, so that it takes this format's stacked ones."""
+    reader = getattr(dataset_reader, "DatasetReader", None)
+    load = getattr(reader, "_load_hf_dataset", None)
+    query = getattr(reader, "_query_hf_dataset", None)
+    if load is None or query is None or getattr(load, "genh2r_patched", False):
+        return
+
+    def _load_hf_dataset(self) -> datasets.Dataset:
+        hf_dataset = load(self)
+        if reads_as_tensors(self._meta.features):
+            hf_dataset.set_format(TENSOR_FORMAT)
+        return hf_dataset
+
+    def _query_hf_dataset(self, query_indices: dict[str, list[int]]) -> dict:
+        if self.hf_dataset.format.get("type") != TENSOR_FORMAT:
+            return query(self, query_indices)
+        to_relative = self._absolute_to_relative_idx
+        return {
+            key: self.hf_dataset[key][q_idx if to_relative is None else [to_relative[i] for i in q_idx]]
+            for key, q_idx in query_indices.items()
+            if key not in self._meta.video_keys
+        }
+
+    _load_hf_dataset.genh2r_patched = True
+    reader._load_hf_dataset = _load_hf_dataset
+    reader._query_hf_dataset = _query_hf_dataset
+
+
+def point_cloud_datasets_read_as_tensors() -> bool:
+    return getattr(getattr(dataset_reader.DatasetReader, "_load_hf_dataset", None), "genh2r_patched", False)
+
+
+def installed_lerobot_version() -> str:
+    return lerobot.__version__

@@ -1,0 +1,79 @@
+"""The patches to LeRobot internals (``genh2r_plugin/lerobot_compat.py``): each still finds what it
+patches, the reading patch gives LeRobot's own tensors, and a LeRobot upgrade is noticed here."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from lerobot.datasets.io_utils import hf_transform_to_torch
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+import genh2r_plugin.policies.genh2r  # noqa: F401  (applies the patches, as plugin discovery does)
+from genh2r_plugin import lerobot_compat
+from genh2r_plugin.demos.writer import FPS, dataset_features
+from genh2r_plugin.policies.genh2r.processor_genh2r import TRAINING_TARGETS
+
+
+def test_the_patches_were_written_against_the_installed_lerobot():
+    """A LeRobot upgrade fails here first: re-read ``lerobot_compat.py``'s patches against the new
+    internals (``DatasetReader._load_hf_dataset`` / ``_query_hf_dataset``, ``converters``'
+    ``_COMPLEMENTARY_KEYS``), then move ``LEROBOT_VERSION``."""
+    assert lerobot_compat.installed_lerobot_version() == lerobot_compat.LEROBOT_VERSION
+    assert lerobot_compat.point_cloud_datasets_read_as_tensors()
+    assert lerobot_compat.batch_keys_are_kept(TRAINING_TARGETS)
+
+
+def _write(root, episodes=2, frames=9):
+    rng = np.random.default_rng(0)
+    features = dataset_features()
+    ds = LeRobotDataset.create("local/compat", fps=FPS, features=features, root=root, use_videos=False)
+    for _ in range(episodes):
+        for _ in range(frames):
+            frame = {"task": "handover"}
+            for key, spec in features.items():
+                if np.dtype(spec["dtype"]).kind == "f":
+                    frame[key] = rng.normal(size=spec["shape"]).astype(spec["dtype"])
+                else:
+                    frame[key] = rng.integers(-900, 900, spec["shape"]).astype(spec["dtype"])
+            ds.add_frame(frame)
+        ds.save_episode()
+    ds.finalize()
+    return root
+
+
+def _assert_same_item(ours: dict, stock: dict) -> None:
+    assert ours.keys() == stock.keys()
+    for key, value in stock.items():
+        if isinstance(value, torch.Tensor):
+            assert ours[key].dtype == value.dtype and ours[key].shape == value.shape, key
+            assert torch.equal(ours[key], value), key
+        else:
+            assert ours[key] == value, key
+
+
+@pytest.mark.parametrize("past_frames", [False, True])
+def test_point_cloud_datasets_read_as_lerobot_reads_them(tmp_path, past_frames):
+    root = _write(tmp_path / "ds")
+    delta = {"observation.pointcloud": [-3 / FPS, -2 / FPS, -1 / FPS, 0.0]} if past_frames else None
+    ours = LeRobotDataset("local/compat", root=root, delta_timestamps=delta)
+    stock = LeRobotDataset("local/compat", root=root, delta_timestamps=delta)
+    stock.reader.hf_dataset.set_transform(hf_transform_to_torch)  # LeRobot's own reading
+    assert ours.reader.hf_dataset.format["type"] == lerobot_compat.TENSOR_FORMAT
+    for i in (0, 1, 8, 9, 17):  # first frames (padded past), an episode's last and the next one's first
+        _assert_same_item(ours[i], stock[i])
+    first = ours[0]["observation.pointcloud"]
+    assert first.shape == ((4, 1024, 4) if past_frames else (1024, 4)) and first.dtype == torch.int64
+
+
+def test_other_datasets_keep_lerobots_reading(tmp_path):
+    features = {"observation.state": {"dtype": "float32", "shape": (3,), "names": None}}
+    root = tmp_path / "p"
+    ds = LeRobotDataset.create("local/plain", fps=10, features=features, root=root, use_videos=False)
+    for _ in range(3):
+        ds.add_frame({"observation.state": np.ones(3, np.float32), "task": "t"})
+    ds.save_episode()
+    ds.finalize()
+    back = LeRobotDataset("local/plain", root=root)
+    assert back.reader.hf_dataset.format["type"] != lerobot_compat.TENSOR_FORMAT
+    assert not lerobot_compat.reads_as_tensors({"observation.image": {"dtype": "image"}})

@@ -1,0 +1,103 @@
+"""The PointNet++ encoder computes each distinct ball-query pair once: the same network as the padded
+formulation (the CUDA op's), outputs, gradients and BatchNorm statistics alike."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+
+from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
+from genh2r_plugin.policies.genh2r.pointnet2 import PointNet2Encoder, ball_groups, ball_query
+from genh2r_plugin.scenes.objects.library import object_mesh
+
+CFG = GenH2RConfig()
+
+
+def _clouds(b: int, dtype=torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+    """Wrist-like clouds: 1024 surface points of procedural objects (dense balls, whose padding repeats
+    members), a few stray points far away (balls of one point), and random per-point features."""
+    rng = np.random.default_rng(0)
+    clouds = []
+    for i in range(b):
+        pts = np.asarray(object_mesh(i % 5).sample(1000, seed=i)) + rng.normal(0, 0.05, 3)
+        stray = rng.uniform(-0.5, 0.5, (24, 3))
+        clouds.append(np.concatenate([pts, stray])[rng.permutation(1024)])
+    xyz = torch.from_numpy(np.stack(clouds)).to(dtype)
+    features = torch.from_numpy(rng.normal(size=(b, 1024, CFG.point_feature_dim))).to(dtype)
+    return xyz, features
+
+
+def _encoders(dtype) -> tuple[PointNet2Encoder, PointNet2Encoder]:
+    torch.manual_seed(0)
+    packed = PointNet2Encoder(CFG.point_feature_dim, CFG.sa1, CFG.sa2, CFG.sa3_mlp).to(dtype)
+    return packed, copy.deepcopy(packed)
+
+
+def test_ball_groups_are_the_padded_groups_without_the_padding():
+    xyz, _ = _clouds(3)
+    centres = xyz[:, :32]
+    for radius, samples in ((0.02, 64), (0.04, 128), (1e-9, 16)):
+        padded = ball_query(xyz, centres, radius, samples)
+        groups = ball_groups(xyz, centres, radius, samples)
+        k = padded.shape[-1]
+        assert groups.slots == padded.numel() and float(groups.weight.sum()) == padded.numel()
+        start = 0
+        for g, length in enumerate(groups.lengths.tolist()):
+            b, s = divmod(g, centres.shape[1])
+            members = (groups.point[start : start + length] - b * xyz.shape[1]).tolist()
+            counts = groups.weight[start : start + length].tolist()
+            row = padded[b, s].tolist()
+            assert members == sorted(set(row)) and [row.count(m) for m in members] == counts
+            assert len(row) == k
+            start += length
+
+
+def test_the_packed_network_is_the_padded_one_in_float64():
+    packed, padded = _encoders(torch.float64)
+    xyz, features = _clouds(6, torch.float64)
+    for _ in range(2):  # two training steps: the running statistics as well
+        out_packed, out_padded = packed(xyz, features), padded(xyz, features, padded=True)
+        torch.testing.assert_close(out_packed, out_padded, rtol=0, atol=1e-10)
+        out_packed.square().mean().backward()
+        out_padded.square().mean().backward()
+    for (name, a), b in zip(packed.named_parameters(), padded.parameters(), strict=True):
+        torch.testing.assert_close(a.grad, b.grad, rtol=0, atol=1e-10, msg=name)
+    for (name, a), b in zip(packed.named_buffers(), padded.buffers(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-10, msg=name)
+    packed.eval(), padded.eval()
+    with torch.no_grad():
+        out_packed, out_padded = packed(xyz, features), padded(xyz, features, padded=True)
+    torch.testing.assert_close(out_packed, out_padded, rtol=0, atol=1e-10)
+
+
+def test_the_packed_loss_matches_the_padded_one_in_float32():
+    packed, padded = _encoders(torch.float32)
+    xyz, features = _clouds(8)
+    with torch.no_grad():  # training mode: BatchNorm on the batch's statistics
+        loss = packed(xyz, features).square().mean().item()
+        reference = padded(xyz, features, padded=True).square().mean().item()
+    assert abs(loss - reference) <= 1e-5 * max(1.0, abs(reference))
+
+
+def test_checkpoints_of_the_convolution_layout_load():
+    """Checkpoints saved when the shared MLPs were 1x1 convolutions hold (out, in, 1, 1) weights."""
+    packed, _ = _encoders(torch.float32)
+    old = {
+        k: (v[..., None, None] if k.endswith("weight") and v.dim() == 2 and "sa" in k else v)
+        for k, v in packed.state_dict().items()
+    }
+    fresh = PointNet2Encoder(CFG.point_feature_dim, CFG.sa1, CFG.sa2, CFG.sa3_mlp)
+    fresh.load_state_dict(old)
+    for key, value in packed.state_dict().items():
+        assert torch.equal(fresh.state_dict()[key], value), key
+
+
+def test_a_ball_with_no_point_groups_point_zero():
+    """The padded query's guard: a centre with nothing in its ball groups point 0, K times."""
+    xyz, _ = _clouds(1)
+    far = torch.full((1, 1, 3), 10.0)
+    groups = ball_groups(xyz, far, 1e-9, 16)
+    assert groups.lengths.tolist() == [1] and groups.point.tolist() == [0] and groups.weight.tolist() == [16]
+    assert ball_query(xyz, far, 1e-9, 16).tolist() == [[[0] * 16]]
