@@ -5,8 +5,12 @@
 Inference runs on 1 CPU thread over real wrist clouds (one simulated episode of the scripted reference
 on simple_test scene 4), through the policy's own pre-processor, with the ICP flow included; the split
 between ICP and the network is measured separately. Training (forward, backward, Adam step) runs on 2
-CPU threads, with the flow from the demonstrations' stored motions and from the past frames; LeRobot's
-loading cost per sample is measured for both. Where CUDA is present, both run there too.
+CPU threads, with the flow from the demonstrations' stored motions (at batch 64 and 256) and from the
+past frames. Each change is measured against what it replaced, in the same run: the encoder's packed
+ball-query groups against the padded formulation (``padded groups``), the plugin's Arrow reading of a
+dataset against LeRobot's own. Each rate comes with the GFLOP/s it reaches (FLOPs as torch's
+FlopCounterMode counts them) beside an fp32 matmul's on the same threads: the distance to the limit.
+Where CUDA is present, inference and training run there too.
 Prints a table and writes JSON. Compare ratios measured in one run: these shared machines are noisy.
 """
 
@@ -67,10 +71,12 @@ def make_policy(device: str, **flags):
     return policy, pre
 
 
-def bench_inference(frames: list[dict], device: str, repeats: int, **flags) -> dict:
+def bench_inference(frames: list[dict], device: str, repeats: int, padded: bool = False, **flags) -> dict:
     from genh2r_plugin.policies.genh2r import flow
 
     policy, pre = make_policy(device, **flags)
+    if padded:
+        use_padded_groups(policy)
     policy.eval()
     batches = [
         pre(
@@ -111,6 +117,8 @@ def bench_inference(frames: list[dict], device: str, repeats: int, **flags) -> d
         np.array(lat[len(batches) :] or lat) * 1e3,
         np.array(icp[len(batches) :] or icp) * 1e3,
     )  # first pass warms up
+    policy.reset()
+    flops = np.mean([counted_flops(lambda b=b: policy.select_action(b)) for b in batches[:10]])
     return {
         "p50_ms": float(np.percentile(lat, 50)),
         "p90_ms": float(np.percentile(lat, 90)),
@@ -118,6 +126,9 @@ def bench_inference(frames: list[dict], device: str, repeats: int, **flags) -> d
         "icp_mean_ms": float(icp.mean()),
         "network_mean_ms": float((lat - icp).mean()),
         "steps": int(len(lat)),
+        "padded_groups": padded,
+        "gflop_per_step": float(flops / 1e9),
+        "gflop_per_s": float(flops / 1e9 / (np.percentile(lat, 50) / 1e3)),
     }
 
 
@@ -126,14 +137,57 @@ TRAINING_MODES = {  # label: (policy flags, the flow's ICP motions computed in a
     "past frames, first epoch": ({"flow_from_dataset": False}, False),
     "past frames, flow cached": ({"flow_from_dataset": False}, True),
 }
+PADDED = "padded groups"  # the encoder's reference formulation (every padded ball-query slot computed)
 
 
-def bench_training(frames: list[dict], device: str, batch_size: int, steps: int, mode: str) -> dict:
+def use_padded_groups(policy) -> None:
+    """Run the encoder on every padded ball-query slot, as the CUDA op's formulation (and this plugin
+    until the packed groups) does: the same numbers, so the ratio is the packing's gain alone."""
+    import functools
+
+    policy.encoder.forward = functools.partial(type(policy.encoder).forward, policy.encoder, padded=True)
+
+
+def counted_flops(step) -> float:
+    """FLOPs ``step()`` executes, as torch's FlopCounterMode counts them (matmuls and convolutions)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        step()
+    return float(counter.get_total_flops())
+
+
+def matmul_peak(threads: int, shapes: dict[str, tuple[int, int, int]], repeats: int = 5) -> dict:
+    """fp32 GFLOP/s of torch.mm on ``threads`` threads, per named (m, k, n) shape: the limit to compare
+    the network's rate with, measured in the same run on the same threads."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    out = {}
+    for name, (m, k, n) in shapes.items():
+        a, b = torch.randn(m, k), torch.randn(k, n)
+        torch.mm(a, b)
+        t = time.perf_counter()
+        for _ in range(repeats):
+            torch.mm(a, b)
+        out[name] = 2 * m * k * n * repeats / (time.perf_counter() - t) / 1e9
+    torch.set_num_threads(before)
+    return out
+
+
+MATMUL_SHAPES = {"2048^3": (2048, 2048, 2048), "SA2 layer 2 (65536x128x128)": (65536, 128, 128)}
+
+
+def bench_training(
+    frames: list[dict], device: str, batch_size: int, steps: int, mode: str, padded: bool = False
+) -> dict:
     """Training steps/s of one of ``TRAINING_MODES``: the flow from the demonstrations' stored motions
     (the default), or from the past frames by ICP (in the first epoch, or cached by frame index as from
-    the second epoch on)."""
+    the second epoch on); ``padded``: the encoder's padded reference formulation."""
     flags, cached = TRAINING_MODES[mode]
     policy, pre = make_policy(device, **flags)
+    if padded:
+        use_padded_groups(policy)
     opt = policy.config.get_optimizer_preset().build(policy.parameters())
     n = len(frames)
     rng = np.random.default_rng(0)
@@ -183,24 +237,36 @@ def bench_training(frames: list[dict], device: str, batch_size: int, steps: int,
             times.append(time.perf_counter() - t - t_data)
             data_times.append(t_data)
     per_step = float(np.median(times))
+
+    def one_step():
+        loss, _ = policy.forward(b)
+        loss.backward()
+
+    flops = counted_flops(one_step) if device == "cpu" else float("nan")
     out = {
         "batch_size": batch_size,
         "samples_per_s": batch_size / per_step,
         "step_ms": per_step * 1e3,
         "steps": steps,
+        "padded_groups": padded,
+        "gflop_per_sample": flops / batch_size / 1e9,
+        "gflop_per_s": flops / per_step / 1e9,
     }
     if device == "cuda":
         out["peak_gpu_mib"] = torch.cuda.max_memory_allocated() / 2**20
     return out
 
 
-def bench_loading(frames: list[dict], past_frames: bool, samples: int = 200) -> dict:
-    """LeRobot's loading cost per training sample, from a LeRobotDataset written with the recorded
-    frames: the current frame alone (the flow's motions stored), or with its 3 past frames."""
+def bench_loading(frames: list[dict], past_frames: bool, stock: bool, samples: int = 200) -> dict:
+    """The loading cost per training sample, from a LeRobotDataset written with the recorded frames: the
+    current frame alone (the flow's motions stored), or with its 3 past frames; ``stock``: LeRobot's own
+    reading (Python lists, then ``torch.tensor``) instead of the plugin's reading from Arrow."""
     import tempfile
 
+    from lerobot.datasets.io_utils import hf_transform_to_torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    import genh2r_plugin.policies.genh2r  # noqa: F401  (the Arrow reading, as plugin discovery applies it)
     from genh2r_plugin.demos.writer import FPS, dataset_features
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -213,13 +279,15 @@ def bench_loading(frames: list[dict], past_frames: bool, samples: int = 200) -> 
         keys = ("observation.pointcloud", "observation.state", "observation.environment_state")
         delta = {k: [i / FPS for i in range(-3, 1)] for k in keys} if past_frames else None
         back = LeRobotDataset("local/bench_loading", root=root, delta_timestamps=delta)
+        if stock:
+            back.reader.hf_dataset.set_transform(hf_transform_to_torch)
         rows = np.random.default_rng(0).integers(0, len(back), samples)
         back[0]
         t = time.perf_counter()
         for i in rows:
             back[int(i)]
         per = (time.perf_counter() - t) / samples
-    return {"ms_per_sample": per * 1e3, "samples": samples, "past_frames": past_frames}
+    return {"ms_per_sample": per * 1e3, "samples": samples, "past_frames": past_frames, "stock": stock}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -242,6 +310,7 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     for name, flags in [
         ("full", {}),
+        (f"full, {PADDED}", {"padded": True}),
         ("w/o flow", {"use_flow": False}),
         ("frame stacking", {"use_flow": False, "frame_stacking": True}),
     ]:
@@ -253,20 +322,32 @@ def main(argv: list[str] | None = None) -> None:
                 name,
                 "cpu x1",
                 f"p50 {r['p50_ms']:.1f} ms, p90 {r['p90_ms']:.1f} ms "
-                f"(ICP {r['icp_mean_ms']:.1f}, network {r['network_mean_ms']:.1f})",
+                f"(ICP {r['icp_mean_ms']:.1f}, network {r['network_mean_ms']:.1f}), "
+                f"{r['gflop_per_s']:.1f} GFLOP/s",
             )
         )
     results["inference_peak_rss_mib"] = proc.memory_info().rss / 2**20
+    results["matmul_gflop_per_s_1thread"] = matmul_peak(1, MATMUL_SHAPES)
     torch.set_num_threads(2)
-    for label in TRAINING_MODES:
-        r = bench_training(frames, "cpu", args.batch_size, args.train_steps, label)
-        results[f"training_cpu_2threads_{label.replace(', ', '_').replace(' ', '_')}"] = r
-        rate = f"{r['samples_per_s']:.0f} samples/s (batch {r['batch_size']}, {r['step_ms']:.0f} ms/step)"
+    results["matmul_gflop_per_s_2threads"] = matmul_peak(2, MATMUL_SHAPES)
+    runs = [("stored motions", bs, False) for bs in (args.batch_size, 256)]
+    runs += [("stored motions", bs, True) for bs in (args.batch_size, 256)]
+    runs += [(mode, args.batch_size, False) for mode in TRAINING_MODES if mode != "stored motions"]
+    for mode, bs, padded in runs:
+        r = bench_training(frames, "cpu", bs, args.train_steps, mode, padded)
+        label = f"{mode}, {PADDED}" if padded else mode
+        results[f"training_cpu_2threads_{label.replace(', ', '_').replace(' ', '_')}_bs{bs}"] = r
+        rate = (
+            f"{r['samples_per_s']:.0f} samples/s (batch {bs}, {r['step_ms']:.0f} ms/step), "
+            f"{r['gflop_per_s']:.0f} GFLOP/s ({r['gflop_per_sample']:.2f} GFLOP a sample)"
+        )
         rows.append(("training", label, "cpu x2", rate))
-    for label, past in (("stored motions", False), ("past frames", True)):
-        r = bench_loading(frames, past)
-        results[f"loading_{label.replace(' ', '_')}"] = r
-        rows.append(("loading", label, "cpu x1", f"{r['ms_per_sample']:.1f} ms/sample (LeRobotDataset)"))
+    for past in (False, True):
+        for stock in (True, False):
+            r = bench_loading(frames, past, stock)
+            label = ("past frames" if past else "stored motions") + (", LeRobot's" if stock else ", Arrow")
+            results[f"loading_{label.replace(', ', '_').replace(' ', '_')}"] = r
+            rows.append(("loading", label, "cpu x1", f"{r['ms_per_sample']:.1f} ms/sample (LeRobotDataset)"))
     results["peak_rss_mib"] = psutil.Process().memory_info().rss / 2**20
     results["rss_growth_mib"] = (proc.memory_info().rss - rss0) / 2**20
     import resource
@@ -288,9 +369,13 @@ def main(argv: list[str] | None = None) -> None:
                     f"{r['samples_per_s']:.0f} samples/s (batch {bs}), peak {r['peak_gpu_mib']:.0f} MiB",
                 )
             )
-    print(f"\n{'what':<10} {'variant':<15} {'device':<8} result")
+    print(f"\n{'what':<10} {'variant':<40} {'device':<8} result")
     for row in rows:
-        print(f"{row[0]:<10} {row[1]:<15} {row[2]:<8} {row[3]}")
+        print(f"{row[0]:<10} {row[1]:<40} {row[2]:<8} {row[3]}")
+    for threads in (1, 2):
+        peaks = results[f"matmul_gflop_per_s_{threads}thread{'s' if threads > 1 else ''}"]
+        shown = ", ".join(f"{k} {v:.0f} GFLOP/s" for k, v in peaks.items())
+        print(f"matmul peak, {threads} thread(s): {shown}")
     print(f"peak resident memory: {results['max_rss_mib']:.0f} MiB")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2))

@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 
 import numpy as np
+import pytest
 import torch
 
 from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
@@ -101,3 +102,14 @@ def test_a_ball_with_no_point_groups_point_zero():
     groups = ball_groups(xyz, far, 1e-9, 16)
     assert groups.lengths.tolist() == [1] and groups.point.tolist() == [0] and groups.weight.tolist() == [16]
     assert ball_query(xyz, far, 1e-9, 16).tolist() == [[[0] * 16]]
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device (scripts/gpu_check.sh)")
+def test_the_packed_network_is_the_padded_one_on_cuda():
+    packed, padded = _encoders(torch.float32)
+    packed, padded = packed.cuda(), padded.cuda()
+    xyz, features = (t.cuda() for t in _clouds(8))
+    with torch.no_grad():
+        loss = packed(xyz, features).square().mean().item()
+        reference = padded(xyz, features, padded=True).square().mean().item()
+    assert abs(loss - reference) <= 1e-5 * max(1.0, abs(reference))

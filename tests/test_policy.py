@@ -397,3 +397,37 @@ def test_the_policy_grasp_rule_takes_the_object_on_the_expert_approach(tmp_path)
     expert, ruled = episodes["expert alone"][0], episodes["expert + policy's grasp rule"][0]
     assert expert["outcome"] == "success" and expert["rule_fired_at"] is None
     assert ruled["outcome"] == "success" and ruled["rule_fired_at"] is not None
+
+
+needs_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device (scripts/gpu_check.sh)")
+
+
+@needs_cuda
+def test_the_policy_trains_and_acts_on_cuda_as_on_the_cpu():
+    """--policy.device=cuda: the same loss, gradients and actions as on the CPU (to float rounding), and
+    under bf16 autocast (lerobot-train --policy.use_amp=true) a loss within 2 % of fp32's."""
+    torch.manual_seed(0)
+    cpu = GenH2RPolicy(_config()).train()
+    gpu_config = _config()
+    gpu_config.device = "cuda"
+    gpu = GenH2RPolicy(gpu_config).to("cuda").train()
+    gpu.load_state_dict(cpu.state_dict())
+    batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch().items()}
+    batch["past_object_motion"] = _still(len(batch["action"]))
+    loss, _ = cpu.forward(batch)
+    loss.backward()
+    loss_gpu, _ = gpu.forward({k: v.cuda() for k, v in batch.items()})
+    loss_gpu.backward()
+    assert abs(float(loss_gpu) - float(loss)) <= 1e-4 * max(1.0, abs(float(loss)))
+    for (name, p), q in zip(cpu.named_parameters(), gpu.parameters(), strict=True):
+        torch.testing.assert_close(q.grad.cpu(), p.grad, rtol=1e-3, atol=1e-5, msg=name)
+    with torch.autocast("cuda", dtype=torch.bfloat16):
+        loss_amp, _ = gpu.forward({k: v.cuda() for k, v in batch.items()})
+    assert abs(float(loss_amp) - float(loss_gpu)) <= 0.02 * abs(float(loss_gpu))
+    cpu.eval(), gpu.eval()
+    cpu.reset(), gpu.reset()
+    for _ in range(3):
+        frame = _single_frame(_batch())
+        actions = cpu.select_action(frame)
+        actions_gpu = gpu.select_action({k: v.cuda() for k, v in frame.items()})
+        torch.testing.assert_close(actions_gpu.cpu(), actions, rtol=0, atol=1e-4)

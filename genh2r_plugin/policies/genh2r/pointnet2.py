@@ -116,6 +116,7 @@ class _WeightedBatchNormReLU(torch.autograd.Function):
     third of the passes over the rows that autograd through the statistics makes."""
 
     @staticmethod
+    @torch.amp.custom_fwd(device_type="cuda", cast_inputs=torch.float32)  # statistics in fp32 under AMP
     def forward(ctx, x: Tensor, weight: Tensor, slots: int, gamma: Tensor, beta: Tensor, eps: float):
         mean = weight @ x / slots
         var = weight @ (x - mean).square_() / slots
@@ -126,6 +127,7 @@ class _WeightedBatchNormReLU(torch.autograd.Function):
         return out, mean, var
 
     @staticmethod
+    @torch.amp.custom_bwd(device_type="cuda")
     def backward(ctx, grad_out: Tensor, _mean, _var):
         x, out, weight, mean, var, gamma = ctx.saved_tensors
         grad_y = torch.ops.aten.threshold_backward(grad_out, out, 0)
