@@ -11,11 +11,17 @@ against, so an upgrade is noticed and the patches are re-read.
   with ``torch.tensor`` (4 ms a frame for a 1024-point cloud, the most of a DataLoader worker's time);
   a point-cloud dataset of plain numeric columns is read straight from its Arrow buffers instead, by a
   ``datasets`` formatter registered here (``ArrowTensorFormatter``): the same tensors, dtypes and
-  shapes, at about a tenth of the cost.
+  shapes, at about a third of the cost.
+- ``skip_image_embedding_without_images``: LeRobot embeds image bytes row by row into every saved
+  episode; a dataset with no image feature skips that pass (0.2-0.3 s an episode, nothing changed).
+- ``running_pipeline_config``: LeRobot passes only the env config to ``EnvConfig.create_envs``; the
+  ``lerobot-eval`` / ``lerobot-train`` config that holds it (output folder, seed, episode count) is found
+  by walking up the caller's stack.
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Iterable
 from typing import Any
 
@@ -25,7 +31,8 @@ import lerobot
 import numpy as np
 import pyarrow as pa
 import torch
-from lerobot.datasets import dataset_reader
+from datasets.features.features import require_storage_embed
+from lerobot.datasets import dataset_reader, dataset_writer
 from lerobot.processor import converters
 
 LEROBOT_VERSION = "0.6.1"  # the version these patches were written against (tests/test_lerobot_compat.py)
@@ -149,3 +156,35 @@ def point_cloud_datasets_read_as_tensors() -> bool:
 
 def installed_lerobot_version() -> str:
     return lerobot.__version__
+
+
+def skip_image_embedding_without_images() -> None:
+    """Make LeRobot's per-episode ``embed_images`` a no-op for datasets that have no image feature.
+
+    LeRobot runs a row-by-row ``datasets.map`` over every saved episode to embed image bytes; without an
+    image feature it changes nothing (``embed_table_storage`` returns the same arrays) but cost 0.2-0.3 s
+    of a t0 landmark episode's ~3 s. Datasets with images (``--wrist-rgb``) still go through it. Idempotent.
+    """
+    embed = getattr(dataset_writer, "embed_images", None)
+    if embed is None or getattr(embed, "genh2r_patched", False):
+        return  # a LeRobot without this step, or already installed
+
+    def embed_images(dataset):
+        if any(require_storage_embed(f) for f in dataset.features.values()):
+            return embed(dataset)
+        return dataset
+
+    embed_images.genh2r_patched = True
+    dataset_writer.embed_images = embed_images
+
+
+def running_pipeline_config(env_cfg: Any) -> Any | None:
+    """The ``lerobot-eval`` / ``lerobot-train`` config that holds ``env_cfg`` (for its output_dir, seed
+    and episode count): LeRobot passes only the env config to ``create_envs``, so look up the caller."""
+    frame = inspect.currentframe()
+    while frame is not None:
+        cfg = frame.f_locals.get("cfg")
+        if cfg is not None and getattr(cfg, "env", None) is env_cfg and hasattr(cfg, "output_dir"):
+            return cfg
+        frame = frame.f_back
+    return None

@@ -15,7 +15,6 @@ and the success-vs-time curve (``genh2r_success_curve.png``) beside LeRobot's ``
 
 from __future__ import annotations
 
-import inspect
 import json
 import logging
 import time
@@ -23,7 +22,6 @@ from dataclasses import asdict, dataclass, field
 from fractions import Fraction
 from functools import partial
 from pathlib import Path
-from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -32,6 +30,7 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.envs.utils import NEW_ROLLOUT_OPTION, freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
+from . import lerobot_compat
 from .demos.writer import CONTROL_DT, TASK
 from .geometry import ACTION_DIM, MAX_DELTA_POS, MAX_DELTA_ROT
 from .observation import ENV_STATE_DIM, STATE_DIM, policy_observation
@@ -144,7 +143,7 @@ class GenH2REnv(EnvConfig):
     def create_envs(
         self, n_envs: int, use_async_envs: bool = False
     ) -> dict[str, dict[int, gym.vector.VectorEnv]]:
-        run = _running_pipeline_config(self)
+        run = lerobot_compat.running_pipeline_config(self)
         if run is not None and getattr(run, "seed", None) is not None:
             self.seed_base = int(run.seed)
         kwargs = self.gym_kwargs
@@ -159,18 +158,6 @@ class GenH2REnv(EnvConfig):
         )
         n_episodes = getattr(getattr(run, "eval", None), "n_episodes", None)
         return {self.type: {0: HandoverMetricsRecorder(vec, out, n_episodes=n_episodes, config=asdict(self))}}
-
-
-def _running_pipeline_config(env_cfg: EnvConfig) -> Any | None:
-    """The ``lerobot-eval`` / ``lerobot-train`` config that holds ``env_cfg`` (for its output_dir, seed
-    and episode count): LeRobot passes only the env config to ``create_envs``, so look up the caller."""
-    frame = inspect.currentframe()
-    while frame is not None:
-        cfg = frame.f_locals.get("cfg")
-        if cfg is not None and getattr(cfg, "env", None) is env_cfg and hasattr(cfg, "output_dir"):
-            return cfg
-        frame = frame.f_back
-    return None
 
 
 class GenH2RGymEnv(gym.Env):

@@ -47,8 +47,8 @@ def time_split(split: str, planner: str, scenes: list[int]) -> dict:
         add_object_motions,
         dataset_features,
         frame_from_step,
-        skip_image_embedding_without_images,
     )
+    from genh2r_plugin.lerobot_compat import skip_image_embedding_without_images
     from genh2r_plugin.sim.scripted import ScriptedHandover
 
     torch.set_num_threads(1)

@@ -21,7 +21,7 @@ LAYERS = {
     "scenes": 1,
     "sim": 2,
     "demos": 3,
-    "lerobot_compat": 4,  # patches to LeRobot internals, applied by the policy package
+    "lerobot_compat": 0,  # every patch to LeRobot internals (it imports no other module of ours)
     "policies": 4,
     "lerobot_env": 5,
     "dagger": 5,

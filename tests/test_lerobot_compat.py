@@ -18,7 +18,8 @@ from genh2r_plugin.policies.genh2r.processor_genh2r import TRAINING_TARGETS
 def test_the_patches_were_written_against_the_installed_lerobot():
     """A LeRobot upgrade fails here first: re-read ``lerobot_compat.py``'s patches against the new
     internals (``DatasetReader._load_hf_dataset`` / ``_query_hf_dataset``, ``converters``'
-    ``_COMPLEMENTARY_KEYS``), then move ``LEROBOT_VERSION``."""
+    ``_COMPLEMENTARY_KEYS``, ``dataset_writer.embed_images``, the ``cfg`` local of ``lerobot-eval``'s
+    and ``lerobot-train``'s functions above ``EnvConfig.create_envs``), then move ``LEROBOT_VERSION``."""
     assert lerobot_compat.installed_lerobot_version() == lerobot_compat.LEROBOT_VERSION
     assert lerobot_compat.point_cloud_datasets_read_as_tensors()
     assert lerobot_compat.batch_keys_are_kept(TRAINING_TARGETS)
@@ -77,3 +78,20 @@ def test_other_datasets_keep_lerobots_reading(tmp_path):
     back = LeRobotDataset("local/plain", root=root)
     assert back.reader.hf_dataset.format["type"] != lerobot_compat.TENSOR_FORMAT
     assert not lerobot_compat.reads_as_tensors({"observation.image": {"dtype": "image"}})
+
+
+def test_image_embedding_is_skipped_only_where_there_is_no_image(monkeypatch):
+    import datasets
+    from lerobot.datasets import dataset_writer
+
+    calls = []
+    monkeypatch.setattr(dataset_writer, "embed_images", lambda ds: calls.append(ds) or ds)
+    lerobot_compat.skip_image_embedding_without_images()
+    lerobot_compat.skip_image_embedding_without_images()  # idempotent: one wrapper, not two
+    plain = datasets.Dataset.from_dict({"x": [1, 2]})
+    assert dataset_writer.embed_images(plain) is plain and calls == []
+    images = datasets.Dataset.from_dict(
+        {"im": [np.zeros((4, 4, 3), np.uint8)]}, features=datasets.Features({"im": datasets.Image()})
+    )
+    dataset_writer.embed_images(images)
+    assert calls == [images]  # LeRobot's own embedding still runs for a dataset with images

@@ -11,7 +11,6 @@ from genh2r_plugin.demos.writer import (
     add_object_motions,
     dataset_features,
     frame_from_step,
-    skip_image_embedding_without_images,
 )
 from genh2r_plugin.observation import decode_pointcloud, encode_pointcloud
 from genh2r_plugin.policies.genh2r.flow import invert, pose_to_matrix, transform
@@ -92,20 +91,3 @@ def test_stored_object_motions_follow_the_true_motion(simple_env):
             moves.append((points - true_past).norm(dim=-1).mean().item())
     assert np.mean(moves) > 0.01  # the hand carries the object: there is motion to find
     assert np.mean(errors) < 0.5 * np.mean(moves), (errors, moves)  # ICP on partial views: mm, not cm
-
-
-def test_image_embedding_is_skipped_only_where_there_is_no_image(monkeypatch):
-    import datasets
-    from lerobot.datasets import dataset_writer
-
-    calls = []
-    monkeypatch.setattr(dataset_writer, "embed_images", lambda ds: calls.append(ds) or ds)
-    skip_image_embedding_without_images()
-    skip_image_embedding_without_images()  # idempotent: one wrapper, not two
-    plain = datasets.Dataset.from_dict({"x": [1, 2]})
-    assert dataset_writer.embed_images(plain) is plain and calls == []
-    images = datasets.Dataset.from_dict(
-        {"im": [np.zeros((4, 4, 3), np.uint8)]}, features=datasets.Features({"im": datasets.Image()})
-    )
-    dataset_writer.embed_images(images)
-    assert calls == [images]  # LeRobot's own embedding still runs for a dataset with images

@@ -450,7 +450,8 @@ def generate(cfg: GenerateConfig) -> dict:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
-    from .writer import FPS, dataset_features, skip_image_embedding_without_images
+    from ..lerobot_compat import skip_image_embedding_without_images
+    from .writer import FPS, dataset_features
 
     cfg.validate()
     skip_image_embedding_without_images()

@@ -123,26 +123,3 @@ def episode_and_scene_indices(ds) -> tuple[np.ndarray, np.ndarray]:
     episodes, against 0.01 s)."""
     columns = ds.hf_dataset.select_columns(["episode_index", "scene_index"]).with_format("numpy")[:]
     return columns["episode_index"].reshape(-1), columns["scene_index"].reshape(-1)
-
-
-def skip_image_embedding_without_images() -> None:
-    """Make LeRobot's per-episode ``embed_images`` a no-op for datasets that have no image feature.
-
-    LeRobot runs a row-by-row ``datasets.map`` over every saved episode to embed image bytes; without an
-    image feature it changes nothing (``embed_table_storage`` returns the same arrays) but cost 0.2-0.3 s
-    of a t0 landmark episode's ~3 s. Datasets with images (``--wrist-rgb``) still go through it. Idempotent.
-    """
-    from datasets.features.features import require_storage_embed
-    from lerobot.datasets import dataset_writer
-
-    embed = getattr(dataset_writer, "embed_images", None)
-    if embed is None or getattr(embed, "_genh2r_skips_without_images", False):
-        return  # a LeRobot without this step, or already installed
-
-    def embed_images(dataset):
-        if any(require_storage_embed(f) for f in dataset.features.values()):
-            return embed(dataset)
-        return dataset
-
-    embed_images._genh2r_skips_without_images = True
-    dataset_writer.embed_images = embed_images
