@@ -172,11 +172,6 @@ def egocentric_delta(ee_pose: np.ndarray, target_pose: np.ndarray) -> np.ndarray
     return np.concatenate([rel[:3, 3], matrix_to_axis_angle(rel[:3, :3])])
 
 
-def apply_egocentric_delta(ee_pose: np.ndarray, delta: np.ndarray) -> np.ndarray:
-    """World pose reached by applying a 6D egocentric delta to ``ee_pose``."""
-    return ee_pose @ make_pose(axis_angle_to_matrix(delta[3:6]), delta[:3])
-
-
 def bounded_action(
     tcp_pose: np.ndarray, target: np.ndarray, gripper: float, max_pos: float = MAX_DELTA_POS
 ) -> np.ndarray:

@@ -35,9 +35,10 @@ from datasets.features.features import require_storage_embed
 from lerobot.datasets import dataset_reader, dataset_writer
 from lerobot.processor import converters
 
+from .constants import OBS_POINTCLOUD
+
 LEROBOT_VERSION = "0.6.1"  # the version these patches were written against (tests/test_lerobot_compat.py)
 
-POINT_CLOUD_KEY = "observation.pointcloud"
 TENSOR_FORMAT = "genh2r_arrow_tensors"
 _NUMERIC_DTYPES = ("int", "uint", "float", "bool")
 
@@ -65,7 +66,7 @@ def _numeric(features: dict[str, Any]) -> bool:
 def reads_as_tensors(features: dict[str, Any]) -> bool:
     """The datasets ``load_point_cloud_datasets_as_tensors`` reads with the torch format: point-cloud
     datasets (ours) of numeric columns. Every other dataset is left to LeRobot's own reading."""
-    return POINT_CLOUD_KEY in features and _numeric(features)
+    return OBS_POINTCLOUD in features and _numeric(features)
 
 
 Tensor = torch.Tensor

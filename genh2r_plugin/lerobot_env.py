@@ -31,7 +31,7 @@ from lerobot.envs.utils import NEW_ROLLOUT_OPTION, freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from . import lerobot_compat
-from .demos.writer import CONTROL_DT, TASK
+from .constants import CONTROL_DT, ENV_ID, OBS_POINTCLOUD, TASK
 from .geometry import ACTION_DIM, MAX_DELTA_POS, MAX_DELTA_ROT
 from .observation import ENV_STATE_DIM, STATE_DIM, policy_observation
 
@@ -39,7 +39,6 @@ log = logging.getLogger("genh2r.lerobot_env")
 
 METRICS_FILE = "genh2r_metrics.json"
 CURVE_FILE = "genh2r_success_curve.png"
-OBS_POINTCLOUD = "observation.pointcloud"
 ACTION_LOW = np.array([-MAX_DELTA_POS] * 3 + [-MAX_DELTA_ROT] * 3 + [-1.0], np.float32)
 
 
@@ -48,7 +47,7 @@ ACTION_LOW = np.array([-MAX_DELTA_POS] * 3 + [-MAX_DELTA_ROT] * 3 + [-1.0], np.f
 class GenH2REnv(EnvConfig):
     """GenH2R-Sim handovers. ``num_scenes=None`` evaluates from ``scene_start`` to the end of the split."""
 
-    task: str | None = "GenH2R-Handover-v0"
+    task: str | None = ENV_ID
     fps: int = 8  # LeRobot wants an int; the control step is 0.13 s (7.69 Hz), used for videos
     split: str = "simple_test"
     scene_start: int = 0
@@ -185,7 +184,7 @@ class GenH2RGymEnv(gym.Env):
         # The task plays scene_indices[seed % n]; rotate so that seed_base + k plays scene_indices[k].
         rotated = [scene_indices[(j - seed_base) % n] for j in range(n)]
         self._env = gym.make(
-            "GenH2R-Handover-v0",
+            ENV_ID,
             num_envs=1,
             render_mode="rgb_array",
             max_episode_steps=episode_length,

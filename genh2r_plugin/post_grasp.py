@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .constants import GOAL_CENTER
 from .geometry import bounded_action, make_pose
 
 GRIPPER_OPEN, GRIPPER_CLOSE = 1.0, -1.0
@@ -28,7 +29,7 @@ class PostGrasp:
     close_steps: int = 4  # 0.52 s with the gripper closing in place
     retreat_steps: int = 3  # 9 cm back along the approach axis, away from the person's hand
     carry_step: float = 0.03  # metres per control step toward the goal
-    goal: tuple[float, float, float] = (0.61, -0.2, 1.25)
+    goal: tuple[float, float, float] = GOAL_CENTER
     carry_rotation: tuple[tuple[float, float, float], ...] | None = CARRY_ROTATION  # None: keep the grasp's
     # the carry steps sideways while its straight line to the goal passes this close to the person's hand
     # (where the robot took the object from the far side, the line went through the hand)

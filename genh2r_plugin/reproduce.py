@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .constants import FUTURE_OBJECT_POSES, OBS_POINTCLOUD, PAST_OBJECT_MOTION
 from .demos import EXPERT_VERSION
 
 log = logging.getLogger("genh2r.reproduce")
@@ -593,7 +594,7 @@ def _demo_root(p: Pipeline, scale: Scale, key: str, split: str | None = None) ->
 
 
 # what only genh2r reads: LeRobot's ACT and diffusion read observation.state and environment_state
-POINT_CLOUD_FEATURES = ("observation.pointcloud", "future_object_poses", "past_object_motion")
+POINT_CLOUD_FEATURES = (OBS_POINTCLOUD, FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION)
 
 
 def _state_only_demos(p: Pipeline, data: Path) -> Path:

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .constants import ENV_ID
+
 log = logging.getLogger("genh2r.viz")
 
 
@@ -228,7 +230,7 @@ def _make_env(split: str, camera: str):
     import genh2r_plugin  # noqa: F401
 
     torch.set_num_threads(1)
-    return gym.make("GenH2R-Handover-v0", split=split, camera=camera, render_mode="rgb_array")
+    return gym.make(ENV_ID, split=split, camera=camera, render_mode="rgb_array")
 
 
 def record_episode(

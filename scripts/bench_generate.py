@@ -40,10 +40,10 @@ def time_split(split: str, planner: str, scenes: list[int]) -> dict:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     import genh2r_plugin  # noqa: F401
+    from genh2r_plugin.constants import FPS
     from genh2r_plugin.demos import ik as ik_mod
     from genh2r_plugin.demos import planners as planners_mod
     from genh2r_plugin.demos.writer import (
-        FPS,
         add_object_motions,
         dataset_features,
         frame_from_step,

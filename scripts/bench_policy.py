@@ -267,7 +267,8 @@ def bench_loading(frames: list[dict], past_frames: bool, stock: bool, samples: i
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     import genh2r_plugin.policies.genh2r  # noqa: F401  (the Arrow reading, as plugin discovery applies it)
-    from genh2r_plugin.demos.writer import FPS, dataset_features
+    from genh2r_plugin.constants import FPS
+    from genh2r_plugin.demos.writer import dataset_features
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "ds"

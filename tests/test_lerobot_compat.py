@@ -11,7 +11,8 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 import genh2r_plugin.policies.genh2r  # noqa: F401  (applies the patches, as plugin discovery does)
 from genh2r_plugin import lerobot_compat
-from genh2r_plugin.demos.writer import FPS, dataset_features
+from genh2r_plugin.constants import FPS
+from genh2r_plugin.demos.writer import dataset_features
 from genh2r_plugin.policies.genh2r.processor_genh2r import TRAINING_TARGETS
 
 

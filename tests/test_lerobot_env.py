@@ -82,7 +82,7 @@ def test_episodes_play_the_scene_range_in_order_and_each_run_writes_handover_met
 def test_each_episode_records_its_first_close_command(tmp_path):
     """The gripper's first close command (action[6] < 0) and the release are timed per episode, so the
     metrics can tell a failed approach from a failed grasp."""
-    from genh2r_plugin.demos.writer import CONTROL_DT
+    from genh2r_plugin.constants import CONTROL_DT
 
     cfg = GenH2REnv(split="simple_test", num_scenes=1, episode_length=4, metrics_dir=str(tmp_path))
     vec = cfg.create_envs(n_envs=1)["genh2r"][0]

@@ -6,8 +6,8 @@ import numpy as np
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from genh2r_plugin.constants import FPS
 from genh2r_plugin.demos.writer import (
-    FPS,
     add_object_motions,
     dataset_features,
     frame_from_step,

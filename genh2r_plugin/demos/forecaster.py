@@ -24,12 +24,12 @@ from safetensors.torch import load_file, save_file
 from scipy.spatial.transform import Rotation
 from torch import nn
 
+from ..constants import CONTROL_DT
 from ..geometry import quat_to_matrix
 from ..scenes.trajectories import Trajectory, object_poses_at
 
 log = logging.getLogger("genh2r.forecaster")
 
-CONTROL_DT = 0.13
 VERSION = 1
 
 

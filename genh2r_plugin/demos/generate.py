@@ -27,6 +27,8 @@ from typing import Protocol
 
 import numpy as np
 
+from ..constants import ENV_ID
+
 log = logging.getLogger("genh2r.generate")
 
 # Experts by name: the three planners of demos/planners.py, and "scripted", the privileged reference
@@ -224,9 +226,7 @@ def run_episode(
     if key not in _WORKER_ENV:
         _WORKER_ENV.clear()
         size = {"camera_size": wrist_rgb} if wrist_rgb else {}  # as GenH2RGymEnv does for --env.wrist_pixels
-        _WORKER_ENV[key] = gym.make(
-            "GenH2R-Handover-v0", split=split, camera=camera, num_points=num_points, **size
-        )
+        _WORKER_ENV[key] = gym.make(ENV_ID, split=split, camera=camera, num_points=num_points, **size)
     env = _WORKER_ENV[key]
     t0 = time.perf_counter()
     obs, info = env.reset(options={"scene_index": index})
@@ -450,8 +450,9 @@ def generate(cfg: GenerateConfig) -> dict:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
+    from ..constants import FPS
     from ..lerobot_compat import skip_image_embedding_without_images
-    from .writer import FPS, dataset_features
+    from .writer import dataset_features
 
     cfg.validate()
     skip_image_embedding_without_images()

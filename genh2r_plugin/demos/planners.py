@@ -25,6 +25,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..constants import CONTROL_DT
 from ..geometry import bounded_action, make_pose
 from ..post_grasp import PostGrasp
 from ..scenes.hand import hand_mesh
@@ -41,7 +42,6 @@ PLANNERS = ("destination", "dense", "landmark")
 # grasp is reachable the label steps toward the ready pose instead of standing still.
 LABEL_VERSION = 2
 ENDPOINTS = ("forecast", "true", "none")
-CONTROL_DT = 0.13
 
 
 @dataclass(frozen=True)

@@ -19,14 +19,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..constants import TASK
 from ..geometry import invert_pose
 from ..observation import POSE_NAMES, policy_observation, pose_vector
 from ..policies.genh2r.flow import MOTION_HISTORY, ObjectMotionTracker, pose_to_matrix
 from ..policies.genh2r.processor_genh2r import GenH2RPointCloudProcessorStep
 
-CONTROL_DT = 0.13
-FPS = 1.0 / CONTROL_DT
-TASK = "take the object from the person's hand and bring it to the goal"
 WRIST_IMAGE_KEY = "observation.images.wrist"  # lerobot-eval's name for the env's ``pixels/wrist``
 
 

@@ -1,6 +1,6 @@
 """GenH2R-Sim: a SceneSpec brought to life in ManiSkill3/SAPIEN, with HandoverSim's rules."""
 
-ENV_ID = "GenH2R-Handover-v0"
+from ..constants import ENV_ID  # noqa: F401  (genh2r_plugin.sim.ENV_ID)
 
 
 def register() -> None:

@@ -16,11 +16,11 @@ from enum import IntEnum
 
 import numpy as np
 
-T_MAX = 13.0
+from ..constants import GOAL_CENTER, GOAL_RADIUS, T_MAX
+
 RELEASE_CONTACT_TIME = 0.1
 SUCCESS_HOLD_TIME = 0.1
-GOAL_CENTER = np.array([0.61, -0.20, 1.25])
-GOAL_RADIUS = 0.15
+GOAL_CENTER = np.array(GOAL_CENTER)
 
 
 class Outcome(IntEnum):

@@ -29,6 +29,7 @@ from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs import Actor
 from mani_skill.utils.structs.types import SimConfig
 
+from ..constants import CONTROL_DT, ENV_ID
 from ..geometry import matrix_to_quat, pose_from_pq, quat_multiply, quat_rotate, transform_points
 from ..scenes import SceneSpec, check_split, make_scene
 from ..scenes.hand import hand_mesh, hand_primitives
@@ -40,7 +41,6 @@ from .agent import CONTROL_MODE, READY_QPOS, ROBOT_BASE_POSITION, ROBOT_BASE_QUA
 from .assets import finger_mesh, mesh_files
 from .rules import GOAL_CENTER, HandoverRules, Outcome, Reading
 
-CONTROL_DT = 0.13
 SIM_FREQ = 200
 SUBSTEPS = 26  # SIM_FREQ * CONTROL_DT
 COLLECT_EVERY = 10  # scene rebuilds between full garbage collections (HandoverEnv._clear)
@@ -61,7 +61,7 @@ def _sapien_to_matrix(pose: sapien.Pose) -> np.ndarray:
     return pose_from_pq(np.asarray(pose.p, np.float64), np.asarray(pose.q, np.float64))
 
 
-@register_env("GenH2R-Handover-v0", max_episode_steps=MAX_EPISODE_STEPS)
+@register_env(ENV_ID, max_episode_steps=MAX_EPISODE_STEPS)
 class HandoverEnv(BaseEnv):
     """Human-to-robot handover with a procedural object and hand (GenH2R-Sim, HandoverSim rules).
 

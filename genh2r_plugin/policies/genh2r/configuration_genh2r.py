@@ -8,9 +8,8 @@ from dataclasses import dataclass, field
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim.optimizers import AdamConfig
 
+from ...constants import GOAL_CENTER, OBS_POINTCLOUD
 from .flow import ICP_SETTINGS, MOTION_HISTORY
-
-OBS_POINTCLOUD = "observation.pointcloud"
 
 
 @PreTrainedConfig.register_subclass("genh2r")
@@ -65,7 +64,7 @@ class GenH2RConfig(PreTrainedConfig):
     close_steps: int = 4
     retreat_steps: int = 3
     carry_step: float = 0.03
-    goal_position: tuple[float, float, float] = (0.61, -0.2, 1.25)  # the task's goal centre
+    goal_position: tuple[float, float, float] = GOAL_CENTER
 
     # Training preset (paper: Adam, lr 1e-3, weight decay 1e-4, batch 256)
     optimizer_lr: float = 1e-3

@@ -18,8 +18,9 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor, nn
 
+from ...constants import FUTURE_OBJECT_POSES, OBS_POINTCLOUD, PAST_OBJECT_MOTION
 from ...post_grasp import GRIPPER_OPEN, PostGrasp
-from .configuration_genh2r import OBS_POINTCLOUD, GenH2RConfig
+from .configuration_genh2r import GenH2RConfig
 from .flow import (
     ObjectMotionTracker,
     coordinates_in_past,
@@ -31,7 +32,7 @@ from .flow import (
     transform,
 )
 from .pointnet2 import PointNet2Encoder
-from .processor_genh2r import FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION, training_targets_are_kept
+from .processor_genh2r import training_targets_are_kept
 
 MIN_HAND_POINTS = 10  # fewer hand points in a frame leave the last seen hand centre as it was
 

@@ -24,10 +24,9 @@ from lerobot.processor import (
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 
 from ... import lerobot_compat
-from .configuration_genh2r import OBS_POINTCLOUD, GenH2RConfig
+from ...constants import FUTURE_OBJECT_POSES, OBS_POINTCLOUD, PAST_OBJECT_MOTION
+from .configuration_genh2r import GenH2RConfig
 
-FUTURE_OBJECT_POSES = "future_object_poses"
-PAST_OBJECT_MOTION = "past_object_motion"
 TRAINING_TARGETS = (FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION)  # dataset columns that are not observations
 
 
