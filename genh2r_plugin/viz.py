@@ -241,8 +241,8 @@ def record_episode(
     from tqdm import tqdm
 
     from .demos.planners import PLANNERS, HandoverPlanner, PlannerConfig
+    from .demos.scripted import ScriptedHandover
     from .sim.rules import Outcome
-    from .sim.scripted import ScriptedHandover
 
     env = _make_env(split, camera)
     obs, info = env.reset(options={"scene_index": index})

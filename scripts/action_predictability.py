@@ -50,7 +50,7 @@ def _grasp_in_tcp(tcp, obj, action, episode) -> torch.Tensor:
     """(frames, 12) the grasp each episode's expert closed on (the TCP at its first close, held in the
     object's frame), as seen from the current TCP: rotation and translation rows. Zero where it never
     closed."""
-    from genh2r_plugin.policies.genh2r.flow import invert
+    from genh2r_plugin.motion import invert
 
     out = torch.zeros(len(tcp), 12)
     for e in episode.unique():
@@ -70,7 +70,7 @@ def features(d: dict[str, np.ndarray], inputs: str = "privileged") -> tuple[torc
     and hand poses in the end-effector frame, the next 3 object poses, the joints, the time step; ``poses``:
     the two poses only; ``grasp``: the privileged inputs plus the grasp the expert ended up closing on
     (how much of the error is the expert's choice of grasp)."""
-    from genh2r_plugin.policies.genh2r.flow import invert, pose_to_matrix
+    from genh2r_plugin.motion import invert, pose_to_matrix
 
     if inputs not in INPUTS:
         raise ValueError(f"inputs must be one of {INPUTS}, got {inputs!r}")
@@ -94,7 +94,7 @@ def features(d: dict[str, np.ndarray], inputs: str = "privileged") -> tuple[torc
 
 def point_error(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """The policy's loss between two batches of 6D actions."""
-    from genh2r_plugin.policies.genh2r.flow import delta_to_matrix
+    from genh2r_plugin.motion import delta_to_matrix
     from genh2r_plugin.policies.genh2r.modeling_genh2r import point_matching_distance
 
     return point_matching_distance(delta_to_matrix(a), delta_to_matrix(b))

@@ -43,13 +43,13 @@ def time_split(split: str, planner: str, scenes: list[int]) -> dict:
     from genh2r_plugin.constants import FPS
     from genh2r_plugin.demos import ik as ik_mod
     from genh2r_plugin.demos import planners as planners_mod
+    from genh2r_plugin.demos.scripted import ScriptedHandover
     from genh2r_plugin.demos.writer import (
         add_object_motions,
         dataset_features,
         frame_from_step,
     )
     from genh2r_plugin.lerobot_compat import skip_image_embedding_without_images
-    from genh2r_plugin.sim.scripted import ScriptedHandover
 
     torch.set_num_threads(1)
     skip_image_embedding_without_images()  # as genh2r-generate does

@@ -32,8 +32,8 @@ def record_episode(split: str, index: int) -> list[dict]:
     import gymnasium as gym
 
     import genh2r_plugin  # noqa: F401
+    from genh2r_plugin.demos.scripted import ScriptedHandover
     from genh2r_plugin.demos.writer import add_object_motions, frame_from_step
-    from genh2r_plugin.sim.scripted import ScriptedHandover
 
     env = gym.make("GenH2R-Handover-v0", split=split, camera="raycast")
     obs, info = env.reset(options={"scene_index": index})
@@ -72,7 +72,7 @@ def make_policy(device: str, **flags):
 
 
 def bench_inference(frames: list[dict], device: str, repeats: int, padded: bool = False, **flags) -> dict:
-    from genh2r_plugin.policies.genh2r import flow
+    from genh2r_plugin import motion as flow
 
     policy, pre = make_policy(device, **flags)
     if padded:

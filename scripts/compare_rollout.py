@@ -59,7 +59,7 @@ def expert_episodes(root: Path, limit: int) -> list[dict]:
 @torch.no_grad()
 def open_loop(policy, episode: dict) -> dict | None:
     """The network on the expert's frames before its close, with the stored flow it was trained on."""
-    from genh2r_plugin.policies.genh2r.flow import delta_to_matrix, pose_to_matrix
+    from genh2r_plugin.motion import delta_to_matrix, pose_to_matrix
     from genh2r_plugin.policies.genh2r.modeling_genh2r import point_matching_distance
     from genh2r_plugin.policies.genh2r.processor_genh2r import network_batch
 

@@ -49,7 +49,7 @@ def load(root: Path) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Te
 
 
 def label_noise(action: torch.Tensor, episode: torch.Tensor, dart: torch.Tensor) -> list[dict]:
-    from genh2r_plugin.policies.genh2r.flow import delta_to_matrix
+    from genh2r_plugin.motion import delta_to_matrix
     from genh2r_plugin.policies.genh2r.modeling_genh2r import point_matching_distance
 
     def error(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

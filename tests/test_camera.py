@@ -8,8 +8,9 @@ import pytest
 from scipy.spatial import cKDTree
 
 from genh2r_plugin.geometry import transform_points
-from genh2r_plugin.scenes.hand import SignedDistance, hand_mesh
+from genh2r_plugin.scenes.hand import hand_mesh
 from genh2r_plugin.scenes.objects.library import object_mesh
+from genh2r_plugin.scenes.sdf import SignedDistance
 from genh2r_plugin.sim.camera import LABEL_HAND, LABEL_OBJECT
 from genh2r_plugin.sim.render_check import has_render_device
 

@@ -6,18 +6,17 @@ import numpy as np
 import pytest
 import trimesh
 
-from genh2r_plugin.demos.grasps import (
+from genh2r_plugin.scenes import make_scene
+from genh2r_plugin.scenes.grasps import (
     MAX_OPENING,
     MIN_GRASPS,
     closing_region_points,
-    filter_against_hand,
     gripper_points,
     object_grasps,
-    scene_grasps,
 )
-from genh2r_plugin.scenes import make_scene
-from genh2r_plugin.scenes.hand import SignedDistance, hand_mesh
+from genh2r_plugin.scenes.hand import filter_against_hand, hand_mesh, scene_grasps
 from genh2r_plugin.scenes.objects.library import object_mesh
+from genh2r_plugin.scenes.sdf import SignedDistance
 
 
 def test_grasps_are_antipodal_collision_free_and_cached(tmp_path, monkeypatch):

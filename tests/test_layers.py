@@ -31,17 +31,6 @@ LAYERS = {
     "__init__": 5,  # the package's __init__ registers the task
 }
 
-# Imports that go up a layer today, each to be removed by moving the shared code down (issue 27).
-# A new upward import fails; one listed here that no longer exists fails too, so the list only shrinks.
-KNOWN_UPWARD = {
-    ("scenes/hand.py", "demos.grasps"),
-    ("sim/scripted.py", "demos.ik"),
-    ("sim/scripted.py", "demos.planners"),
-    ("demos/writer.py", "policies.genh2r.flow"),
-    ("demos/writer.py", "policies.genh2r.processor_genh2r"),
-}
-
-
 def _layer_of(parts: tuple[str, ...]) -> int:
     name = parts[0].removesuffix(".py")
     if name not in LAYERS:
@@ -74,19 +63,11 @@ def _imports(path: Path) -> list[tuple[int, str]]:
 
 
 def test_no_module_imports_a_higher_layer():
-    upward, seen_known = [], set()
+    upward = []
     for path in sorted(PACKAGE.rglob("*.py")):
         rel = path.relative_to(PACKAGE)
         own = _layer_of(rel.parts)
         for line, module in _imports(path):
-            if _layer_of(tuple(module.split("."))) <= own:
-                continue
-            key = (rel.as_posix(), module)
-            if key in KNOWN_UPWARD:
-                seen_known.add(key)
-            else:
+            if _layer_of(tuple(module.split("."))) > own:
                 upward.append(f"genh2r_plugin/{rel.as_posix()}:{line} imports {module} (a higher layer)")
     assert not upward, "\n".join(upward)
-    assert seen_known == KNOWN_UPWARD, (
-        f"no longer imported, drop from KNOWN_UPWARD: {KNOWN_UPWARD - seen_known}"
-    )

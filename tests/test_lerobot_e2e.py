@@ -277,7 +277,7 @@ def test_action_predictability_given_the_grasp_reads_a_generated_dataset(tiny_da
     import numpy as np
     import torch
 
-    from genh2r_plugin.policies.genh2r.flow import pose_to_matrix
+    from genh2r_plugin.motion import pose_to_matrix
 
     path = Path(__file__).parents[1] / "scripts" / "action_predictability.py"
     spec = importlib.util.spec_from_file_location("action_predictability", path)

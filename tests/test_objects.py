@@ -9,7 +9,6 @@ import pytest
 from genh2r_plugin.scenes.hand import (
     FINGER_RADIUS,
     PENETRATION_TOL,
-    SignedDistance,
     finger_segments,
     hand_mesh,
     object_hand_grasp,
@@ -18,6 +17,7 @@ from genh2r_plugin.scenes.hand import (
 from genh2r_plugin.scenes.objects.collision import convex_parts
 from genh2r_plugin.scenes.objects.library import NUM_OBJECTS, family_of, object_mesh, object_spec
 from genh2r_plugin.scenes.objects.procedural import FAMILIES, HELD_OUT_FAMILIES, SEEN_FAMILIES
+from genh2r_plugin.scenes.sdf import SignedDistance
 
 # One id of each family: seen families are id % 8, held-out ones start at 10,000.
 FAMILY_IDS = {family_of(i): i for i in [*range(8), 10_000, 10_001]}

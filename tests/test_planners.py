@@ -85,7 +85,8 @@ def test_unknown_planner_is_a_clear_error():
 def test_obstacle_distance_is_exact_near_and_a_lower_bound_far():
     from genh2r_plugin.demos.optimizer import mesh_obstacle
     from genh2r_plugin.scenes import make_scene
-    from genh2r_plugin.scenes.hand import SignedDistance, hand_mesh
+    from genh2r_plugin.scenes.hand import hand_mesh
+    from genh2r_plugin.scenes.sdf import SignedDistance
 
     mesh = hand_mesh(make_scene("t0_test", 3).hand)
     pose = make_pose(np.eye(3)[[1, 2, 0]], [0.4, 0.1, 1.0])

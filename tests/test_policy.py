@@ -9,7 +9,7 @@ import pytest
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
-from genh2r_plugin.policies.genh2r import flow
+from genh2r_plugin import motion as flow
 from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
 from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy, closing_region_count
 from genh2r_plugin.policies.genh2r.processor_genh2r import GenH2RPointCloudProcessorStep

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from genh2r_plugin.demos.scripted import ScriptedHandover, servo_action
 from genh2r_plugin.geometry import make_pose, transform_points
 from genh2r_plugin.sim.rules import Outcome
-from genh2r_plugin.sim.scripted import ScriptedHandover, servo_action
 from genh2r_plugin.sim.task import CONTROL_DT, MAX_EPISODE_STEPS, STOP_DISTANCE
 
 EASY_SCENE = 4  # simple_test scene 4: a 7 cm box the scripted reference grasps

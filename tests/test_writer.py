@@ -7,14 +7,14 @@ import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from genh2r_plugin.constants import FPS
+from genh2r_plugin.demos.scripted import ScriptedHandover
 from genh2r_plugin.demos.writer import (
     add_object_motions,
     dataset_features,
     frame_from_step,
 )
+from genh2r_plugin.motion import invert, pose_to_matrix, transform
 from genh2r_plugin.observation import decode_pointcloud, encode_pointcloud
-from genh2r_plugin.policies.genh2r.flow import invert, pose_to_matrix, transform
-from genh2r_plugin.sim.scripted import ScriptedHandover
 
 
 def test_pointcloud_encoding_loses_under_a_millimetre():

@@ -32,7 +32,7 @@ from ..constants import ENV_ID
 log = logging.getLogger("genh2r.generate")
 
 # Experts by name: the three planners of demos/planners.py, and "scripted", the privileged reference
-# of genh2r_plugin.sim.scripted (no planning; for smoke runs).
+# of genh2r_plugin.demos.scripted (no planning; for smoke runs).
 EXPERTS = ("destination", "dense", "landmark", "scripted")
 STATE_FILE = "generation_state.json"
 STATE_FORMAT = 2  # with checkpoints (demos/checkpoint.py)
@@ -217,8 +217,8 @@ def run_episode(
     import genh2r_plugin  # noqa: F401
 
     from ..sim.rules import Outcome
-    from ..sim.scripted import ScriptedHandover
     from .planners import HandoverPlanner, PlannerConfig
+    from .scripted import ScriptedHandover
     from .writer import add_object_motions, frame_from_step
 
     torch.set_num_threads(1)

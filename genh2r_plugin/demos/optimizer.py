@@ -15,7 +15,7 @@ import numpy as np
 import trimesh
 
 from ..geometry import box_distance
-from ..scenes.hand import SignedDistance
+from ..scenes.sdf import SignedDistance
 
 
 @dataclass

@@ -28,12 +28,11 @@ import numpy as np
 from ..constants import CONTROL_DT
 from ..geometry import bounded_action, make_pose
 from ..post_grasp import PostGrasp
-from ..scenes.hand import hand_mesh
+from ..scenes.hand import hand_mesh, scene_grasps
 from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
 from ..sim.agent import READY_QPOS
 from ..sim.rules import GOAL_CENTER
-from .grasps import scene_grasps
 from .ik import ArmIK
 from .optimizer import Obstacle, RobotPoints, clearance, mesh_obstacle, optimize_path, resample_path
 

@@ -19,11 +19,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..constants import TASK
+from ..constants import OBS_POINTCLOUD, TASK
 from ..geometry import invert_pose
+from ..motion import MOTION_HISTORY, ObjectMotionTracker, network_pointcloud, pose_to_matrix
 from ..observation import POSE_NAMES, policy_observation, pose_vector
-from ..policies.genh2r.flow import MOTION_HISTORY, ObjectMotionTracker, pose_to_matrix
-from ..policies.genh2r.processor_genh2r import GenH2RPointCloudProcessorStep
 
 WRIST_IMAGE_KEY = "observation.images.wrist"  # lerobot-eval's name for the env's ``pixels/wrist``
 
@@ -105,10 +104,8 @@ def add_object_motions(frames: list[dict]) -> list[dict]:
     import torch
 
     tracker = ObjectMotionTracker()
-    to_network = GenH2RPointCloudProcessorStep()
     for f in frames:
-        pc = to_network.observation({to_network.key: torch.from_numpy(f["observation.pointcloud"])})
-        pc = pc[to_network.key]
+        pc = network_pointcloud(torch.from_numpy(f[OBS_POINTCLOUD])[None])
         tcp = pose_to_matrix(torch.from_numpy(f["observation.state"][-7:]))[None]
         motions = tracker.update(tracker.see(pc, tcp), tcp)[0].double().numpy()
         f["past_object_motion"] = np.stack([pose_vector(m) for m in motions]).astype(np.float32)

@@ -23,6 +23,8 @@ import numpy as np
 import trimesh
 
 from ..geometry import axis_angle_to_matrix, make_pose, transform_points, unit_vector
+from .grasps import GRASP_VERSION, NUM_SAMPLED, closing_region_points, gripper_points, object_grasps
+from .sdf import SignedDistance
 
 log = logging.getLogger(__name__)
 
@@ -162,55 +164,6 @@ def hand_mesh(grasp: HandGrasp) -> trimesh.Trimesh:
     return trimesh.util.concatenate(parts)
 
 
-class SignedDistance:
-    """Signed distance to a watertight mesh (negative inside), backed by Open3D's RaycastingScene."""
-
-    def __init__(self, mesh: trimesh.Trimesh):
-        import open3d as o3d
-
-        self.bounds = np.asarray(mesh.bounds, np.float64)  # (2, 3), for cheap lower bounds
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(
-            o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-            o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)),
-        )
-
-    def __call__(self, points: np.ndarray) -> np.ndarray:
-        import open3d as o3d
-
-        flat = np.asarray(points, np.float32).reshape(-1, 3)
-        d = self._scene.compute_signed_distance(o3d.core.Tensor(flat), nsamples=3).numpy()
-        return d.reshape(points.shape[:-1])
-
-    def lower_bound(self, points: np.ndarray) -> np.ndarray:
-        """The distance to the mesh's bounding box: never more than the distance to the mesh itself."""
-        from ..geometry import box_distance
-
-        centre, half = self.bounds.mean(axis=0), (self.bounds[1] - self.bounds[0]) / 2
-        return box_distance(np.asarray(points) - centre, half)
-
-    def distance_and_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Signed distance (P,) and its unit gradient (P, 3) from one closest-point query per point.
-
-        The sign comes from the closest face's normal, or from ray parity where the closest point is
-        on an edge or a vertex (the normal is then ambiguous); ~10x cheaper than ``__call__`` with
-        finite differences, which is what trajectory optimisation needs.
-        """
-        import open3d as o3d
-
-        flat = np.asarray(points, np.float32).reshape(-1, 3)
-        ans = self._scene.compute_closest_points(o3d.core.Tensor(flat))
-        diff = flat - ans["points"].numpy()
-        dist = np.linalg.norm(diff, axis=1)
-        along = np.einsum("ij,ij->i", diff, ans["primitive_normals"].numpy())
-        sign = np.where(along < 0, -1.0, 1.0)
-        unsure = np.abs(along) < 0.1 * dist  # closest to an edge or a vertex: ask ray parity instead
-        if unsure.any():
-            sign[unsure] = np.where(self(flat[unsure]) < 0, -1.0, 1.0)
-        grad = sign[:, None] * diff / np.maximum(dist, 1e-9)[:, None]
-        return sign * dist, grad
-
-
 def _frame_from_normal(normal: np.ndarray, roll: float) -> np.ndarray:
     """A rotation whose z axis is ``normal`` and whose x axis is rolled by ``roll`` about it."""
     z = normal / np.linalg.norm(normal)
@@ -312,9 +265,7 @@ def _hand_grasp_from_json(text: str) -> HandGrasp:
 
 
 def _count_free_robot_grasps(object_id: int) -> Callable[[HandGrasp], int]:
-    from ..demos.grasps import filter_against_hand, object_grasps  # the robot's grasps, cached per object
-
-    grasps = object_grasps(object_id)
+    grasps = object_grasps(object_id)  # the robot's grasps, cached per object
     return lambda hand: len(filter_against_hand(grasps, hand))
 
 
@@ -326,7 +277,9 @@ def object_hand_grasp(object_id: int, grasp_index: int) -> HandGrasp:
     from .objects.library import object_mesh, object_rng
 
     mesh = object_mesh(object_id)
-    path = cache_dir() / "hand_grasps" / f"{mesh_hash(mesh)}_v{HAND_GRASP_VERSION}_{grasp_index}.json"
+    # the solver's version and that of the robot grasps it counts (their sampler and number)
+    versions = f"v{HAND_GRASP_VERSION}_g{GRASP_VERSION}x{NUM_SAMPLED}"
+    path = cache_dir() / "hand_grasps" / f"{mesh_hash(mesh)}_{versions}_{grasp_index}.json"
     if path.exists():
         try:
             return _hand_grasp_from_json(path.read_text())
@@ -347,3 +300,30 @@ def object_hand_grasp(object_id: int, grasp_index: int) -> HandGrasp:
     tmp.write_text(json.dumps(asdict(grasp)))
     os.replace(tmp, path)
     return grasp
+
+
+def filter_against_hand(grasps: np.ndarray, hand_grasp, clearance: float = 0.006) -> np.ndarray:
+    """Grasps whose open gripper, and the region its fingers sweep when closing, keep ``clearance``
+    from the person's hand (grasps and hand both in the object frame; the hand's exact distance, from
+    the box and capsules the simulator collides with)."""
+    if len(grasps) == 0:
+        return grasps
+    T = hand_grasp.T_obj_hand
+    # the closing region first: it is where a hand holding the object usually is, so most blocked
+    # grasps are found after a few points and the rest are only checked for the grasps still clear
+    gpts = np.concatenate([closing_region_points(), gripper_points()])
+    alive, prims = np.arange(len(grasps)), hand_primitives(hand_grasp)
+    for chunk in np.array_split(gpts, 8):
+        g = grasps[alive]
+        world = np.einsum("nij,pj->npi", g[:, :3, :3], chunk) + g[:, None, :3, 3]
+        local = (world - T[:3, 3]) @ T[:3, :3]  # into the hand frame
+        alive = alive[hand_distance(hand_grasp, local, prims).min(axis=1) > clearance]
+        if len(alive) == 0:
+            break
+    return grasps[alive]
+
+
+@functools.lru_cache(maxsize=1024)
+def scene_grasps(object_id: int, hand_grasp) -> np.ndarray:
+    """Candidate grasps for one scene: the object's grasps that stay clear of the person's hand."""
+    return filter_against_hand(object_grasps(object_id), hand_grasp)

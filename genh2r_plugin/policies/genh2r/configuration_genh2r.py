@@ -9,7 +9,7 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim.optimizers import AdamConfig
 
 from ...constants import GOAL_CENTER, OBS_POINTCLOUD
-from .flow import ICP_SETTINGS, MOTION_HISTORY
+from ...motion import ICP_SETTINGS, MOTION_HISTORY
 
 
 @PreTrainedConfig.register_subclass("genh2r")
@@ -55,7 +55,7 @@ class GenH2RConfig(PreTrainedConfig):
 
     # The grasp rule (GA-DDPG heuristic): points in the closing region -> close, retreat, carry to goal.
     # The region is in the cloud's frame, the TCP (origin between the fingertips, +z the approach): the
-    # finger pads' span (``demos.grasps.closing_region_points``: z -4.5..0 cm, y +-4 cm) plus 1 cm ahead.
+    # finger pads' span (``scenes.grasps.closing_region_points``: z -4.5..0 cm, y +-4 cm) plus 1 cm ahead.
     # The z 6..11 cm used before (GA-DDPG's) fits only from the hand link, 10.34 cm behind the TCP.
     grasp_min_points: int = 50
     closing_region_z: tuple[float, float] = (-0.045, 0.01)

@@ -109,7 +109,7 @@ def imitation_error(policy, pre, root: Path, episodes: list[int] | None = None, 
 def mean_action_error(mean_of: torch.Tensor, actions: torch.Tensor, policy) -> float | None:
     """The same distance for always answering the mean of the expert actions ``mean_of`` (F, 6): what a
     policy that learnt nothing of the scene scores."""
-    from .flow import delta_to_matrix
+    from ...motion import delta_to_matrix
     from .modeling_genh2r import point_matching_distance
 
     if not len(mean_of) or not len(actions):

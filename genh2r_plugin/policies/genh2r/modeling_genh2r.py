@@ -19,9 +19,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor, nn
 
 from ...constants import FUTURE_OBJECT_POSES, OBS_POINTCLOUD, PAST_OBJECT_MOTION
-from ...post_grasp import GRIPPER_OPEN, PostGrasp
-from .configuration_genh2r import GenH2RConfig
-from .flow import (
+from ...motion import (
     ObjectMotionTracker,
     coordinates_in_past,
     delta_to_matrix,
@@ -31,6 +29,8 @@ from .flow import (
     pose_to_matrix,
     transform,
 )
+from ...post_grasp import GRIPPER_OPEN, PostGrasp
+from .configuration_genh2r import GenH2RConfig
 from .pointnet2 import PointNet2Encoder
 from .processor_genh2r import training_targets_are_kept
 

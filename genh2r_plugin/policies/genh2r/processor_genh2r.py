@@ -25,6 +25,7 @@ from lerobot.processor.factory import make_default_policy_processor_steps, make_
 
 from ... import lerobot_compat
 from ...constants import FUTURE_OBJECT_POSES, OBS_POINTCLOUD, PAST_OBJECT_MOTION
+from ...motion import network_pointcloud
 from .configuration_genh2r import GenH2RConfig
 
 TRAINING_TARGETS = (FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION)  # dataset columns that are not observations
@@ -48,11 +49,7 @@ class GenH2RPointCloudProcessorStep(ObservationProcessorStep):
         pc = torch.as_tensor(pc)
         if pc.ndim == 2:  # one unbatched frame: LeRobot's batch step only batches vectors and images
             pc = pc[None]
-        label = pc[..., 3]
-        observation[self.key] = torch.cat(
-            [pc[..., :3].float() / 1000.0, (label == 1).float()[..., None], (label == 2).float()[..., None]],
-            -1,
-        )
+        observation[self.key] = network_pointcloud(pc)
         return observation
 
     def get_config(self) -> dict[str, Any]:

@@ -1,5 +1,9 @@
 """The 4D input of the policy: each current point's coordinates in the past frames, from ICP.
 
+Shared by the dataset writer (which stores the tracker's motions with every frame) and the policy (which
+runs the same tracker at run time), so both live below them: the network's cloud layout
+(``network_pointcloud``), the object motion tracker, and the pose helpers they use.
+
 Between the current and each past object cloud (both in the world frame, so the robot's own motion
 cancels) a batched point-to-point ICP finds the rigid motion of the object; applying its inverse to
 every current point and mapping back to the current end-effector frame gives where that point was.
@@ -10,6 +14,15 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor
+
+
+def network_pointcloud(pc: Tensor) -> Tensor:
+    """(..., N, 4) stored cloud (xyz in mm, label: 1 object, 2 hand) -> (..., N, 5) float32 metres +
+    one-hot (object, hand): the layout the tracker and the network read."""
+    label = pc[..., 3]
+    return torch.cat(
+        [pc[..., :3].float() / 1000.0, (label == 1).float()[..., None], (label == 2).float()[..., None]], -1
+    )
 
 
 def quat_to_matrix(q: Tensor) -> Tensor:

@@ -1,5 +1,7 @@
 """Parallel-jaw grasps for the Panda gripper: antipodal sampling on the mesh, a collision check of the
-gripper against the object, cached per object; then filtered per scene against the person's hand.
+gripper against the object, cached per object (as ACRONYM gives a grasp set per object). The person's
+hand then filters them per scene (``scenes.hand.scene_grasps``), and the hand's own solver counts the
+ones it leaves free.
 
 A grasp is a TCP pose (4x4, object frame): +z is the approach direction, +y the finger-closing axis,
 the origin midway between the finger pads. ACRONYM is not available here, so this sampler is the
@@ -15,8 +17,8 @@ import os
 import numpy as np
 import trimesh
 
-from ..scenes.hand import SignedDistance, hand_distance, hand_primitives
-from ..scenes.objects.collision import cache_dir, mesh_hash
+from .objects.collision import cache_dir, mesh_hash
+from .sdf import SignedDistance
 
 log = logging.getLogger(__name__)
 
@@ -24,6 +26,7 @@ MAX_OPENING = 0.08
 FRICTION_CONE = np.arctan(0.5)  # half-angle of the friction cone for mu = 0.5
 MIN_GRASPS = 200
 NUM_SAMPLED = 600  # candidates kept per object before the per-scene hand filter
+GRASP_VERSION = 2  # bump when the sampler changes: cached grasps (and hand grasps) are keyed by it
 
 
 def gripper_points(opening: float = MAX_OPENING) -> np.ndarray:
@@ -124,10 +127,10 @@ def sample_antipodal_grasps(
 @functools.lru_cache(maxsize=256)
 def object_grasps(object_id: int) -> np.ndarray:
     """The object's candidate grasps (object frame), sampled once and cached on disk by mesh content."""
-    from ..scenes.objects.library import object_mesh, object_rng
+    from .objects.library import object_mesh, object_rng
 
     mesh = object_mesh(object_id)
-    path = cache_dir() / "grasps" / f"{mesh_hash(mesh)}_v2_{NUM_SAMPLED}.npy"
+    path = cache_dir() / "grasps" / f"{mesh_hash(mesh)}_v{GRASP_VERSION}_{NUM_SAMPLED}.npy"
     if path.exists():
         return np.load(path)
     grasps = sample_antipodal_grasps(mesh, object_rng(object_id, "gripper-grasps"), num=NUM_SAMPLED)
@@ -150,30 +153,3 @@ def closing_region_points() -> np.ndarray:
             for z in np.linspace(-0.045, 0.0, 4)
         ]
     )
-
-
-def filter_against_hand(grasps: np.ndarray, hand_grasp, clearance: float = 0.006) -> np.ndarray:
-    """Grasps whose open gripper, and the region its fingers sweep when closing, keep ``clearance``
-    from the person's hand (grasps and hand both in the object frame; the hand's exact distance, from
-    the box and capsules the simulator collides with)."""
-    if len(grasps) == 0:
-        return grasps
-    T = hand_grasp.T_obj_hand
-    # the closing region first: it is where a hand holding the object usually is, so most blocked
-    # grasps are found after a few points and the rest are only checked for the grasps still clear
-    gpts = np.concatenate([closing_region_points(), gripper_points()])
-    alive, prims = np.arange(len(grasps)), hand_primitives(hand_grasp)
-    for chunk in np.array_split(gpts, 8):
-        g = grasps[alive]
-        world = np.einsum("nij,pj->npi", g[:, :3, :3], chunk) + g[:, None, :3, 3]
-        local = (world - T[:3, 3]) @ T[:3, :3]  # into the hand frame
-        alive = alive[hand_distance(hand_grasp, local, prims).min(axis=1) > clearance]
-        if len(alive) == 0:
-            break
-    return grasps[alive]
-
-
-@functools.lru_cache(maxsize=1024)
-def scene_grasps(object_id: int, hand_grasp) -> np.ndarray:
-    """Candidate grasps for one scene: the object's grasps that stay clear of the person's hand."""
-    return filter_against_hand(object_grasps(object_id), hand_grasp)

@@ -11,7 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import MAX_DELTA_POS, MAX_DELTA_ROT, egocentric_delta, make_pose
-from .rules import GOAL_CENTER
+from ..scenes.trajectories import object_pose_at
+from ..sim.rules import GOAL_CENTER
+from .ik import ArmIK
+from .planners import select_grasp
 
 
 def servo_action(
@@ -66,9 +69,6 @@ class ScriptedHandover:
         if self.grasp_in_object is None:
             # Privileged: choose the grasp where the person will stop (the trajectory's end), keep it in
             # the object frame, and follow the object there.
-            from ..demos.ik import ArmIK
-            from ..demos.planners import select_grasp
-            from ..scenes.trajectories import object_pose_at
 
             final = object_pose_at(spec.trajectory, spec.trajectory.duration)
             self.ik = ArmIK(env)
