@@ -101,6 +101,9 @@ def _column_tensor(column: pa.ChunkedArray, shape: tuple[int, ...]) -> Tensor:
 class ArrowTensorFormatter(datasets.formatting.Formatter):
     """Rows, columns and batches of a numeric dataset as tensors, straight from the Arrow buffers."""
 
+    def __init__(self, features=None, token_per_repo_id=None, patches_in_workers=None, **kwargs):
+        super().__init__(features=features, token_per_repo_id=token_per_repo_id)
+
     def _columns(self, pa_table: pa.Table) -> dict[str, Tensor]:
         return {
             name: _column_tensor(col, _feature_shape(self.features[name]))
@@ -120,6 +123,20 @@ class ArrowTensorFormatter(datasets.formatting.Formatter):
 datasets.formatting._register_formatter(ArrowTensorFormatter, TENSOR_FORMAT)
 
 
+class _PatchesInWorkers:
+    """Held in a reading dataset's format: a DataLoader worker started with ``spawn`` (lerobot-train's)
+    unpickles the dataset in a fresh interpreter that never imported the plugin, and unpickling this
+    applies the reading patch there before the dataset reads a frame."""
+
+    def __reduce__(self):
+        return (_patched_worker, ())
+
+
+def _patched_worker() -> _PatchesInWorkers:
+    load_point_cloud_datasets_as_tensors()
+    return _PatchesInWorkers()
+
+
 def load_point_cloud_datasets_as_tensors() -> None:
     """Wrap ``DatasetReader._load_hf_dataset`` so that a point-cloud dataset reads with the torch format,
     and ``_query_hf_dataset`` (the past and future frames of ``delta_timestamps``), which stacks the
@@ -133,7 +150,7 @@ def load_point_cloud_datasets_as_tensors() -> None:
     def _load_hf_dataset(self) -> datasets.Dataset:
         hf_dataset = load(self)
         if reads_as_tensors(self._meta.features):
-            hf_dataset.set_format(TENSOR_FORMAT)
+            hf_dataset.set_format(TENSOR_FORMAT, patches_in_workers=_PatchesInWorkers())
         return hf_dataset
 
     def _query_hf_dataset(self, query_indices: dict[str, list[int]]) -> dict:

@@ -31,6 +31,7 @@ LAYERS = {
     "__init__": 5,  # the package's __init__ registers the task
 }
 
+
 def _layer_of(parts: tuple[str, ...]) -> int:
     name = parts[0].removesuffix(".py")
     if name not in LAYERS:

@@ -96,3 +96,24 @@ def test_image_embedding_is_skipped_only_where_there_is_no_image(monkeypatch):
     )
     dataset_writer.embed_images(images)
     assert calls == [images]  # LeRobot's own embedding still runs for a dataset with images
+
+
+def _read_in_a_fresh_interpreter(blob: bytes) -> tuple[str, tuple[int, ...]]:
+    import pickle
+
+    item = pickle.loads(blob)[3]
+    return str(item["observation.pointcloud"].dtype), tuple(item["observation.pointcloud"].shape)
+
+
+def test_a_spawned_dataloader_worker_reads_as_the_main_process(tmp_path):
+    """lerobot-train's DataLoader workers are spawned: they unpickle the dataset in an interpreter that
+    never imported the plugin, and must read it with the same format and patches."""
+    import multiprocessing as mp
+    import pickle
+
+    root = _write(tmp_path / "ds")
+    delta = {"observation.pointcloud": [-1 / FPS, 0.0]}
+    ds = LeRobotDataset("local/compat", root=root, delta_timestamps=delta)
+    with mp.get_context("spawn").Pool(1) as pool:
+        dtype, shape = pool.apply(_read_in_a_fresh_interpreter, (pickle.dumps(ds),))
+    assert (dtype, shape) == ("torch.int64", (2, 1024, 4))
