@@ -84,15 +84,21 @@ def _feature_shape(feature: Any) -> tuple[int, ...]:
     return (length, *_feature_shape(feature.feature))
 
 
-def _column_tensor(column: pa.ChunkedArray, shape: tuple[int, ...]) -> Tensor:
-    """(rows, *shape) tensor of a numeric column: its values, unnested, typed as LeRobot's reading types
-    them (integers int64, floats float32, as ``torch.tensor`` makes them from Python numbers)."""
+def column_array(column: pa.ChunkedArray, shape: tuple[int, ...]) -> np.ndarray:
+    """(rows, *shape) numpy array of a numeric Arrow column (scalars, fixed-length lists or datasets'
+    ArrayND), from its values buffer: no Python objects per element."""
     arr = column.chunk(0) if column.num_chunks == 1 else column.combine_chunks()
     if isinstance(arr, pa.ExtensionArray):  # datasets' ArrayND: lists of lists
         arr = arr.storage
     while pa.types.is_list(arr.type) or pa.types.is_fixed_size_list(arr.type):
         arr = arr.flatten()
-    values = arr.to_numpy(zero_copy_only=False).reshape(len(column), *shape)
+    return arr.to_numpy(zero_copy_only=False).reshape(len(column), *shape)
+
+
+def _column_tensor(column: pa.ChunkedArray, shape: tuple[int, ...]) -> Tensor:
+    """``column_array`` typed as LeRobot's reading types it (integers int64, floats float32, as
+    ``torch.tensor`` makes them from Python numbers)."""
+    values = column_array(column, shape)
     kind = values.dtype.kind
     dtype = np.int64 if kind in "iu" else np.float32 if kind == "f" else values.dtype
     return torch.from_numpy(values.astype(dtype, copy=True))

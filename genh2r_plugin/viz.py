@@ -19,7 +19,7 @@ from .constants import ENV_ID
 log = logging.getLogger("genh2r.viz")
 
 
-def _pyplot():
+def pyplot():
     """matplotlib's pyplot on the Agg backend: figures go to files, on machines with no display."""
     import matplotlib
 
@@ -31,7 +31,7 @@ def _pyplot():
 
 def point_cloud_image(pc: np.ndarray, size: int = 512, title: str = "") -> np.ndarray:
     """The wrist point cloud (N, 5: xyz in the EE frame + one-hot) as seen along the approach axis."""
-    plt = _pyplot()
+    plt = pyplot()
 
     fig = plt.figure(figsize=(size / 100, size / 100), dpi=100)
     ax = fig.add_axes([0.08, 0.08, 0.88, 0.84])
@@ -60,13 +60,13 @@ def _save(fig, out: Path) -> Path:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return out
 
 
 def plot_success_curves(curves: dict[str, list], out: Path, title: str = "") -> Path:
     """Success(t) against t / T_max for each method (``{label: [EpisodeResult, ...]}``); AS is the area."""
-    plt = _pyplot()
+    plt = pyplot()
 
     from .sim.metrics import compute_metrics, success_curve
 
@@ -102,7 +102,7 @@ def plot_imitation_errors(
     One unnamed series (``""``): one line per scored dataset, dashed the error of always answering the
     mean training action on ``reference`` (default: the last dataset). Named series (e.g. one per training
     run): one line each, of the ``reference`` dataset, with its own mean-action line dashed."""
-    plt = _pyplot()
+    plt = pyplot()
 
     results = [r for points in series.values() for r in points.values()]
     keys = list(dict.fromkeys(k for r in results for k in r["datasets"]))

@@ -113,3 +113,49 @@ def test_the_packed_network_is_the_padded_one_on_cuda():
         loss = packed(xyz, features).square().mean().item()
         reference = padded(xyz, features, padded=True).square().mean().item()
     assert abs(loss - reference) <= 1e-5 * max(1.0, abs(reference))
+
+
+def test_training_keeps_each_frames_centres_and_gives_the_same_loss():
+    """SA1's farthest-point sample depends on a frame's points alone: training samples it once per
+    dataset frame (by LeRobot's ``index``) and the loss is the one it computes afresh."""
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
+
+    features = {
+        "observation.pointcloud": PolicyFeature(FeatureType.STATE, (1024, 4)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (16,)),
+        "observation.environment_state": PolicyFeature(FeatureType.ENV, (14,)),
+    }
+    cfg = GenH2RConfig(
+        device="cpu",
+        input_features=features,
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
+    )
+    torch.manual_seed(0)
+    policy = GenH2RPolicy(cfg).train()
+    xyz, _ = _clouds(4)
+    pc = torch.cat([xyz, torch.ones(4, 1024, 1), torch.zeros(4, 1024, 1)], -1)
+    state = torch.zeros(4, 16)
+    state[:, 12] = 1
+    env_state = torch.zeros(4, 14)
+    env_state[:, 3] = env_state[:, 10] = 1
+    motion = torch.zeros(4, 3, 7)
+    motion[..., 3] = 1
+    future = torch.zeros(4, 3, 7)
+    future[..., 3] = 1
+    batch = {
+        "observation.pointcloud": pc,
+        "observation.state": state,
+        "observation.environment_state": env_state,
+        "action": torch.tensor([[0.01, 0.0, 0.02, 0.0, 0.0, 0.0, 1.0]]).expand(4, -1),
+        "future_object_poses": future,
+        "past_object_motion": motion,
+    }
+    reference = copy.deepcopy(policy)
+    with torch.no_grad():
+        afresh = reference.forward(dict(batch))[0]  # no index: sampled in the encoder
+        first = policy.forward({**batch, "index": torch.arange(10, 14)})[0]
+        kept = policy.forward({**batch, "index": torch.arange(10, 14)})[0]
+    assert sorted(policy._centre_cache) == [10, 11, 12, 13]
+    assert torch.equal(first, afresh) and abs(kept.item() - afresh.item()) < 1e-6

@@ -31,7 +31,7 @@ from ...motion import (
 )
 from ...post_grasp import GRIPPER_OPEN, PostGrasp
 from .configuration_genh2r import GenH2RConfig
-from .pointnet2 import PointNet2Encoder
+from .pointnet2 import PointNet2Encoder, farthest_point_sample
 from .processor_genh2r import training_targets_are_kept
 
 MIN_HAND_POINTS = 10  # fewer hand points in a frame leave the last seen hand centre as it was
@@ -123,6 +123,7 @@ class GenH2RPolicy(PreTrainedPolicy):
         self._hand_seen: list[np.ndarray | None] = []  # per env: the last seen hand points' centre, world
         if not hasattr(self, "_motion_cache"):
             self._motion_cache: dict[int, Tensor] = {}  # training: dataset frame index -> motions
+            self._centre_cache: dict[int, Tensor] = {}  # training: dataset frame index -> SA1's centres
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         """L = L_action + lambda * L_pred on a batch of dataset frames (with their past frames)."""
@@ -148,7 +149,7 @@ class GenH2RPolicy(PreTrainedPolicy):
             env_state = batch[OBS_ENV_STATE] if cfg.use_prediction else None
             if cfg.use_flow:  # the tracker's motions, stored with the demonstrations
                 flow = pose_to_matrix(batch[PAST_OBJECT_MOTION].to(cur.device, cur.dtype))
-        delta, motion = self._network(cur, cur_tcp, past, past_tcp, flow)
+        delta, motion = self._network(cur, cur_tcp, past, past_tcp, flow, batch.get("index"))
 
         expert = batch[ACTION].reshape(len(cur), -1)
         mask = (
@@ -199,8 +200,7 @@ class GenH2RPolicy(PreTrainedPolicy):
             past = torch.stack([f[0] for f in frames], 1)
             past_tcp = torch.stack([f[1] for f in frames], 1)
             self._history.append((seen, tcp))
-        # as the tracker's ICP: an episode must not depend on how many envs share the policy
-        delta = one_env_at_a_time(lambda *x: self._network(*x)[0], seen, tcp, past, past_tcp, flow)
+        delta = self.network_action(seen, tcp, past, past_tcp, flow)
 
         action = torch.cat([delta, torch.full_like(delta[:, :1], GRIPPER_OPEN)], -1)
         tcp_np = tcp.cpu().numpy().astype(np.float64)
@@ -209,6 +209,22 @@ class GenH2RPolicy(PreTrainedPolicy):
             action[i] = torch.from_numpy(step)
             self._grasp_step[i] += 1
         return action
+
+    @torch.no_grad()
+    def network_action(
+        self,
+        pc: Tensor,
+        tcp: Tensor,
+        past: Tensor | None = None,
+        past_tcp: Tensor | None = None,
+        motion: Tensor | None = None,
+    ) -> Tensor:
+        """The network's (B, 6) egocentric action on network-layout clouds (B, N, 5) at TCP poses (B, 4, 4),
+        with the flow's object motions (B, n, 4, 4) or the stacked past frames: what ``select_action``
+        drives with before the grasp rule fires. Each env is computed alone, as the tracker's ICP is: an
+        episode must not depend on how many envs share the policy. A probe may override it (the expert
+        drives, the rest stays the policy's: ``genh2r-diagnose grasp-rule``)."""
+        return one_env_at_a_time(lambda *x: self._network(*x)[0], pc, tcp, past, past_tcp, motion)
 
     def grasp_started(self, i: int = 0) -> bool:
         """Whether env ``i``'s grasp rule has fired this episode (its actions are now the grasp script's)."""
@@ -259,8 +275,8 @@ class GenH2RPolicy(PreTrainedPolicy):
                 **self.config.icp_settings,
             )
 
-        keys = None if index is None else [int(i) for i in torch.as_tensor(index).reshape(-1).tolist()]
-        if keys is None or len(keys) != len(cur):
+        keys = self._frame_keys(index, len(cur))
+        if keys is None:
             return motion(slice(None))
         missing = [j for j, k in enumerate(keys) if k not in self._motion_cache]
         fresh = {}
@@ -271,11 +287,40 @@ class GenH2RPolicy(PreTrainedPolicy):
                 self._motion_cache.update({k: v.cpu() for k, v in fresh.items()})
         return torch.stack([fresh[k] if k in fresh else self._motion_cache[k].to(cur.device) for k in keys])
 
+    def _frame_keys(self, index, b: int) -> list[int] | None:
+        """LeRobot's global frame indices of a training batch, or None where the batch has none."""
+        keys = None if index is None else [int(i) for i in torch.as_tensor(index).reshape(-1).tolist()]
+        return keys if keys is not None and len(keys) == b else None
+
+    def _training_centres(self, index, xyz: Tensor) -> Tensor | None:
+        """SA1's farthest-point centres of each frame of a training batch: a function of the frame's points
+        alone, so sampled once per dataset frame and kept, as the flow's motions are."""
+        keys = self._frame_keys(index, len(xyz))
+        if keys is None:
+            return None
+        missing = [j for j, k in enumerate(keys) if k not in self._centre_cache]
+        fresh = {}
+        if missing:
+            with torch.no_grad():
+                new = farthest_point_sample(xyz[torch.tensor(missing, device=xyz.device)], self.config.sa1[0])
+            fresh = {keys[j]: c for j, c in zip(missing, new, strict=True)}
+            if len(self._centre_cache) < MOTION_CACHE_FRAMES:
+                self._centre_cache.update({k: v.cpu() for k, v in fresh.items()})
+        cache = self._centre_cache
+        return torch.stack([fresh[k] if k in fresh else cache[k].to(xyz.device) for k in keys])
+
     def _network(
-        self, pc: Tensor, tcp: Tensor, past: Tensor | None, past_tcp: Tensor | None, motion: Tensor | None
+        self,
+        pc: Tensor,
+        tcp: Tensor,
+        past: Tensor | None,
+        past_tcp: Tensor | None,
+        motion: Tensor | None,
+        index: Tensor | None = None,
     ) -> tuple[Tensor, Tensor | None]:
         """pc (B, N, 5) ego, tcp (B, 4, 4); past (B, n, N, 5), past_tcp (B, n, 4, 4), oldest first;
-        motion (B, n, 4, 4) the object's world motion from each past frame to now (with the flow)."""
+        motion (B, n, 4, 4) the object's world motion from each past frame to now (with the flow);
+        ``index``: the batch's dataset frame indices, in training (SA1's centres are kept per frame)."""
         cfg = self.config
         xyz = pc[..., :3]
         if cfg.use_flow:
@@ -293,7 +338,8 @@ class GenH2RPolicy(PreTrainedPolicy):
             xyz = features[..., :3]
         else:
             features = pc
-        h = self.fc(self.encoder(xyz, features))
+        centres = self._training_centres(index, xyz) if self.training and index is not None else None
+        h = self.fc(self.encoder(xyz, features, sa1_centres=centres))
         delta = torch.tanh(self.action_head(h)) * self.action_scale
         motion = None
         if self.prediction_head is not None:

@@ -173,14 +173,17 @@ class SetAbstraction(nn.Module):
         self.centres, self.radius, self.samples = centres, radius, samples
         self.mlp = shared_mlp([in_dim + 3, *mlp])
 
-    def forward(self, xyz: Tensor, features: Tensor) -> tuple[Tensor, Tensor]:
-        """xyz (B, N, 3), features (B, N, C) -> centres (B, S, 3), features (B, S, C')."""
+    def forward(self, xyz: Tensor, features: Tensor, chosen: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """xyz (B, N, 3), features (B, N, C) -> centres (B, S, 3), features (B, S, C'). ``chosen``: the
+        farthest-point sample's (B, S) indices where the caller has them (a function of xyz alone)."""
         b, n, _ = xyz.shape
         if self.centres == n:  # every point a centre (SA2): the sampling only orders them, which the
             centres = xyz  # groups, BatchNorm and SA3's global pool do not see
         else:
-            with torch.no_grad():
-                centres = gather(xyz, farthest_point_sample(xyz, self.centres))
+            if chosen is None:
+                with torch.no_grad():
+                    chosen = farthest_point_sample(xyz, self.centres)
+            centres = gather(xyz, chosen)
         groups = ball_groups(xyz, centres, self.radius, self.samples)
         layers = _layers(self.mlp)
         # layer 1 on (point - centre, features) = W_xyz point + W_f features - W_xyz centre
@@ -237,9 +240,15 @@ class PointNet2Encoder(nn.Module):
         self.out_dim = sa3_mlp[-1]
         self._register_load_state_dict_pre_hook(_squeeze_pointwise_conv_weights)
 
-    def forward(self, xyz: Tensor, features: Tensor, padded: bool = False) -> Tensor:
-        """``padded``: the reference formulation (``SetAbstraction.forward_padded``), same numbers."""
-        sa1, sa2 = (self.sa1.forward_padded, self.sa2.forward_padded) if padded else (self.sa1, self.sa2)
-        xyz, features = sa1(xyz, features)
-        xyz, features = sa2(xyz, features)
+    def forward(
+        self, xyz: Tensor, features: Tensor, padded: bool = False, sa1_centres: Tensor | None = None
+    ) -> Tensor:
+        """``padded``: the reference formulation (``SetAbstraction.forward_padded``), same numbers;
+        ``sa1_centres``: SA1's farthest-point sample (B, S) where the caller keeps it per frame."""
+        if padded:
+            xyz, features = self.sa1.forward_padded(xyz, features)
+            xyz, features = self.sa2.forward_padded(xyz, features)
+        else:
+            xyz, features = self.sa1(xyz, features, sa1_centres)
+            xyz, features = self.sa2(xyz, features)
         return self.sa3(xyz, features)

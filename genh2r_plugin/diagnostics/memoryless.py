@@ -1,0 +1,68 @@
+"""The memoryless expert: execute the state-based labels themselves, closed loop.
+
+A policy that imitated ``HandoverPlanner.label`` perfectly would act as this expert does: each step it
+executes the label planned afresh from the current state (no memory of an earlier plan), and once the label
+says close, it runs the shared post-grasp script (``post_grasp.PostGrasp``) open loop, as the policy's grasp
+rule does. Its S, T and AS are the ceiling of what imitating these labels can reach.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..constants import ENV_ID
+from ..demos.planners import PLANNERS, HandoverPlanner, PlannerConfig
+from ..sim.metrics import EpisodeResult, compute_metrics
+from ..sim.rules import Outcome
+
+
+def run_episode(env, scene: int, planner: str) -> dict:
+    env.reset(options={"scene_index": scene})
+    expert = HandoverPlanner(env, PlannerConfig(planner))
+    u, closed_at, hand, phases = env.unwrapped, None, None, {}
+    while True:
+        if closed_at is None:
+            label = expert.label()
+            phases[label.phase] = phases.get(label.phase, 0) + 1
+            if label.phase == "close":
+                closed_at, hand = 0, expert.hand_center_now()
+        if closed_at is not None:
+            action = expert.cfg.post_grasp.action(u.tcp_world_pose(0), closed_at, hand)
+            closed_at += 1
+        else:
+            action = label.action
+        *_, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    return {
+        "scene_index": scene,
+        "outcome": Outcome(int(info["outcome"])).label,
+        "time": float(info["outcome_time"]),
+        "label_phases": phases,
+    }
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--split", default="simple_test")
+    ap.add_argument("--scenes", type=int, nargs=2, default=[0, 24], metavar=("START", "STOP"))
+    ap.add_argument("--planner", default="landmark", choices=PLANNERS)
+    ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/memoryless.json"))
+
+
+def run(a: argparse.Namespace) -> dict:
+    import gymnasium as gym
+    import torch
+    from tqdm import tqdm
+
+    start, stop = a.scenes
+    if not 0 <= start < stop:
+        raise ValueError(f"--scenes START STOP must satisfy 0 <= START < STOP, got {start} {stop}")
+    torch.set_num_threads(1)
+    env = gym.make(ENV_ID, split=a.split, camera="raycast")
+    scenes = tqdm(range(start, stop), desc=f"memoryless {a.planner} on {a.split}", unit="scene")
+    episodes = [run_episode(env, s, a.planner) for s in scenes]
+    env.close()
+    metrics = compute_metrics([EpisodeResult(e["outcome"], e["time"]) for e in episodes])
+    print(metrics.summary())
+    return {"split": a.split, "planner": a.planner, "metrics": metrics.to_dict(), "episodes": episodes}

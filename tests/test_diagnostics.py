@@ -1,0 +1,160 @@
+"""genh2r-diagnose: the probes run on a real replan dataset (and, in the slow tier, real rollouts), with
+one dataset reader and the policy's public hooks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from genh2r_plugin.constants import OBS_POINTCLOUD
+from genh2r_plugin.diagnostics.cli import main
+from genh2r_plugin.diagnostics.dataset import first_close, gripper_open, read_frames
+
+
+@pytest.fixture(scope="module")
+def replan_dataset(tmp_path_factory):
+    """Three landmark episodes of simple_train (DART on half, failures kept), state-based labels."""
+    from genh2r_plugin.demos.generate import GenerateConfig, generate
+
+    root = tmp_path_factory.mktemp("diagnose") / "ds"
+    cfg = GenerateConfig(
+        "simple_train",
+        "landmark",
+        3,
+        root,
+        "local/diagnose",
+        labels="replan",
+        dart_fraction=0.5,
+        keep_failures=True,
+    )
+    generate(cfg)
+    return root
+
+
+def test_the_reader_gives_every_frame_numbered_across_datasets(replan_dataset):
+    one = read_frames(replan_dataset, ["action", OBS_POINTCLOUD, "episode_index"])
+    assert one[OBS_POINTCLOUD].shape[1:] == (1024, 4) and one[OBS_POINTCLOUD].dtype == np.int16
+    assert one["action"].shape[1:] == (7,) and len(np.unique(one["episode"])) == 3
+    two = read_frames([replan_dataset, replan_dataset], ["action"])
+    assert len(two["action"]) == 2 * len(one["action"]) and two["episode"].max() == 5
+    with pytest.raises(KeyError, match="no column"):
+        read_frames(replan_dataset, ["observation.images.wrist"])
+    closes = [first_close(one["action"][one["episode"] == e]) for e in range(3)]
+    assert all(
+        c is None or not gripper_open(one["action"][one["episode"] == e])[c] for e, c in enumerate(closes)
+    )
+
+
+def test_labels_and_predictability_probes(replan_dataset, tmp_path):
+    main(["labels", str(replan_dataset), "--out", str(tmp_path / "labels.json")])
+    labels = json.loads((tmp_path / "labels.json").read_text())
+    assert {r["subset"] for r in labels["label_noise"]} >= {"all"}
+    assert all(np.isfinite(r["mean_action_error"]) for r in labels["label_noise"])
+    main(
+        [
+            "predictability",
+            str(replan_dataset),
+            "--fractions",
+            "1",
+            "--steps",
+            "20",
+            "--out",
+            str(tmp_path / "p.json"),
+        ]
+    )
+    (row,) = json.loads((tmp_path / "p.json").read_text())["rows"]
+    assert row["train_episodes"] >= 1 and np.isfinite(row["mlp_val"]) and row["mean_val"] > 0
+
+
+def test_the_label_twin_holds_the_plan_labels(replan_dataset, tmp_path):
+    twin = tmp_path / "twin"
+    main(["label-twin", str(replan_dataset), str(twin)])
+    ours = read_frames(twin, ["action", "executed_action", "episode_index"])
+    replan = read_frames(replan_dataset, ["action"])
+    meta = json.loads((replan_dataset / "meta" / "genh2r_episodes.json").read_text())
+    clean = {r["episode_index"] for r in meta if not r.get("dart", False)}
+    rows = np.isin(ours["episode_index"], list(clean))
+    np.testing.assert_array_equal(ours["action"][rows], ours["executed_action"][rows])  # no DART: as executed
+    assert not np.array_equal(ours["action"], replan["action"])  # the state-based labels are gone
+    with pytest.raises(SystemExit, match="exists"):
+        main(["label-twin", str(replan_dataset), str(twin)])
+    with pytest.raises(SystemExit, match="not a --labels replan"):
+        from genh2r_plugin.demos.generate import sidecar
+
+        state = sidecar(twin) / "generation_state.json"
+        recorded = json.loads(state.read_text())
+        recorded["config"]["labels"] = "plan"
+        state.write_text(json.dumps(recorded))
+        main(["label-twin", str(twin), str(tmp_path / "twin2")])
+
+
+def test_an_expert_driven_policy_acts_through_the_policys_own_select_action():
+    """grasp-rule's hook: ``network_action`` replaced, the rest (grasp rule, post-grasp) is the policy's."""
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    from genh2r_plugin.diagnostics.grasp_rule import ExpertDrivenPolicy
+
+    features = {
+        OBS_POINTCLOUD: PolicyFeature(FeatureType.STATE, (64, 4)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (16,)),
+    }
+    cfg_kw = {
+        "input_features": features,
+        "output_features": {"action": PolicyFeature(FeatureType.ACTION, (7,))},
+    }
+    from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
+
+    policy = ExpertDrivenPolicy(GenH2RConfig(device="cpu", num_points=64, **cfg_kw)).eval()
+    policy.motion = torch.tensor([[0.01, -0.02, 0.03, 0.0, 0.1, 0.0]])
+    pc = torch.zeros(1, 64, 5)
+    pc[..., 2] = 0.5  # object points far ahead of the gripper: the rule does not fire
+    pc[..., 3] = 1
+    state = torch.zeros(1, 16)
+    state[:, 12] = 1
+    action = policy.select_action({OBS_POINTCLOUD: pc, "observation.state": state})
+    torch.testing.assert_close(action[0, :6], policy.motion[0])
+    assert action[0, 6] == 1 and not policy.grasp_started(0)
+
+
+@pytest.mark.slow
+def test_rollout_grasp_rule_and_memoryless_probes(replan_dataset, tmp_path):
+    """The closed-loop probes on real episodes: an untrained checkpoint against its expert, the grasp rule
+    on the expert's approach, the memoryless expert."""
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
+
+    features = {
+        OBS_POINTCLOUD: PolicyFeature(FeatureType.STATE, (1024, 4)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (16,)),
+        "observation.environment_state": PolicyFeature(FeatureType.ENV, (14,)),
+    }
+    cfg = GenH2RConfig(
+        device="cpu",
+        input_features=features,
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
+    )
+    GenH2RPolicy(cfg).save_pretrained(tmp_path / "ckpt")
+    main(
+        [
+            "rollout",
+            str(tmp_path / "ckpt"),
+            str(replan_dataset),
+            "--episodes",
+            "1",
+            "--out",
+            str(tmp_path / "r.json"),
+        ]
+    )
+    (rollout,) = json.loads((tmp_path / "r.json").read_text())["rollouts"]
+    assert np.isfinite(rollout["open_loop"]["action_error"]) and rollout["closed_loop"]["tcp_gap"]
+    assert (tmp_path / "r_tcp_gap.png").exists()
+    main(["grasp-rule", "--split", "simple_train", "--scenes", "1", "--out", str(tmp_path / "g.json")])
+    grasp = json.loads((tmp_path / "g.json").read_text())
+    assert set(grasp["summary"]) == {"expert alone", "expert + policy's grasp rule"}
+    main(["memoryless", "--split", "simple_train", "--scenes", "0", "1", "--out", str(tmp_path / "m.json")])
+    assert json.loads((tmp_path / "m.json").read_text())["metrics"]["num_episodes"] == 1
