@@ -23,6 +23,9 @@ BIN = Path(sys.executable).parent  # the console scripts of the environment runn
 pytestmark = pytest.mark.slow  # real lerobot-train / lerobot-eval processes
 
 
+DIAGNOSE = [sys.executable, "-m", "genh2r_plugin.diagnostics.cli"]  # genh2r-diagnose, in this interpreter
+
+
 def _run(args: list[str], log: Path, timeout: int = 600) -> None:
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
     with log.open("w") as f:
@@ -121,14 +124,14 @@ def test_genh2r_policy_trains_and_evaluates_with_lerobot_commands(tiny_dataset, 
 
 
 def _compare_with_the_expert_on_its_own_scene(model: Path, dataset: Path, out: Path) -> None:
-    """scripts/compare_rollout.py: the rollout starts where the expert's episode starts (the same scene,
+    """genh2r-diagnose rollout: the rollout starts where the expert's episode starts (the same scene,
     reset the same way), and the open-loop error covers every frame before the expert's close."""
-    script = Path(__file__).parents[1] / "scripts" / "compare_rollout.py"
+    report = out / "rollouts.json"
     _run(
-        [sys.executable, str(script), str(model), str(dataset), "--episodes", "1", "--out", str(out)],
+        [*DIAGNOSE, "rollout", str(model), str(dataset), "--episodes", "1", "--out", str(report)],
         out.parent / "compare.log",
     )
-    [row] = json.loads((out / "rollouts.json").read_text())["rollouts"]
+    [row] = json.loads(report.read_text())["rollouts"]
     first = json.loads((dataset / "meta" / "genh2r_episodes.json").read_text())
     first = next(e for e in first if e["outcome"] == "success")
     assert row["scene_index"] == first["scene_index"]
@@ -136,7 +139,7 @@ def _compare_with_the_expert_on_its_own_scene(model: Path, dataset: Path, out: P
     assert closed["tcp_gap"][0] < 1e-4  # the same start state as the recorded episode
     assert closed["outcome"] in {"success", "hand_contact", "drop", "timeout"}
     assert row["open_loop"]["frames"] == closed["expert_close_frame"]  # the expert is open until it closes
-    assert row["open_loop"]["action_error"] > 0 and (out / "tcp_gap.png").exists()
+    assert row["open_loop"]["action_error"] > 0 and (out / "rollouts_tcp_gap.png").exists()
     _imitation_error_matches_the_open_loop_comparison(model, dataset, first["episode_index"], row, out)
 
 
@@ -244,19 +247,10 @@ def test_act_trains_on_the_same_dataset_and_evaluates_on_the_same_env(tiny_datas
 
 
 def test_demo_diagnostics_reads_a_generated_dataset(tiny_dataset, tmp_path):
-    """scripts/demo_diagnostics.py on a real dataset: every frame before the close is counted once, and
-    every episode that closes gets a grasp-rule outcome (fired, and when, or never)."""
+    """genh2r-diagnose labels on a real dataset: every frame before the close is counted once, and every
+    episode that closes gets a grasp-rule outcome (fired, and when, or never)."""
     out = tmp_path / "diag.json"
-    _run(
-        [
-            sys.executable,
-            str(Path(__file__).parents[1] / "scripts" / "demo_diagnostics.py"),
-            str(tiny_dataset),
-            "--out",
-            str(out),
-        ],
-        tmp_path / "d.log",
-    )
+    _run([*DIAGNOSE, "labels", str(tiny_dataset), "--out", str(out)], tmp_path / "d.log")
     report = json.loads(out.read_text())
     rows = {r["subset"]: r for r in report["label_noise"]}
     assert set(rows) == {"clean", "all"}  # generated without DART
@@ -270,20 +264,16 @@ def test_demo_diagnostics_reads_a_generated_dataset(tiny_dataset, tmp_path):
 
 
 def test_action_predictability_given_the_grasp_reads_a_generated_dataset(tiny_dataset, tmp_path):
-    """scripts/action_predictability.py --inputs grasp: at each episode's first close the grasp it is given
+    """genh2r-diagnose predictability --inputs grasp: at each episode's first close the grasp it is given
     is the TCP itself (the identity), and the fit reports finite errors."""
-    import importlib.util
-
     import numpy as np
     import torch
 
+    from genh2r_plugin.diagnostics import predictability as script
+    from genh2r_plugin.diagnostics.dataset import read_frames
     from genh2r_plugin.motion import pose_to_matrix
 
-    path = Path(__file__).parents[1] / "scripts" / "action_predictability.py"
-    spec = importlib.util.spec_from_file_location("action_predictability", path)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
-    d = script.load([tiny_dataset])
+    d = read_frames([tiny_dataset], script.COLUMNS)
     state, env = (
         torch.from_numpy(d["observation.state"]),
         torch.from_numpy(d["observation.environment_state"]),
@@ -297,7 +287,7 @@ def test_action_predictability_given_the_grasp_reads_a_generated_dataset(tiny_da
 
     out = tmp_path / "pred.json"
     _run(
-        [sys.executable, str(path), str(tiny_dataset), "--inputs", "grasp", "--fractions", "1",
+        [*DIAGNOSE, "predictability", str(tiny_dataset), "--inputs", "grasp", "--fractions", "1",
          "--steps", "50", "--out", str(out)],
         tmp_path / "p.log",
     )  # fmt: skip

@@ -380,17 +380,14 @@ def test_grasp_rule_fires_where_the_landmark_expert_closes(scene):
 
 @pytest.mark.slow
 def test_the_policy_grasp_rule_takes_the_object_on_the_expert_approach(tmp_path):
-    """scripts/expert_with_grasp_rule.py: the policy's own select_action, driven by the expert's motion,
-    closes by its rule and hands the object over (scene 0 of simple_test, where the expert succeeds)."""
+    """genh2r-diagnose grasp-rule: the policy's own select_action, driven by the expert's motion, closes by
+    its rule and hands the object over (scene 0 of simple_test, where the expert succeeds)."""
     import subprocess
     import sys
-    from pathlib import Path
 
     out = tmp_path / "rule.json"
-    script = Path(__file__).parents[1] / "scripts" / "expert_with_grasp_rule.py"
-    proc = subprocess.run(
-        [sys.executable, str(script), "--scenes", "1", "--out", str(out)], capture_output=True, text=True
-    )
+    diagnose = [sys.executable, "-m", "genh2r_plugin.diagnostics.cli", "grasp-rule"]
+    proc = subprocess.run([*diagnose, "--scenes", "1", "--out", str(out)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(out.read_text())
     episodes = report["episodes"]

@@ -15,7 +15,7 @@ default): the score of a policy that learnt nothing of the scene.
 The checkpoint's own preprocessor and LeRobot's dataset loader build the batches, as in ``lerobot-train``,
 and the network runs in eval mode (BatchNorm's running statistics, as in ``lerobot-eval``). It is an open-
 loop score: the policy is shown the expert's states, not its own, so it does not see its own drift
-(``scripts/compare_rollout.py`` measures that).
+(``genh2r-diagnose rollout`` measures that).
 """
 
 from __future__ import annotations
