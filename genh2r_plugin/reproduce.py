@@ -560,6 +560,16 @@ def _check_expert_version(out: Path) -> None:
                 )
 
 
+def _normalised(arg: str) -> str:
+    """``--key=value`` with a number written one way (``1e-4`` and ``0.0001`` are one setting)."""
+    key, sep, value = arg.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        return arg
+    return f"{key}{sep}{number!r}" if sep else arg
+
+
 def _settings(command: list[str]) -> list[str]:
     """What decides a stage's result: its command less the executable, paths and parallelism."""
     ignored = ("--root", "--workers", "--output_dir=", "--dataset.root=", "--policy.path=", "--num_workers=")
@@ -574,7 +584,7 @@ def _settings(command: list[str]) -> list[str]:
         if a.startswith(ignored):
             skip_next = "=" not in a  # "--root DIR" takes the next argument with it
             continue
-        kept.append(a)
+        kept.append(_normalised(a))
     return sorted(kept)
 
 
@@ -738,35 +748,39 @@ def _commit() -> str:
     return subprocess.run(git, capture_output=True, text=True, cwd=Path(__file__).parent).stdout.strip()
 
 
+POLICY_CONFIGS = Path(__file__).resolve().parents[1] / "policies"  # lerobot-train --config_path files
+BASELINE_CONFIG = "train_genh2r_small.json"  # policies/<name>/: ACT's and diffusion's settings here
+RUN_FIELDS = ("device", "push_to_hub")  # set by each stage's own command, not by the policy's settings
+
+
+def _cli_value(value) -> str:
+    """A JSON value as draccus reads it on LeRobot's command line."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (list, dict)):
+        return json.dumps(value, separators=(",", ":"))
+    return str(value)
+
+
 def _baseline_args(name: str, steps: int) -> list[str]:
-    """LeRobot's ACT and diffusion, sized for two 7-to-14-dimensional state vectors (no images here).
+    """LeRobot's ACT and diffusion with the settings of ``policies/<name>/train_genh2r_small.json``, the
+    one source for the documented ``--config_path`` commands and the reproduced tables.
 
     Their defaults are for 50 Hz bimanual image policies on a GPU. On 2 CPU cores ACT's 40M parameters
     take 2.6 s a step of 32 and the diffusion U-Net's 17M 2.6 s; at a quarter of the width they take 1.2
     and 0.8 s (``lerobot-train``, 30 and 20 steps, one run). ACT's learning rate 1e-5 is for fine-tuning
     with a pretrained backbone: 1e-4 here, diffusion's own. Diffusion warms up over 500 steps by
-    default, longer than a small run: a tenth of the steps here.
+    default, longer than a small run: a tenth of the steps here (from the run's length, so not a file
+    setting).
     """
-    if name == "act":
-        return [
-            "--policy.type=act",
-            "--policy.chunk_size=10",
-            "--policy.n_action_steps=1",
-            "--policy.temporal_ensemble_coeff=0.01",
-            "--policy.dim_model=256",
-            "--policy.dim_feedforward=1024",
-            "--policy.optimizer_lr=1e-4",
-        ]
+    path = POLICY_CONFIGS / name / BASELINE_CONFIG
+    if not path.exists():
+        raise ValueError(f"unknown baseline {name!r}: no {path} (allowed: act, diffusion)")
+    policy = json.loads(path.read_text())["policy"]
+    args = [f"--policy.{k}={_cli_value(v)}" for k, v in policy.items() if k not in RUN_FIELDS]
     if name == "diffusion":
-        return [
-            "--policy.type=diffusion",
-            "--policy.n_obs_steps=2",
-            "--policy.horizon=16",
-            "--policy.n_action_steps=4",
-            "--policy.down_dims=[64,128,256]",
-            f"--policy.scheduler_warmup_steps={min(500, max(1, steps // 10))}",
-        ]
-    raise ValueError(f"unknown baseline {name!r}; allowed: act, diffusion")
+        args.append(f"--policy.scheduler_warmup_steps={min(500, max(1, steps // 10))}")
+    return args
 
 
 def _baseline_eval_args(name: str) -> list[str]:

@@ -402,3 +402,27 @@ def test_the_shipped_checkpoint_gets_a_row_where_the_scale_evaluates_it(tmp_path
     assert main[SHIPPED_METHOD]["splits"]["simple_test"]["success_rate"] == 50.0
     assert SHIPPED_METHOD in (out / "results.md").read_text()
     assert SCALES["tiny"].shipped_episodes > 0 and SCALES["small"].shipped_episodes == 0
+
+
+def test_the_baselines_settings_come_from_the_policies_config_files(tmp_path, monkeypatch):
+    """ACT's and diffusion's lerobot-train settings are those of policies/<name>/train_genh2r_small.json
+    (the documented --config_path commands), and a number written another way is the same setting."""
+    from genh2r_plugin import reproduce
+
+    act = reproduce._baseline_args("act", 300)
+    config = json.loads((reproduce.POLICY_CONFIGS / "act" / reproduce.BASELINE_CONFIG).read_text())
+    assert act[0] == "--policy.type=act" and "--policy.device=cpu" not in act
+    assert f"--policy.dim_model={config['policy']['dim_model']}" in act
+    copy = tmp_path / "policies"
+    shutil.copytree(reproduce.POLICY_CONFIGS, copy)
+    edited = json.loads((copy / "act" / reproduce.BASELINE_CONFIG).read_text())
+    edited["policy"]["dim_model"] = 128
+    (copy / "act" / reproduce.BASELINE_CONFIG).write_text(json.dumps(edited))
+    monkeypatch.setattr(reproduce, "POLICY_CONFIGS", copy)
+    assert "--policy.dim_model=128" in reproduce._baseline_args("act", 300)
+    assert "--policy.scheduler_warmup_steps=30" in reproduce._baseline_args("diffusion", 300)
+    assert reproduce._settings(["x", "--policy.optimizer_lr=1e-4"]) == reproduce._settings(
+        ["x", "--policy.optimizer_lr=0.0001"]
+    )
+    with pytest.raises(ValueError, match="unknown baseline 'vq_bet'"):
+        reproduce._baseline_args("vq_bet", 300)
