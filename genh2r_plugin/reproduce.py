@@ -20,6 +20,7 @@ ablations and the data-scale row), then the other seeds of the main table.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
@@ -82,73 +83,51 @@ class Scale:
     shipped_episodes: int = 0
 
 
-SCALES = {
-    # CI-sized minutes: a smoke test of every stage
-    "tiny": Scale(
-        "simple_train",
-        16,
-        ("landmark",),
-        40,
-        16,
-        ("simple_test",),
-        4,
-        4,
-        dart_fraction=0.0,
-        shipped_episodes=8,
-    ),
-    # 2 CPU cores, about 210 min (184 measured alone, and about 25 for the w/o-endpoints pair on t0): trained
-    # on the simple split at a very small training budget; every table on simple_test, the main one also on
-    # t0_test and unseen_test (what a simple-trained policy carries over)
-    "small": Scale(
-        "simple_train",
-        96,
-        ("destination", "dense", "landmark"),
-        300,
-        32,
-        ("simple_test", "t0_test", "unseen_test"),
-        24,
-        24,
-        ("act", "diffusion"),
-        seeds=(1000, 1001, 1002),
-        ablations=True,
-        data_fraction=0.1,
-        diffusion_eval_episodes=12,
-        column_episodes=12,
-        endpoints_pair=("t0_train", "t0_test"),
-    ),
-    # a workstation or a Ray cluster (--ray-address); t0 as in the paper, at a hundredth of its data
-    "medium": Scale(
-        "t0_train",
-        10_000,
-        ("destination", "dense", "landmark"),
-        20_000,
-        256,
-        ("t0_test", "unseen_test", "simple_test"),
-        1000,
-        1000,
-        ("act", "diffusion"),
-        seeds=(1000, 1001, 1002),
-        ablations=True,
-        data_fraction=0.1,
-        diffusion_eval_episodes=200,
-    ),
-    # the paper's scale: ~1M demonstrations, 80k steps of 256
-    "paper": Scale(
-        "t0_train",
-        1_000_000,
-        ("destination", "dense", "landmark"),
-        80_000,
-        256,
-        ("t0_test", "unseen_test", "simple_test"),
-        3260,
-        3260,
-        ("act", "diffusion"),
-        seeds=(1000, 1001, 1002),
-        ablations=True,
-        data_fraction=0.1,
-        diffusion_eval_episodes=1000,
-    ),
-}
+SCALES_DIR = Path(__file__).resolve().parents[1] / "datasets" / "scales"  # one recipe file per scale
+
+
+def load_scale(path: Path) -> Scale:
+    """A scale recipe (``datasets/scales/<name>.json``): ``Scale``'s fields by name, lists for tuples, and a
+    free-text ``description``. A wrong file names the file, the field and what is allowed."""
+    from .demos.planners import PLANNERS
+    from .scenes import check_split
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not JSON ({exc})") from None
+    fields = {f.name: f for f in dataclasses.fields(Scale)}
+    unknown = sorted(set(data) - set(fields) - {"description"})
+    if unknown:
+        raise ValueError(f"{path}: unknown field {unknown}; allowed: description, {', '.join(fields)}")
+    missing = [n for n, f in fields.items() if f.default is dataclasses.MISSING and n not in data]
+    if missing:
+        raise ValueError(f"{path}: missing field {missing}")
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k != "description"}
+    scale = Scale(**kw)
+    for name in ("demo_scenes", "steps", "batch_size", "eval_episodes", "expert_eval_episodes"):
+        if not isinstance(getattr(scale, name), int) or getattr(scale, name) < 1:
+            raise ValueError(f"{path}: {name} must be an integer >= 1, got {getattr(scale, name)!r}")
+    if not scale.planners or set(scale.planners) - set(PLANNERS):
+        raise ValueError(f"{path}: planners must be some of {list(PLANNERS)}, got {list(scale.planners)}")
+    for split in (scale.demo_split, *scale.eval_splits, *(scale.endpoints_pair or ())):
+        try:
+            check_split(split)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+    if scale.data_fraction is not None and not 0 < scale.data_fraction <= 1:
+        raise ValueError(f"{path}: data_fraction must be in (0, 1] or null, got {scale.data_fraction}")
+    if not 0 <= scale.dart_fraction <= 1:
+        raise ValueError(f"{path}: dart_fraction must be in [0, 1], got {scale.dart_fraction}")
+    return scale
+
+
+def load_scales(directory: Path = SCALES_DIR) -> dict[str, Scale]:
+    """Every scale recipe under ``directory``, by file name (``tiny``, ``small``, ``medium``, ``paper``)."""
+    return {p.stem: load_scale(p) for p in sorted(Path(directory).glob("*.json"))}
+
+
+SCALES = load_scales()
 
 ABLATIONS = (  # (row, policy options, demonstrations)
     ("genh2r w/o flow", ("--policy.use_flow=false",), "landmark"),

@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -302,3 +303,27 @@ def test_state_based_labels_of_another_labeller_version_are_not_mixed_in(tmp_pat
         generate(replace(cfg, num_scenes=2))
     with pytest.raises(ValueError, match="not 'scripted'"):
         replace(cfg, planner="scripted").validate()
+
+
+def test_a_recipe_file_gives_the_options_and_the_command_line_overrides_it(tmp_path, capsys):
+    from genh2r_plugin.demos.generate import main, read_recipe
+
+    recipe = tmp_path / "recipe.json"
+    recipe.write_text(json.dumps({"description": "d", "split": "simple_test", "planner": "scripted",
+                                  "dart_fraction": 0.5, "keep_failures": True, "num_scenes": 1}))  # fmt: skip
+    root = tmp_path / "ds"
+    main(["--recipe", str(recipe), "--dart-fraction", "0", "--root", str(root), "--repo-id", "local/r"])
+    recorded = json.loads((sidecar(root) / "generation_state.json").read_text())["config"]
+    assert (recorded["split"], recorded["planner"]) == ("simple_test", "scripted")
+    assert float(recorded["dart_fraction"]) == 0.0  # the command line over the file
+    assert recorded["keep_failures"] in (True, "True")
+    for shipped in (Path(__file__).parents[1] / "datasets").glob("*_*.json"):
+        if shipped.name != "dagger_simple_cpu.json":
+            assert read_recipe(shipped)["split"]  # every shipped dataset recipe reads
+    recipe.write_text(json.dumps({"split": "simple_test", "planer": "landmark"}))
+    with pytest.raises(SystemExit):
+        main(["--recipe", str(recipe), "--num-scenes", "1", "--root", str(root), "--repo-id", "x"])
+    assert "recipe.json: unknown field ['planer']" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--split", "simple_test", "--num-scenes", "1", "--root", str(root), "--repo-id", "x"])
+    assert "--planner is required" in capsys.readouterr().err

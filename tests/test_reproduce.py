@@ -426,3 +426,28 @@ def test_the_baselines_settings_come_from_the_policies_config_files(tmp_path, mo
     )
     with pytest.raises(ValueError, match="unknown baseline 'vq_bet'"):
         reproduce._baseline_args("vq_bet", 300)
+
+
+def test_scales_are_recipe_files_and_a_wrong_one_names_its_field(tmp_path):
+    from genh2r_plugin.reproduce import SCALES_DIR, load_scale, load_scales
+
+    assert (
+        set(load_scales())
+        == {"tiny", "small", "medium", "paper"}
+        == {p.stem for p in SCALES_DIR.glob("*.json")}
+    )
+    good = json.loads((SCALES_DIR / "tiny.json").read_text())
+    for change, message in (
+        ({"steps": 0}, "steps must be an integer >= 1"),
+        ({"planners": ["oracle"]}, "planners must be some of"),
+        ({"eval_splits": ["simple_tst"]}, "simple_tst"),
+        ({"dart_fractions": 0.5}, r"unknown field \['dart_fractions'\]"),
+        ({"data_fraction": 1.5}, r"data_fraction must be in \(0, 1\]"),
+    ):
+        path = tmp_path / "bad.json"
+        path.write_text(json.dumps({**good, **change}))
+        with pytest.raises(ValueError, match=rf"bad.json: .*{message}"):
+            load_scale(path)
+    path.write_text(json.dumps({k: v for k, v in good.items() if k != "steps"}))
+    with pytest.raises(ValueError, match=r"bad.json: missing field \['steps'\]"):
+        load_scale(path)

@@ -574,14 +574,40 @@ def _report(cfg: GenerateConfig, state: dict, wall: float) -> dict:
     return report
 
 
+RECIPE_EXTRAS = ("num_scenes", "start")  # a recipe file may also fix the scene range
+
+
+def read_recipe(path: Path) -> dict:
+    """A dataset recipe file (``datasets/<name>.json``): ``RECIPE_FIELDS`` (and ``RECIPE_EXTRAS``) by
+    name, plus a free-text ``description``; an unknown field names the file and the fields allowed."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"--recipe {path}: cannot read it as JSON ({exc})") from None
+    allowed = (*RECIPE_FIELDS, *RECIPE_EXTRAS)
+    unknown = sorted(set(data) - set(allowed) - {"description"})
+    if unknown:
+        raise ValueError(f"{path}: unknown field {unknown}; allowed: description, {', '.join(allowed)}")
+    return {k: v for k, v in data.items() if k != "description"}
+
+
 def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     p = argparse.ArgumentParser(
         prog="genh2r-generate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--split", required=True)
-    p.add_argument("--planner", required=True, help=f"one of {list(EXPERTS)}")
-    p.add_argument("--num-scenes", type=int, required=True)
+    p.add_argument(
+        "--recipe",
+        type=Path,
+        default=None,
+        help="a dataset recipe (datasets/*.json): the recipe fields and optionally num_scenes and start; "
+        "options given on the command line override it",
+    )
+    p.add_argument("--split", default=None, help="required unless the recipe gives it")
+    p.add_argument(
+        "--planner", default=None, help=f"one of {list(EXPERTS)}; required unless the recipe gives it"
+    )
+    p.add_argument("--num-scenes", type=int, default=None, help="required unless the recipe gives it")
     p.add_argument("--start", type=int, default=0)
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--root", type=Path, required=True)
@@ -612,7 +638,16 @@ def main(argv: list[str] | None = None) -> None:
         "(needs --camera sapien; 0: none)",
     )
     p.add_argument("--push-to-hub", action="store_true", help="upload with LeRobot's push_to_hub at the end")
+    known, _ = p.parse_known_args(argv)
+    if known.recipe is not None:
+        try:
+            p.set_defaults(**read_recipe(known.recipe))
+        except ValueError as exc:
+            p.error(str(exc))
     a = p.parse_args(argv)
+    for name in ("split", "planner", "num_scenes"):
+        if getattr(a, name) is None:
+            p.error(f"--{name.replace('_', '-')} is required (on the command line or in --recipe)")
     cfg = GenerateConfig(
         split=a.split,
         planner=a.planner,
