@@ -132,8 +132,9 @@ def bench_inference(frames: list[dict], device: str, repeats: int, padded: bool 
     }
 
 
-TRAINING_MODES = {  # label: (policy flags, the flow's ICP motions computed in an earlier epoch)
-    "stored motions": ({}, False),
+TRAINING_MODES = {  # label: (policy flags, whether an earlier epoch saw every frame: kept per frame index)
+    "stored motions": ({}, True),  # as from lerobot-train's second epoch: SA1's centres kept
+    "stored motions, first epoch": ({}, False),
     "past frames, first epoch": ({"flow_from_dataset": False}, False),
     "past frames, flow cached": ({"flow_from_dataset": False}, True),
 }
@@ -216,7 +217,7 @@ def bench_training(
         return pre(out)
 
     policy.train()
-    if cached:  # one untimed pass over every frame fills the policy's motion cache
+    if cached:  # one untimed pass over every frame fills the policy's per-frame caches (flow, centres)
         with torch.no_grad():
             for start in range(0, n, batch_size):
                 policy.forward(batch(np.arange(start, min(start + batch_size, n))))
@@ -331,9 +332,11 @@ def main(argv: list[str] | None = None) -> None:
     results["matmul_gflop_per_s_1thread"] = matmul_peak(1, MATMUL_SHAPES)
     torch.set_num_threads(2)
     results["matmul_gflop_per_s_2threads"] = matmul_peak(2, MATMUL_SHAPES)
-    runs = [("stored motions", bs, False) for bs in (args.batch_size, 256)]
-    runs += [("stored motions", bs, True) for bs in (args.batch_size, 256)]
-    runs += [(mode, args.batch_size, False) for mode in TRAINING_MODES if mode != "stored motions"]
+    runs = []  # (mode, batch size, padded groups): each change beside what it replaced, at 64 and 256
+    for bs in (args.batch_size, 256):
+        runs += [("stored motions", bs, False), ("stored motions, first epoch", bs, False)]
+        runs += [("stored motions, first epoch", bs, True)]
+    runs += [(mode, args.batch_size, False) for mode in TRAINING_MODES if mode.startswith("past")]
     for mode, bs, padded in runs:
         r = bench_training(frames, "cpu", bs, args.train_steps, mode, padded)
         label = f"{mode}, {PADDED}" if padded else mode
