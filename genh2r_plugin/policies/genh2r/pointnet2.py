@@ -9,7 +9,8 @@ The padding only repeats a member, so the set abstraction computes each distinct
 once: the shared MLP runs on the packed pairs, BatchNorm weighs each pair by how often the padded group
 holds it, and the max pool reduces each group's pairs. On wrist clouds about 60 % of SA1's and 18 % of
 SA2's padded slots are distinct, so this is the padded network's arithmetic (the same outputs,
-gradients and running statistics, to float rounding) at a third of its cost. The first layer is linear
+gradients and running statistics, to float rounding) at about half its training time
+(``scripts/bench_policy.py``'s ``padded groups`` rows). The first layer is linear
 in (point - centre, features), so it is computed once per point and shifted per centre. Where every
 point is a centre (SA2: 32 of 32), the sampling's order is skipped: nothing downstream depends on it.
 """
