@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import resource
 import time
 from pathlib import Path
 
@@ -336,8 +337,11 @@ def main(argv: list[str] | None = None) -> None:
     for bs in (args.batch_size, 256):
         runs += [("stored motions", bs, False), ("stored motions, first epoch", bs, False)]
         runs += [("stored motions, first epoch", bs, True)]
-    runs += [(mode, args.batch_size, False) for mode in TRAINING_MODES if mode.startswith("past")]
+    runs.sort(key=lambda r: r[1] != args.batch_size)  # batch 256 last: its peak memory is its own
+    runs[3:3] = [(mode, args.batch_size, False) for mode in TRAINING_MODES if mode.startswith("past")]
     for mode, bs, padded in runs:
+        if bs != args.batch_size and "max_rss_mib_batch_size" not in results:
+            results["max_rss_mib_batch_size"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         r = bench_training(frames, "cpu", bs, args.train_steps, mode, padded)
         label = f"{mode}, {PADDED}" if padded else mode
         results[f"training_cpu_2threads_{label.replace(', ', '_').replace(' ', '_')}_bs{bs}"] = r
@@ -354,8 +358,6 @@ def main(argv: list[str] | None = None) -> None:
             rows.append(("loading", label, "cpu x1", f"{r['ms_per_sample']:.1f} ms/sample (LeRobotDataset)"))
     results["peak_rss_mib"] = psutil.Process().memory_info().rss / 2**20
     results["rss_growth_mib"] = (proc.memory_info().rss - rss0) / 2**20
-    import resource
-
     results["max_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if torch.cuda.is_available():
         results["gpu"] = torch.cuda.get_device_name()
@@ -380,7 +382,10 @@ def main(argv: list[str] | None = None) -> None:
         peaks = results[f"matmul_gflop_per_s_{threads}thread{'s' if threads > 1 else ''}"]
         shown = ", ".join(f"{k} {v:.0f} GFLOP/s" for k, v in peaks.items())
         print(f"matmul peak, {threads} thread(s): {shown}")
-    print(f"peak resident memory: {results['max_rss_mib']:.0f} MiB")
+    print(
+        f"peak resident memory: {results['max_rss_mib']:.0f} MiB "
+        f"({results['max_rss_mib_batch_size']:.0f} MiB before the batch-256 rows)"
+    )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2))
     print(f"wrote {args.out}")

@@ -40,6 +40,7 @@ def raycast_clouds():
 @pytest.mark.skipif(
     not has_render_device(), reason="SAPIEN finds no Vulkan render device (run scripts/setup.sh)"
 )
+@pytest.mark.slow  # a minute or more: the full suite runs it (README), the inner loop not
 def test_raycast_and_sapien_cameras_agree(raycast_clouds):
     for (a, la, *_), (b, lb, *_) in zip(raycast_clouds, _clouds("sapien")):
         assert len(a) > 100 and abs(len(a) - len(b)) < 0.05 * len(a)

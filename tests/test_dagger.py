@@ -62,6 +62,7 @@ def _random_checkpoint(path) -> str:
     return str(path)
 
 
+@pytest.mark.slow  # a minute or more: the full suite runs it (README), the inner loop not
 def test_a_driven_round_labels_every_frame_with_the_expert_and_is_deterministic(tmp_path):
     """A DAgger round appends the checkpoint's episodes (all kept, whatever their outcome) with their
     round, the expert's state-based label in ``action`` and the executed mix in ``executed_action``;

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -108,7 +106,7 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
         (["--wrist-rgb", "8", "--camera", "sapien"], "--wrist-rgb must be 0 (no images) or 16..1024"),
     ],
 )
-def test_bad_options_fail_before_any_work(tmp_path, args, message):
+def test_bad_options_fail_before_any_work(tmp_path, capsys, args, message):
     base = {
         "--split": "simple_test",
         "--planner": "scripted",
@@ -119,13 +117,11 @@ def test_bad_options_fail_before_any_work(tmp_path, args, message):
     for flag, value in zip(args[::2], args[1::2]):
         base[flag] = value
     argv = [x for kv in base.items() for x in kv]
-    out = subprocess.run(
-        [sys.executable, "-m", "genh2r_plugin.demos.generate", *argv],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert out.returncode == 2 and message in out.stderr
+    from genh2r_plugin.demos.generate import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
 
 
@@ -203,6 +199,7 @@ def test_dataset_card_episode_metadata_and_push_to_hub_up_to_the_network(tmp_pat
     assert LeRobotDataset("me/genh2r_card", root=root).num_episodes == 1
 
 
+@pytest.mark.slow  # a minute or more: the full suite runs it (README), the inner loop not
 def test_generating_the_same_scenes_twice_gives_identical_frames(tmp_path):
     """Whatever ran before in the process (here: other scenes first in one run), the dataset is the same."""
     a = tmp_path / "a"
@@ -238,6 +235,7 @@ def test_the_sapien_camera_is_refused_before_any_work_where_it_cannot_render(tmp
 @pytest.mark.skipif(
     not has_render_device(), reason="SAPIEN finds no Vulkan render device (run scripts/setup.sh)"
 )
+@pytest.mark.slow  # a minute or more: the full suite runs it (README), the inner loop not
 def test_wrist_images_are_stored_as_the_eval_env_gives_them(tmp_path):
     """``--wrist-rgb``: each frame holds the wrist camera's image, the one ``lerobot-eval
     --env.wrist_pixels=true`` gives a policy at the same state, under the same key."""

@@ -105,6 +105,7 @@ def _read_in_a_fresh_interpreter(blob: bytes) -> tuple[str, tuple[int, ...]]:
     return str(item["observation.pointcloud"].dtype), tuple(item["observation.pointcloud"].shape)
 
 
+@pytest.mark.slow  # a minute or more: the full suite runs it (README), the inner loop not
 def test_a_spawned_dataloader_worker_reads_as_the_main_process(tmp_path):
     """lerobot-train's DataLoader workers are spawned: they unpickle the dataset in an interpreter that
     never imported the plugin, and must read it with the same format and patches."""

@@ -13,6 +13,7 @@ from lerobot.envs.utils import NEW_ROLLOUT_OPTION, preprocess_observation
 from genh2r_plugin.lerobot_env import CURVE_FILE, METRICS_FILE, GenH2REnv
 
 
+@pytest.mark.slow  # a minute or more: the full suite runs it (README), the inner loop not
 def test_plugin_discovery_registers_the_env_and_the_policy():
     """What lerobot-train / lerobot-eval do at start-up, in a fresh interpreter."""
     code = (

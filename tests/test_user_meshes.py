@@ -72,6 +72,7 @@ def test_a_folder_without_usable_meshes_is_a_clear_error(tmp_path):
         load_mesh_folder(str(tmp_path / "missing"))
 
 
+@pytest.mark.slow  # a minute or more: the full suite runs it (README), the inner loop not
 def test_extreme_meshes_are_repaired_or_skipped_with_a_logged_reason_naming_the_file(tmp_path, caplog):
     trimesh.creation.box(extents=[100.0, 60.0, 40.0]).export(tmp_path / "a_100_metres.obj")
     trimesh.creation.icosphere(radius=0.0005).export(tmp_path / "b_1_millimetre.stl")
