@@ -428,3 +428,22 @@ def test_the_policy_trains_and_acts_on_cuda_as_on_the_cpu():
         actions = cpu.select_action(frame)
         actions_gpu = gpu.select_action({k: v.cuda() for k, v in frame.items()})
         torch.testing.assert_close(actions_gpu.cpu(), actions, rtol=0, atol=1e-4)
+
+
+def test_still_labels_can_be_left_out_of_the_loss():
+    """--policy.skip_still_labels=true: a frame whose label neither moves nor closes (the expert waiting)
+    adds nothing to the loss; the others count as before."""
+    torch.manual_seed(0)
+    batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch().items()}
+    batch["past_object_motion"] = _still(len(batch["action"]))
+    still = batch["action"].clone()
+    still[:2, :6] = 0  # two waiting frames
+    plain, skipping = GenH2RPolicy(_config()).eval(), GenH2RPolicy(_config(skip_still_labels=True)).eval()
+    skipping.load_state_dict(plain.state_dict())
+    with torch.no_grad():
+        moving_only = {k: v[2:] for k, v in batch.items()}
+        expected = plain.forward(moving_only)[0]
+        got = skipping.forward({**batch, "action": still})[0]
+        counted = plain.forward({**batch, "action": still})[0]
+    torch.testing.assert_close(got, expected)
+    assert not torch.allclose(counted, expected)

@@ -35,6 +35,10 @@ class GenH2RConfig(PreTrainedConfig):
     num_future: int = 3  # future object poses the prediction head forecasts
     prediction_weight: float = 0.1  # lambda in L = L_action + lambda * L_pred
     train_on_post_grasp: bool = False  # frames after the gripper closes are the grasp rule's, not learned
+    # Leave out of the loss the frames whose label does not move at all with the gripper open: the expert
+    # waiting where it finds no reachable grasp. A DAgger round keeps every scene, those the expert cannot
+    # solve too, and a one-frame policy that learns to wait there waits everywhere (docs/results_dagger.md).
+    skip_still_labels: bool = False
 
     # PointNet++ (as the official network): (centres, radius, samples, MLP) per set abstraction
     sa1: tuple[int, float, int, tuple[int, ...]] = (32, 0.02, 64, (64, 64, 128))

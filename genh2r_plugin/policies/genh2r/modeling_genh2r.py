@@ -34,6 +34,7 @@ from .configuration_genh2r import GenH2RConfig
 from .pointnet2 import PointNet2Encoder, farthest_point_sample
 from .processor_genh2r import training_targets_are_kept
 
+STILL_LABEL = 1e-6  # a label below this in every component is no motion (skip_still_labels)
 MIN_HAND_POINTS = 10  # fewer hand points in a frame leave the last seen hand centre as it was
 
 MOTION_CACHE_FRAMES = 2_000_000  # about 400 MB of cached training motions at most
@@ -155,6 +156,8 @@ class GenH2RPolicy(PreTrainedPolicy):
         mask = (
             torch.ones(len(cur), device=cur.device) if cfg.train_on_post_grasp else (expert[:, 6] > 0).float()
         )
+        if cfg.skip_still_labels:
+            mask = mask * ~((expert[:, :6].abs().amax(-1) < STILL_LABEL) & (expert[:, 6] > 0))
         denom = mask.sum().clamp_min(1.0)
         pts = self.gripper_points
         action_dist = point_matching_distance(delta_to_matrix(delta), delta_to_matrix(expert[:, :6]), pts)
