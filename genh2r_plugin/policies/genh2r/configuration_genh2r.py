@@ -36,8 +36,8 @@ class GenH2RConfig(PreTrainedConfig):
     prediction_weight: float = 0.1  # lambda in L = L_action + lambda * L_pred
     train_on_post_grasp: bool = False  # frames after the gripper closes are the grasp rule's, not learned
     # Leave out of the loss the frames whose label does not move at all with the gripper open: the expert
-    # waiting where it finds no reachable grasp. A DAgger round keeps every scene, those the expert cannot
-    # solve too, and a one-frame policy that learns to wait there waits everywhere (docs/results_dagger.md).
+    # waiting where it finds no reachable grasp (19 % of a driven DAgger round's labels). Measured on that
+    # round, it did not change what the fine-tuned policy does (docs/results_dagger.md, section 4).
     skip_still_labels: bool = False
 
     # PointNet++ (as the official network): (centres, radius, samples, MLP) per set abstraction
