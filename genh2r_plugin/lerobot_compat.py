@@ -1,6 +1,6 @@
 """Every patch this plugin makes to LeRobot internals, in one place.
 
-LeRobot has no public hook for either, so each is applied once, when the plugin is imported (LeRobot's
+LeRobot has no public hook for any of them, so each is applied once, when the plugin is imported (LeRobot's
 plugin discovery imports it before any dataset or pipeline is built), and each checks that the internal
 it patches still exists. ``tests/test_lerobot_compat.py`` pins the LeRobot version these were written
 against, so an upgrade is noticed and the patches are re-read.
@@ -11,7 +11,7 @@ against, so an upgrade is noticed and the patches are re-read.
   with ``torch.tensor`` (4 ms a frame for a 1024-point cloud, the most of a DataLoader worker's time);
   a point-cloud dataset of plain numeric columns is read straight from its Arrow buffers instead, by a
   ``datasets`` formatter registered here (``ArrowTensorFormatter``): the same tensors, dtypes and
-  shapes, at about a third of the cost.
+  shapes, at a third of the cost (``scripts/bench_policy.py``'s loading rows).
 - ``skip_image_embedding_without_images``: LeRobot embeds image bytes row by row into every saved
   episode; a dataset with no image feature skips that pass (0.2-0.3 s an episode, nothing changed).
 - ``running_pipeline_config``: LeRobot passes only the env config to ``EnvConfig.create_envs``; the
@@ -37,6 +37,8 @@ from lerobot.processor import converters
 
 from .constants import OBS_POINTCLOUD
 
+Tensor = torch.Tensor
+
 LEROBOT_VERSION = "0.6.1"  # the version these patches were written against (tests/test_lerobot_compat.py)
 
 TENSOR_FORMAT = "genh2r_arrow_tensors"
@@ -57,19 +59,13 @@ def batch_keys_are_kept(keys: Iterable[str]) -> bool:
 
 def _numeric(features: dict[str, Any]) -> bool:
     """Whether every column is a plain numeric array (no image, video, string or language column)."""
-    return all(
-        spec.get("dtype", "").startswith(_NUMERIC_DTYPES) and spec["dtype"] not in ("image", "video")
-        for spec in features.values()
-    )
+    return all(spec.get("dtype", "").startswith(_NUMERIC_DTYPES) for spec in features.values())
 
 
 def reads_as_tensors(features: dict[str, Any]) -> bool:
-    """The datasets ``load_point_cloud_datasets_as_tensors`` reads with the torch format: point-cloud
-    datasets (ours) of numeric columns. Every other dataset is left to LeRobot's own reading."""
+    """The datasets ``load_point_cloud_datasets_as_tensors`` reads from Arrow: point-cloud datasets (ours)
+    of numeric columns. Every other dataset is left to LeRobot's own reading."""
     return OBS_POINTCLOUD in features and _numeric(features)
-
-
-Tensor = torch.Tensor
 
 
 def _feature_shape(feature: Any) -> tuple[int, ...]:
