@@ -58,6 +58,20 @@ def _mlp(dims: list[int], batch_norm: bool) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def _kept_per_frame(cache: dict[int, Tensor], keys: list[int], compute, device) -> Tensor:
+    """A deterministic per-frame result for a training batch, computed only for the frames not kept yet
+    (``compute(rows)``, rows a tensor of batch positions) and kept by dataset frame index, up to
+    ``MOTION_CACHE_FRAMES`` frames; stacked in batch order."""
+    missing = [j for j, k in enumerate(keys) if k not in cache]
+    fresh = {}
+    if missing:
+        new = compute(torch.tensor(missing, device=device))
+        fresh = {keys[j]: value for j, value in zip(missing, new, strict=True)}
+        if len(cache) < MOTION_CACHE_FRAMES:
+            cache.update({k: v.cpu() for k, v in fresh.items()})
+    return torch.stack([fresh[k] if k in fresh else cache[k].to(device) for k in keys])
+
+
 def point_matching_distance(a: Tensor, b: Tensor, points: Tensor | None = None) -> Tensor:
     """The policy's loss (DeepIM's point matching): mean L1 distance between the gripper control points
     (``GRIPPER_POINTS`` unless ``points``) moved by transforms ``a`` and ``b`` (..., 4, 4)."""
@@ -281,14 +295,7 @@ class GenH2RPolicy(PreTrainedPolicy):
         keys = self._frame_keys(index, len(cur))
         if keys is None:
             return motion(slice(None))
-        missing = [j for j, k in enumerate(keys) if k not in self._motion_cache]
-        fresh = {}
-        if missing:
-            new = motion(torch.tensor(missing, device=cur.device))
-            fresh = {keys[j]: new[i] for i, j in enumerate(missing)}
-            if len(self._motion_cache) < MOTION_CACHE_FRAMES:
-                self._motion_cache.update({k: v.cpu() for k, v in fresh.items()})
-        return torch.stack([fresh[k] if k in fresh else self._motion_cache[k].to(cur.device) for k in keys])
+        return _kept_per_frame(self._motion_cache, keys, motion, cur.device)
 
     def _frame_keys(self, index, b: int) -> list[int] | None:
         """LeRobot's global frame indices of a training batch, or None where the batch has none."""
@@ -301,16 +308,12 @@ class GenH2RPolicy(PreTrainedPolicy):
         keys = self._frame_keys(index, len(xyz))
         if keys is None:
             return None
-        missing = [j for j, k in enumerate(keys) if k not in self._centre_cache]
-        fresh = {}
-        if missing:
+
+        def centres(rows: Tensor) -> Tensor:
             with torch.no_grad():
-                new = farthest_point_sample(xyz[torch.tensor(missing, device=xyz.device)], self.config.sa1[0])
-            fresh = {keys[j]: c for j, c in zip(missing, new, strict=True)}
-            if len(self._centre_cache) < MOTION_CACHE_FRAMES:
-                self._centre_cache.update({k: v.cpu() for k, v in fresh.items()})
-        cache = self._centre_cache
-        return torch.stack([fresh[k] if k in fresh else cache[k].to(xyz.device) for k in keys])
+                return farthest_point_sample(xyz[rows], self.config.sa1[0])
+
+        return _kept_per_frame(self._centre_cache, keys, centres, xyz.device)
 
     def _network(
         self,
