@@ -51,22 +51,11 @@ def record_episode(split: str, index: int) -> list[dict]:
 
 
 def make_policy(device: str, **flags):
-    from lerobot.configs import FeatureType, PolicyFeature
-
-    from genh2r_plugin.policies.genh2r import GenH2RConfig, make_genh2r_pre_post_processors
+    from genh2r_plugin.policies.genh2r import make_genh2r_pre_post_processors
+    from genh2r_plugin.policies.genh2r.configuration_genh2r import handover_config
     from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
 
-    features = {
-        "observation.pointcloud": PolicyFeature(FeatureType.STATE, (1024, 4)),
-        "observation.state": PolicyFeature(FeatureType.STATE, (16,)),
-        "observation.environment_state": PolicyFeature(FeatureType.ENV, (14,)),
-    }
-    cfg = GenH2RConfig(
-        input_features=features,
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
-        device=device,
-        **flags,
-    )
+    cfg = handover_config(device=device, **flags)
     policy = GenH2RPolicy(cfg).to(device)
     pre, _ = make_genh2r_pre_post_processors(cfg)
     return policy, pre

@@ -8,7 +8,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from genh2r_plugin.dagger import DaggerRecipe, DaggerRound, DaggerRun, PolicyDriverSpec, TrainSettings
@@ -44,21 +43,13 @@ def test_the_shipped_recipes_load():
 
 
 def _random_checkpoint(path) -> str:
-    from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
-    from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
-
-    features = {
-        "observation.pointcloud": PolicyFeature(FeatureType.STATE, (1024, 4)),
-        "observation.state": PolicyFeature(FeatureType.STATE, (16,)),
-        "observation.environment_state": PolicyFeature(FeatureType.ENV, (14,)),
-    }
-    action = {"action": PolicyFeature(FeatureType.ACTION, (7,))}
     import torch
 
+    from genh2r_plugin.policies.genh2r.configuration_genh2r import handover_config
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
+
     torch.manual_seed(0)
-    GenH2RPolicy(GenH2RConfig(input_features=features, output_features=action, device="cpu")).save_pretrained(
-        path
-    )
+    GenH2RPolicy(handover_config()).save_pretrained(path)
     return str(path)
 
 

@@ -93,21 +93,10 @@ def test_the_label_twin_holds_the_plan_labels(replan_dataset, tmp_path):
 
 def test_an_expert_driven_policy_acts_through_the_policys_own_select_action():
     """grasp-rule's hook: ``network_action`` replaced, the rest (grasp rule, post-grasp) is the policy's."""
-    from lerobot.configs import FeatureType, PolicyFeature
-
     from genh2r_plugin.diagnostics.grasp_rule import ExpertDrivenPolicy
+    from genh2r_plugin.policies.genh2r.configuration_genh2r import handover_config
 
-    features = {
-        OBS_POINTCLOUD: PolicyFeature(FeatureType.STATE, (64, 4)),
-        "observation.state": PolicyFeature(FeatureType.STATE, (16,)),
-    }
-    cfg_kw = {
-        "input_features": features,
-        "output_features": {"action": PolicyFeature(FeatureType.ACTION, (7,))},
-    }
-    from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
-
-    policy = ExpertDrivenPolicy(GenH2RConfig(device="cpu", num_points=64, **cfg_kw)).eval()
+    policy = ExpertDrivenPolicy(handover_config(num_points=64)).eval()
     policy.motion = torch.tensor([[0.01, -0.02, 0.03, 0.0, 0.1, 0.0]])
     pc = torch.zeros(1, 64, 5)
     pc[..., 2] = 0.5  # object points far ahead of the gripper: the rule does not fire
@@ -123,22 +112,10 @@ def test_an_expert_driven_policy_acts_through_the_policys_own_select_action():
 def test_rollout_grasp_rule_and_memoryless_probes(replan_dataset, tmp_path):
     """The closed-loop probes on real episodes: an untrained checkpoint against its expert, the grasp rule
     on the expert's approach, the memoryless expert."""
-    from lerobot.configs import FeatureType, PolicyFeature
-
-    from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
+    from genh2r_plugin.policies.genh2r.configuration_genh2r import handover_config
     from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
 
-    features = {
-        OBS_POINTCLOUD: PolicyFeature(FeatureType.STATE, (1024, 4)),
-        "observation.state": PolicyFeature(FeatureType.STATE, (16,)),
-        "observation.environment_state": PolicyFeature(FeatureType.ENV, (14,)),
-    }
-    cfg = GenH2RConfig(
-        device="cpu",
-        input_features=features,
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
-    )
-    GenH2RPolicy(cfg).save_pretrained(tmp_path / "ckpt")
+    GenH2RPolicy(handover_config()).save_pretrained(tmp_path / "ckpt")
     main(
         [
             "rollout",

@@ -118,22 +118,11 @@ def test_the_packed_network_is_the_padded_one_on_cuda():
 def test_training_keeps_each_frames_centres_and_gives_the_same_loss():
     """SA1's farthest-point sample depends on a frame's points alone: training samples it once per
     dataset frame (by LeRobot's ``index``) and the loss is the one it computes afresh."""
-    from lerobot.configs import FeatureType, PolicyFeature
-
+    from genh2r_plugin.policies.genh2r.configuration_genh2r import handover_config
     from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
 
-    features = {
-        "observation.pointcloud": PolicyFeature(FeatureType.STATE, (1024, 4)),
-        "observation.state": PolicyFeature(FeatureType.STATE, (16,)),
-        "observation.environment_state": PolicyFeature(FeatureType.ENV, (14,)),
-    }
-    cfg = GenH2RConfig(
-        device="cpu",
-        input_features=features,
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
-    )
     torch.manual_seed(0)
-    policy = GenH2RPolicy(cfg).train()
+    policy = GenH2RPolicy(handover_config()).train()
     xyz, _ = _clouds(4)
     pc = torch.cat([xyz, torch.ones(4, 1024, 1), torch.zeros(4, 1024, 1)], -1)
     state = torch.zeros(4, 16)

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..constants import ENV_ID, OBS_POINTCLOUD
+from ..constants import ENV_ID
 from ..demos.planners import PLANNERS, HandoverPlanner, PlannerConfig
-from ..observation import ENV_STATE_DIM, STATE_DIM, policy_observation
+from ..observation import policy_observation
 from ..policies.genh2r.modeling_genh2r import GenH2RPolicy
 from ..policies.genh2r.processor_genh2r import network_batch
 from ..sim.rules import Outcome
@@ -75,16 +75,9 @@ def run(a: argparse.Namespace) -> dict:
     if a.scenes < 1:
         raise ValueError(f"--scenes must be >= 1, got {a.scenes}")
     import gymnasium as gym
-    from lerobot.configs import FeatureType, PolicyFeature
     from tqdm import tqdm
 
-    features = {
-        OBS_POINTCLOUD: PolicyFeature(FeatureType.STATE, (NUM_POINTS, 4)),
-        "observation.state": PolicyFeature(FeatureType.STATE, (STATE_DIM,)),
-        "observation.environment_state": PolicyFeature(FeatureType.ENV, (ENV_STATE_DIM,)),
-    }
-    action = {"action": PolicyFeature(FeatureType.ACTION, (7,))}
-    cfg = region_config(a, input_features=features, output_features=action, num_points=NUM_POINTS)
+    cfg = region_config(a, NUM_POINTS)
     torch.set_num_threads(1)
     env = gym.make(ENV_ID, split=a.split, camera="raycast", num_points=NUM_POINTS)
     policy = ExpertDrivenPolicy(cfg).eval()

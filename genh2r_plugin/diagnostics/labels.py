@@ -20,7 +20,7 @@ import torch
 
 from ..constants import OBS_POINTCLOUD
 from ..motion import network_pointcloud
-from ..policies.genh2r.configuration_genh2r import GenH2RConfig
+from ..policies.genh2r.configuration_genh2r import GenH2RConfig, handover_config
 from ..policies.genh2r.modeling_genh2r import closing_region_count
 from .dataset import episode_metadata, first_close, gripper_open, read_frames
 from .predictability import point_error
@@ -90,14 +90,15 @@ def add_region_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--closing-region-half-y", type=float)
 
 
-def region_config(a: argparse.Namespace, **features) -> GenH2RConfig:
-    """The policy config with the grasp rule's closing region of the command line."""
+def region_config(a: argparse.Namespace, num_points: int = 1024) -> GenH2RConfig:
+    """The policy config for the task's observations with the grasp rule's closing region of the command
+    line."""
     region = {}
     if a.closing_region_z is not None:
         region["closing_region_z"] = tuple(a.closing_region_z)
     if a.closing_region_half_y is not None:
         region["closing_region_half_y"] = a.closing_region_half_y
-    return GenH2RConfig(device="cpu", **features, **region)
+    return handover_config(num_points, **region)
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:

@@ -5,11 +5,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.configs import FeatureType, NormalizationMode, PolicyFeature, PreTrainedConfig
 from lerobot.optim.optimizers import AdamConfig
 
 from ...constants import GOAL_CENTER, OBS_POINTCLOUD
+from ...geometry import ACTION_DIM
 from ...motion import ICP_SETTINGS, MOTION_HISTORY
+from ...observation import ENV_STATE_DIM, STATE_DIM
 
 
 @PreTrainedConfig.register_subclass("genh2r")
@@ -155,3 +157,19 @@ class GenH2RConfig(PreTrainedConfig):
     @property
     def reward_delta_indices(self) -> None:
         return None
+
+
+def handover_config(num_points: int = 1024, device: str = "cpu", **fields) -> GenH2RConfig:
+    """The policy's config for the task's observations as a genh2r dataset and the env give them: the
+    (num_points, 4) cloud, the state, the privileged environment state and the 7-D action; ``fields``:
+    any other GenH2RConfig field. What ``lerobot-train`` builds from a dataset, for code that builds a
+    policy without one (benchmarks, probes, tests)."""
+    features = {
+        OBS_POINTCLOUD: PolicyFeature(FeatureType.STATE, (num_points, 4)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (STATE_DIM,)),
+        "observation.environment_state": PolicyFeature(FeatureType.ENV, (ENV_STATE_DIM,)),
+    }
+    action = {"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))}
+    return GenH2RConfig(
+        input_features=features, output_features=action, device=device, num_points=num_points, **fields
+    )
