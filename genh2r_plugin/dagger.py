@@ -249,7 +249,7 @@ class DaggerRun:
         self._stage(f"data_round_{k}", marker, work)
 
     def train(self, k: int) -> None:
-        from .reproduce import lerobot_train_args
+        from .reproduce.commands import lerobot_train_args
 
         r, t = self.recipe, self.recipe.train
         out = self.out / "train" / f"round_{k}"
@@ -269,7 +269,7 @@ class DaggerRun:
         self._stage(f"train_round_{k}", self.checkpoint(k), work)
 
     def evaluate(self, k: int) -> None:
-        from .reproduce import lerobot_eval_args
+        from .reproduce.commands import lerobot_eval_args
 
         r = self.recipe
         out = self.out / "eval" / f"round_{k}"
@@ -445,9 +445,9 @@ def ship(run_dir: Path, dest: Path, recipe_path: str) -> Path:
         f"{p['hand_contact_rate']:.1f} | {p['drop_rate']:.1f} | {p['timeout_rate']:.1f} |"
         for p in curve
     )
-    from .reproduce import _commit
+    from .reproduce.commands import current_commit
 
-    commit = _commit()
+    commit = current_commit()
     (dest / "README.md").write_text(
         MODEL_CARD.format(
             name=dest.name,

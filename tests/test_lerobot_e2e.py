@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from genh2r_plugin.reproduce import POINT_CLOUD_FEATURES, Pipeline, _state_only_demos
+from genh2r_plugin.reproduce.stages import POINT_CLOUD_FEATURES, Pipeline, state_only_demos
 
 BIN = Path(sys.executable).parent  # the console scripts of the environment running the tests
 
@@ -227,7 +227,7 @@ def _push_model_up_to_the_network(model: Path, monkeypatch) -> None:
 
 def test_act_trains_on_the_same_dataset_and_evaluates_on_the_same_env(tiny_dataset, tmp_path):
     # as genh2r-reproduce trains the baselines: on a copy without the point cloud they do not read
-    state_only = _state_only_demos(Pipeline(tmp_path, 1, "cpu", None), tiny_dataset)
+    state_only = state_only_demos(Pipeline(tmp_path, 1, "cpu", None), tiny_dataset)
     info = json.loads((state_only / "meta" / "info.json").read_text())
     assert not set(POINT_CLOUD_FEATURES) & set(info["features"])
     assert {"observation.state", "observation.environment_state", "action"} <= set(info["features"])

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import shutil
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,21 +88,22 @@ def test_runs_put_one_seed_of_every_row_first():
 
 
 def test_small_evaluates_fewer_scenes_on_the_columns_beside_simple_test():
-    from genh2r_plugin.reproduce import _carry_over_note, _eval_episodes, _evaluation_counts
+    from genh2r_plugin.reproduce.plan import episodes_to_evaluate
+    from genh2r_plugin.reproduce.report import carry_over_note, evaluation_counts
 
     small = SCALES["small"]
     assert small.eval_splits[0] == "simple_test" and {"t0_test", "unseen_test"} <= set(small.eval_splits)
     runs = {r.policy: r for r in plan_runs(small) if r.table == "main"}
-    counts = {(p, s): _eval_episodes(small, p, s) for p in runs for s in small.eval_splits}
+    counts = {(p, s): episodes_to_evaluate(small, p, s) for p in runs for s in small.eval_splits}
     assert counts[("genh2r", "simple_test")] == 24 and counts[("genh2r", "t0_test")] == 12
     assert counts[("diffusion", "simple_test")] == 12 and counts[("diffusion", "unseen_test")] == 12
     assert (
-        _evaluation_counts(small) == "the first 24 scenes of `simple_test`, 12 of `t0_test` and `unseen_test`"
+        evaluation_counts(small) == "the first 24 scenes of `simple_test`, 12 of `t0_test` and `unseen_test`"
     )
-    note = " ".join(_carry_over_note(small))
+    note = " ".join(carry_over_note(small))
     assert "`t0_test`: `t0` trajectories (trained on `simple` ones)" in note
     assert "`unseen_test`: `t0` trajectories (trained on `simple` ones) and object families" in note
-    assert _carry_over_note(SCALES["tiny"]) == []  # trained and tested on simple
+    assert carry_over_note(SCALES["tiny"]) == []  # trained and tested on simple
 
 
 def _episodes(outcomes: list[tuple[str, float]]) -> list[dict]:
@@ -155,10 +157,12 @@ def test_results_tables_from_the_stages_done(tmp_path):
         out, "genh2r_landmark_s1000_simple_test", [("success", 6.5), ("hand_contact", 2.0)], video=True
     )
     _fake_eval(out, "genh2r_landmark_s1001_simple_test", [("timeout", 13.0), ("timeout", 13.0)])
-    _fake_eval(out, "ablation0_s1000_simple_test", [("timeout", 13.0), ("drop", 4.0)], close_times=(5.0, 3.0))
+    _fake_eval(
+        out, "genh2r_no_flow_s1000_simple_test", [("timeout", 13.0), ("drop", 4.0)], close_times=(5.0, 3.0)
+    )
     for name, held_out in (("genh2r_landmark_s1000", 0.020), ("genh2r_landmark_s1001", 0.030)):
         _fake_imitation(out, name, training=0.010, held_out=held_out)
-    _fake_imitation(out, "ablation1_s1000", training=0.012, held_out=0.025, prediction=False)
+    _fake_imitation(out, "genh2r_no_prediction_s1000", training=0.012, held_out=0.025, prediction=False)
     expert_video = out / "expert_videos" / "simple_test_landmark_0.mp4"  # rendered before: not again
     expert_video.parent.mkdir()
     shutil.copy(next((out / "eval").rglob("eval_episode_0.mp4")), expert_video)
@@ -188,23 +192,24 @@ def test_results_tables_from_the_stages_done(tmp_path):
         "| genh2r from landmark demonstrations | 10.00 ± 0.00 | 8.00 ± 0.00 | 25.00 ± 5.00 | 37.50 ± " in md
     )
     assert "| genh2r w/o prediction | 12.00 | 9.60 | 25.00 | - | 40.00 | 1 | 40 |" in md
-    from genh2r_plugin.reproduce import _all_evaluated, _evaluations, _imitation
+    from genh2r_plugin.reproduce.plan import evaluations
+    from genh2r_plugin.reproduce.report import all_evaluated, imitation_errors
 
-    assert not _all_evaluated(out, scale)  # ACT, the other ablations and the data row are missing
+    assert not all_evaluated(out, scale)  # ACT, the other ablations and the data row are missing
     for r in plan_runs(scale):
-        for _, name in _evaluations(scale, r):
+        for _, name in evaluations(scale, r):
             if not (out / "eval" / name).exists():
                 _fake_eval(out, name, [("timeout", 13.0), ("timeout", 13.0)])
-    assert not _all_evaluated(out, scale)  # evaluated, but not every genh2r run's imitation error
+    assert not all_evaluated(out, scale)  # evaluated, but not every genh2r run's imitation error
     stale = out / "imitation" / "genh2r_landmark_s1000.json"
     kept = stale.read_text()
     stale.write_text(kept.replace(f'"version": {RESULT_VERSION}', '"version": 0'))
-    assert _imitation(out, "genh2r_landmark_s1000") is None  # another version's: not this one's
+    assert imitation_errors(out, "genh2r_landmark_s1000") is None  # another version's: not this one's
     stale.write_text(kept)
     for r in plan_runs(scale):
         if r.policy == "genh2r" and not (out / "imitation" / f"{r.name}.json").exists():
             _fake_imitation(out, r.name, training=0.01, held_out=0.02)
-    assert _all_evaluated(out, scale)
+    assert all_evaluated(out, scale)
     for name in ("results.md", "results.json", "results_success_curves.png", "results_ablation_curves.png"):
         assert (publish / name).stat().st_size > 0
     gif = publish / "results_episodes.gif"
@@ -277,6 +282,39 @@ def test_a_run_resumes_from_a_published_record_on_another_machine(tmp_path):
         resume_from_record(tmp_path, out)
 
 
+def test_ablations_are_named_and_a_record_of_index_named_runs_resumes_under_the_names(tmp_path):
+    """An ablation's runs are named by its key, so reordering ABLATIONS relabels nothing; a record written
+    when they were named by position (ablation0...) is renamed as it is resumed, paths in markers too."""
+    from genh2r_plugin.reproduce import ABLATIONS, resume_from_record
+    from genh2r_plugin.reproduce.record import LEGACY_RUN_NAMES
+
+    keys = [a.key for a in ABLATIONS]
+    assert len(set(keys)) == len(keys)
+    assert set(LEGACY_RUN_NAMES.values()) <= {a.run_name for a in ABLATIONS}
+    names = {r.name for r in plan_runs(SCALES["small"]) if r.table != "main"}
+    assert {"genh2r_no_flow_s1000", "genh2r_no_dart_s1000", "genh2r_no_endpoints_s1000"} <= names
+    assert not any(n.startswith("ablation") for n in names)
+
+    record = tmp_path / "record"
+    _fake_eval(record, "ablation4_s1000_t0_test", [("success", 6.5)])
+    _fake_imitation(record, "ablation1_s1000", training=0.01, held_out=0.02)
+    (record / "stages").mkdir()
+    command = {"command": ["lerobot-train", "--output_dir=/x/train/ablation0_s1000"], "wall_s": 1}
+    (record / "stages" / "train_ablation0_s1000.json").write_text(json.dumps(command))
+    (record / "stages" / "train_ablation10_s1000.json").write_text("{}")  # not a legacy name: kept
+    out = tmp_path / "out"
+    resume_from_record(record, out)
+    assert (out / "eval" / "genh2r_no_endpoints_s1000_t0_test" / "genh2r_metrics.json").exists()
+    assert (out / "imitation" / "genh2r_no_prediction_s1000.json").exists()
+    marker = json.loads((out / "stages" / "train_genh2r_no_flow_s1000.json").read_text())
+    assert marker["command"][1] == "--output_dir=/x/train/genh2r_no_flow_s1000"
+    assert (out / "stages" / "train_ablation10_s1000.json").exists()
+    assert not list(out.rglob("ablation[0-5]_s*"))
+    # the committed record is under the names already
+    committed = Path(__file__).parents[1] / "docs" / "results_record"
+    assert not list(committed.rglob("*ablation[0-9]_s*"))
+
+
 def test_a_run_whose_demonstrations_came_from_other_experts_is_refused(tmp_path):
     from genh2r_plugin.demos import EXPERT_VERSION
     from genh2r_plugin.reproduce import run
@@ -294,18 +332,18 @@ def test_a_run_whose_demonstrations_came_from_other_experts_is_refused(tmp_path)
 def test_the_endpoints_pair_plans_on_its_own_split(tmp_path, monkeypatch):
     """small's w/o-endpoints pair: demonstrations of t0_train (with and without endpoints, both with DART),
     under their own stage names and folders, and each row's held-out expert planned as its demonstrations."""
-    from genh2r_plugin.reproduce import _demos, _held_out_demos
+    from genh2r_plugin.reproduce.stages import held_out_demos, training_demos
 
     small = SCALES["small"]
     p = Pipeline(tmp_path, workers=2, device="cpu", ray_address=None)
     stages: dict[str, list[str]] = {}
     monkeypatch.setattr(p, "stage", lambda name, args, *a, **k: stages.setdefault(name, args))
-    assert _demos(p, small, "landmark_no_endpoints", "t0_train") == tmp_path / "data" / (
+    assert training_demos(p, small, "landmark_no_endpoints", "t0_train") == tmp_path / "data" / (
         "t0_train_landmark_no_endpoints"
     )
-    assert _demos(p, small, "landmark") == tmp_path / "data" / "simple_train_landmark"
-    _held_out_demos(p, small, "t0_test", "landmark_no_endpoints")
-    _held_out_demos(p, small, "t0_test", "landmark")
+    assert training_demos(p, small, "landmark") == tmp_path / "data" / "simple_train_landmark"
+    held_out_demos(p, small, "t0_test", "landmark_no_endpoints")
+    held_out_demos(p, small, "t0_test", "landmark")
 
     def option(name, flag):
         args = stages[name]
@@ -336,8 +374,8 @@ def test_the_endpoints_pair_gets_its_own_table_with_both_experts(tmp_path):
         episodes = [{"scene_index": i, "outcome": o, "time": 6.0} for i, o in enumerate(outcomes)]
         (d / "genh2r_episodes.json").write_text(json.dumps(episodes))
     _fake_eval(out, "endpoints_landmark_s1000_t0_test", [("success", 7.0), ("hand_contact", 2.0)])
-    _fake_eval(out, "ablation4_s1000_t0_test", [("timeout", 13.0), ("hand_contact", 2.0)])
-    _fake_imitation(out, "ablation4_s1000", training=0.010, held_out=0.030, split="t0_test")
+    _fake_eval(out, "genh2r_no_endpoints_s1000_t0_test", [("timeout", 13.0), ("hand_contact", 2.0)])
+    _fake_imitation(out, "genh2r_no_endpoints_s1000", training=0.010, held_out=0.030, split="t0_test")
     results = write_results(out, scale, {"scale": "small", "command": "genh2r-reproduce"})
     rows = {r["method"]: r["splits"] for r in results["tables"]["endpoints"]}
     assert rows["landmark planner (expert, privileged)"]["t0_test"]["success_rate"] == 50.0
@@ -353,23 +391,23 @@ def test_the_endpoints_pair_gets_its_own_table_with_both_experts(tmp_path):
 
 
 def test_only_t0_trajectories_have_endpoints_to_leave_out():
-    from genh2r_plugin.reproduce import _has_endpoints
+    from genh2r_plugin.reproduce.plan import has_endpoints
     from genh2r_plugin.scenes import make_scene
 
     for i in range(5):  # one straight reach: its only endpoint is its end
         traj = make_scene("simple_train", i).trajectory
         assert traj.endpoint_times == (traj.duration,)
     assert any(len(make_scene("t0_train", i).trajectory.endpoint_times) > 1 for i in range(5))
-    assert not _has_endpoints("simple_train") and _has_endpoints("t0_train")
+    assert not has_endpoints("simple_train") and has_endpoints("t0_train")
 
 
 def test_the_columns_after_the_first_get_their_own_failure_breakdown():
-    from genh2r_plugin.reproduce import _aggregate, _failure_table, _table
+    from genh2r_plugin.reproduce.report import aggregate, failure_table, results_table
     from genh2r_plugin.sim.metrics import EpisodeResult, compute_metrics
 
     def split(*per_seed):
         ms = [compute_metrics([EpisodeResult(o, t) for o, t in outcomes]).to_dict() for outcomes in per_seed]
-        return _aggregate(ms)
+        return aggregate(ms)
 
     rows = [
         {
@@ -381,17 +419,17 @@ def test_the_columns_after_the_first_get_their_own_failure_breakdown():
         },
         {"method": "act", "splits": {"simple_test": split([("timeout", 13.0)] * 2)}},
     ]
-    md = "\n".join(_failure_table(rows, ("simple_test", "t0_test")))
+    md = "\n".join(failure_table(rows, ("simple_test", "t0_test")))
     assert "| method | t0_test: hand contact | drop | timeout |" in md
     assert "| genh2r | 25.0 ± 25.0 | 25.0 ± 25.0 | 50.0 ± 50.0 |" in md  # over the two seeds
     assert "| act |" not in md  # nothing measured on t0_test yet
-    assert "| genh2r | 50.0 | 5.00 | " in "\n".join(_table(rows, ("simple_test", "t0_test")))
-    assert _failure_table(rows, ("simple_test",)) == []  # one column: Table 1 has its failures
-    assert _failure_table(rows[1:], ("simple_test", "t0_test")) == []  # no later column measured yet
+    assert "| genh2r | 50.0 | 5.00 | " in "\n".join(results_table(rows, ("simple_test", "t0_test")))
+    assert failure_table(rows, ("simple_test",)) == []  # one column: Table 1 has its failures
+    assert failure_table(rows[1:], ("simple_test", "t0_test")) == []  # no later column measured yet
 
 
 def test_the_shipped_checkpoint_gets_a_row_where_the_scale_evaluates_it(tmp_path):
-    from genh2r_plugin.reproduce import SHIPPED_METHOD
+    from genh2r_plugin.reproduce.report import SHIPPED_METHOD
 
     scale = Scale("simple_train", 4, ("landmark",), 2, 2, ("simple_test",), 2, 2, (), shipped_episodes=2)
     out = tmp_path / "run"
@@ -407,25 +445,25 @@ def test_the_shipped_checkpoint_gets_a_row_where_the_scale_evaluates_it(tmp_path
 def test_the_baselines_settings_come_from_the_policies_config_files(tmp_path, monkeypatch):
     """ACT's and diffusion's lerobot-train settings are those of policies/<name>/train_genh2r_small.json
     (the documented --config_path commands), and a number written another way is the same setting."""
-    from genh2r_plugin import reproduce
+    from genh2r_plugin.reproduce import commands
 
-    act = reproduce._baseline_args("act", 300)
-    config = json.loads((reproduce.POLICY_CONFIGS / "act" / reproduce.BASELINE_CONFIG).read_text())
+    act = commands.baseline_args("act", 300)
+    config = json.loads((commands.POLICY_CONFIGS / "act" / commands.BASELINE_CONFIG).read_text())
     assert act[0] == "--policy.type=act" and "--policy.device=cpu" not in act
     assert f"--policy.dim_model={config['policy']['dim_model']}" in act
     copy = tmp_path / "policies"
-    shutil.copytree(reproduce.POLICY_CONFIGS, copy)
-    edited = json.loads((copy / "act" / reproduce.BASELINE_CONFIG).read_text())
+    shutil.copytree(commands.POLICY_CONFIGS, copy)
+    edited = json.loads((copy / "act" / commands.BASELINE_CONFIG).read_text())
     edited["policy"]["dim_model"] = 128
-    (copy / "act" / reproduce.BASELINE_CONFIG).write_text(json.dumps(edited))
-    monkeypatch.setattr(reproduce, "POLICY_CONFIGS", copy)
-    assert "--policy.dim_model=128" in reproduce._baseline_args("act", 300)
-    assert "--policy.scheduler_warmup_steps=30" in reproduce._baseline_args("diffusion", 300)
-    assert reproduce._settings(["x", "--policy.optimizer_lr=1e-4"]) == reproduce._settings(
+    (copy / "act" / commands.BASELINE_CONFIG).write_text(json.dumps(edited))
+    monkeypatch.setattr(commands, "POLICY_CONFIGS", copy)
+    assert "--policy.dim_model=128" in commands.baseline_args("act", 300)
+    assert "--policy.scheduler_warmup_steps=30" in commands.baseline_args("diffusion", 300)
+    assert commands.stage_settings(["x", "--policy.optimizer_lr=1e-4"]) == commands.stage_settings(
         ["x", "--policy.optimizer_lr=0.0001"]
     )
     with pytest.raises(ValueError, match="unknown baseline 'vq_bet'"):
-        reproduce._baseline_args("vq_bet", 300)
+        commands.baseline_args("vq_bet", 300)
 
 
 def test_scales_are_recipe_files_and_a_wrong_one_names_its_field(tmp_path):
