@@ -69,6 +69,9 @@ class DaggerRecipe:
     train: TrainSettings = field(default_factory=TrainSettings)
     eval_split: str = "simple_test"
     eval_scenes: int = 24  # evaluated after every round
+    # the first evaluated scene: on the training split, scenes no round trains on (tuning there leaves the
+    # test splits for the report)
+    eval_start: int = 0
     seed: int = 1000
     workers: int = 2
 
@@ -111,6 +114,14 @@ class DaggerRecipe:
                 )
         if self.eval_scenes < 1 or self.workers < 1 or self.train.first_steps < 1:
             raise ValueError(f"{path}: eval_scenes, workers and train.first_steps must be >= 1")
+        if self.eval_start < 0:
+            raise ValueError(f"{path}: eval_start must be >= 0, got {self.eval_start}")
+        trained_end = sum(self.scene_range(len(self.rounds)))
+        if self.eval_split == self.split and self.eval_start < trained_end:
+            raise ValueError(
+                f"{path}: eval_start: the rounds train on {self.split} scenes 0-{trained_end - 1}, so the "
+                f"evaluated scenes must start at {trained_end} or later, got {self.eval_start}"
+            )
 
     def scene_range(self, round_index: int) -> tuple[int, int]:
         """(start, count) of the training scenes of a round: each round takes new ones."""
@@ -190,7 +201,11 @@ class DaggerRun:
         path = self.out / STATE_FILE
         if path.exists():
             state = json.loads(path.read_text())
-            if state["recipe"] != self.recipe.to_dict():
+            # a field added since the run started reads as its default there
+            defaults = DaggerRecipe().to_dict()
+            added = {k: defaults[k] for k in defaults.keys() - state["recipe"].keys()}
+            recorded = {**added, **state["recipe"]}
+            if recorded != self.recipe.to_dict():
                 raise ValueError(
                     f"{path}: recipe differs from the one this run was started with; use a new --out, "
                     "or the recipe it records"
@@ -276,6 +291,8 @@ class DaggerRun:
         args = lerobot_eval_args(
             self.bin, self.checkpoint(k), self.device, r.eval_split, r.eval_scenes, r.workers, 128, out
         )
+        if r.eval_start:
+            args.append(f"--env.scene_start={r.eval_start}")
 
         def work():
             if out.exists():
@@ -306,7 +323,8 @@ class DaggerRun:
             points.append({"round": k, "wall_min": wall / 60, **_metric_summary(m)})
         (self.out / CURVE_FILE).write_text(json.dumps(points, indent=1))
         if points:
-            held_out = f"{self.recipe.eval_split} 0-{self.recipe.eval_scenes - 1}"
+            r = self.recipe
+            held_out = f"{r.eval_split} {r.eval_start}-{r.eval_start + r.eval_scenes - 1}"
             plot_curve(points, self.out / "curve.png", held_out)
         return points
 
@@ -416,7 +434,7 @@ lerobot-eval --policy.path=policies/genh2r/{name} --env.type=genh2r --env.split=
 {recipe}
 ```
 
-## After each round (held out: `{eval_split}` scenes 0-{last_eval})
+## After each round (held out: `{eval_split}` scenes {first_eval}-{last_eval})
 
 | round | wall time (min) | S | AS | hand contact | drop | timeout |
 |---|---|---|---|---|---|---|
@@ -458,7 +476,8 @@ def ship(run_dir: Path, dest: Path, recipe_path: str) -> Path:
             wall_min=sum(s["wall_s"] for s in state["stages"].values()) / 60,
             recipe=json.dumps(recipe, indent=1),
             eval_split=recipe["eval_split"],
-            last_eval=recipe["eval_scenes"] - 1,
+            first_eval=recipe.get("eval_start", 0),
+            last_eval=recipe.get("eval_start", 0) + recipe["eval_scenes"] - 1,
             curve_rows=rows,
         )
     )

@@ -31,6 +31,16 @@ def test_a_bad_recipe_names_the_file_and_the_field(tmp_path):
         _write(tmp_path, expert_scenes=10, rounds=[{"scenes": 4, "beta": 0.5, "steps": 3}])
     )
     assert recipe.scene_range(0) == (0, 10) and recipe.scene_range(1) == (10, 4)
+    # the curve's scenes on the training split must be ones no round trains on
+    rounds = [{"scenes": 4, "beta": 0.5, "steps": 3}]
+    with pytest.raises(ValueError, match=r"eval_start: .*scenes 0-13, .*start at 14 or later, got 12"):
+        DaggerRecipe.load(
+            _write(tmp_path, expert_scenes=10, rounds=rounds, eval_split="simple_train", eval_start=12)
+        )
+    held_out = DaggerRecipe.load(
+        _write(tmp_path, expert_scenes=10, rounds=rounds, eval_split="simple_train", eval_start=14)
+    )
+    assert held_out.eval_start == 14
 
 
 def test_the_shipped_recipes_load():
