@@ -69,6 +69,37 @@ def test_labels_and_predictability_probes(replan_dataset, tmp_path):
     assert row["train_episodes"] >= 1 and np.isfinite(row["mlp_val"]) and row["mean_val"] > 0
 
 
+def test_the_fit_probe_scores_each_rate_and_repeats_itself(replan_dataset, tmp_path):
+    args = [
+        "fit",
+        str(replan_dataset),
+        "--episodes",
+        "2",
+        "--steps",
+        "2",
+        "--every",
+        "1",
+        "--batch-size",
+        "4",
+    ]
+    runs = []
+    for k in range(2):
+        main([*args, "--lr", "1e-3", "1e-4", "--out", str(tmp_path / f"fit{k}.json")])
+        runs.append(json.loads((tmp_path / f"fit{k}.json").read_text()))
+    result = runs[0]
+    assert set(result["curves"]) == {"0.001", "0.0001"} and result["mean_action_error"] > 0
+    assert [p["step"] for p in result["curves"]["0.001"]] == [1, 2]
+    assert all(np.isfinite(p["fit"]) and p["fit"] > 0 for c in result["curves"].values() for p in c)
+
+    def fits(r):
+        return {lr: [p["fit"] for p in c] for lr, c in r["curves"].items()}
+
+    assert fits(runs[0]) == fits(runs[1])  # the seed fixes the weights and the batches
+    assert fits(runs[0])["0.001"] != fits(runs[0])["0.0001"]
+    with pytest.raises(SystemExit, match="must be >= 1"):
+        main(["fit", str(replan_dataset), "--episodes", "0"])
+
+
 def test_the_label_twin_holds_the_plan_labels(replan_dataset, tmp_path):
     twin = tmp_path / "twin"
     main(["label-twin", str(replan_dataset), str(twin)])

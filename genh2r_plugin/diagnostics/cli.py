@@ -6,6 +6,7 @@
     genh2r-diagnose grasp-rule [--split simple_test] [--scenes 24] [--planner landmark]
     genh2r-diagnose memoryless [--split simple_test] [--scenes 0 24] [--planner landmark]
     genh2r-diagnose label-twin ROOT TWIN
+    genh2r-diagnose fit ROOT [--episodes 20] [--steps 300] [--lr 1e-3 1e-4] [--cosine]
 
 Each prints a table and writes its result as JSON (``--out``, under ``outputs/diagnose/`` by default).
 """
@@ -16,7 +17,7 @@ import argparse
 import json
 import sys
 
-from . import grasp_rule, label_twin, labels, memoryless, predictability, rollout
+from . import fit, grasp_rule, label_twin, labels, memoryless, predictability, rollout
 
 PROBES = {
     "predictability": predictability,
@@ -25,6 +26,7 @@ PROBES = {
     "grasp-rule": grasp_rule,
     "memoryless": memoryless,
     "label-twin": label_twin,
+    "fit": fit,
 }
 
 

@@ -1,0 +1,137 @@
+"""How fast the genh2r policy fits a dataset's frames, at each of several learning rates.
+
+lerobot-train logs a running batch loss on shuffled frames. This trains the policy in one process on the
+frames of a dataset's first ``--episodes`` episodes (the stored object motions, as lerobot-train gives
+them), from the same initial weights for every ``--lr``, and every ``--every`` steps scores the action
+loss on all of those frames in eval mode: how closely the network fits what it is trained on. Beside it,
+the loss of always answering the frames' mean action (a fit that learnt nothing of the scene). On 20
+landmark episodes at batch 32, Adam at the paper's 1e-3 stays near the mean action's loss while 1e-4 fits
+(docs/results_dagger.md, "The learning rate").
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ..constants import FUTURE_OBJECT_POSES, OBS_POINTCLOUD, PAST_OBJECT_MOTION
+from ..policies.genh2r.configuration_genh2r import handover_config
+from ..policies.genh2r.modeling_genh2r import GenH2RPolicy
+from .dataset import gripper_open, read_frames
+from .predictability import point_error
+
+COLUMNS = [
+    OBS_POINTCLOUD,
+    "observation.state",
+    "observation.environment_state",
+    "action",
+    FUTURE_OBJECT_POSES,
+    PAST_OBJECT_MOTION,
+]
+EVAL_BATCH = 256
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("root", type=Path, help="a LeRobotDataset root written by genh2r-generate")
+    ap.add_argument("--episodes", type=int, default=20, help="train on the first N episodes")
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--lr", type=float, nargs="+", default=[1e-3, 1e-4], help="Adam's (weight decay 1e-4)")
+    ap.add_argument("--cosine", action="store_true", help="decay each rate on a cosine to 1e-6")
+    ap.add_argument("--every", type=int, default=100, help="score the fit every N steps")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/fit.json"))
+
+
+def _tensors(root: Path, episodes: int) -> dict[str, torch.Tensor]:
+    frames = read_frames(root, COLUMNS)
+    keep = np.flatnonzero(frames["episode"] < episodes)
+    if len(keep) == 0:
+        raise ValueError(f"{root}: no frames in its first {episodes} episodes")
+    data = {k: torch.from_numpy(np.ascontiguousarray(frames[k][keep])).float() for k in COLUMNS}
+    data["index"] = torch.from_numpy(keep)  # the per-frame caches (SA1's centres) key on it
+    return data
+
+
+def fit_curve(data: dict[str, torch.Tensor], lr: float, a: argparse.Namespace) -> list[dict]:
+    """Train from the seed's initial weights at ``lr``; the fit every ``a.every`` steps."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    torch.manual_seed(a.seed)
+    cfg = handover_config(device="cpu")
+    policy = GenH2RPolicy(cfg)
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=None)
+    opt = torch.optim.Adam(policy.parameters(), lr=lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, a.steps, eta_min=1e-6) if a.cosine else None
+    n, rng = len(data["index"]), np.random.default_rng(a.seed)
+
+    def batch(rows: np.ndarray) -> dict:
+        return pre({k: v[rows] for k, v in data.items()})
+
+    def score() -> float:
+        policy.eval()
+        total = weight = 0.0
+        open_ = gripper_open(data["action"].numpy())
+        with torch.no_grad():
+            for start in range(0, n, EVAL_BATCH):
+                rows = np.arange(start, min(start + EVAL_BATCH, n))
+                _, logs = policy.forward(batch(rows))
+                total += logs["loss_action"] * open_[rows].sum()
+                weight += open_[rows].sum()
+        policy.train()
+        return total / max(weight, 1)
+
+    curve, recent, t0 = [], [], time.perf_counter()
+    policy.train()
+    for step in tqdm(range(1, a.steps + 1), desc=f"fit at lr {lr:g}", leave=False):
+        loss, logs = policy.forward(batch(rng.integers(0, n, a.batch_size)))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if sched is not None:
+            sched.step()
+        recent.append(logs["loss_action"])
+        if step % a.every == 0 or step == a.steps:
+            curve.append(
+                {
+                    "step": step,
+                    "batch_loss": float(np.mean(recent)),
+                    "fit": float(score()),
+                    "wall_s": time.perf_counter() - t0,
+                }
+            )
+            recent = []
+    return curve
+
+
+def run(a: argparse.Namespace) -> dict:
+    if a.episodes < 1 or a.steps < 1 or a.batch_size < 1 or a.every < 1:
+        raise ValueError("--episodes, --steps, --batch-size and --every must be >= 1")
+    data = _tensors(a.root, a.episodes)
+    labels = data["action"]
+    open_ = torch.from_numpy(gripper_open(labels.numpy()))
+    mean_action = labels[open_, :6].mean(0, keepdim=True).expand(int(open_.sum()), -1)
+    mean_error = float(point_error(mean_action.double(), labels[open_, :6].double()).mean())
+    curves = {f"{lr:g}": fit_curve(data, lr, a) for lr in a.lr}
+    schedule = "cosine" if a.cosine else "constant"
+    print(f"\n{a.root}: the first {a.episodes} episodes ({int(open_.sum())} frames before the close)")
+    print(f"batch {a.batch_size}, {schedule} rate; the action loss on those frames (mm), eval mode")
+    print(f"the mean action's: {1000 * mean_error:.1f} mm")
+    print(f"{'step':>6} | " + " | ".join(f"lr {lr:>8}" for lr in curves))
+    for i, point in enumerate(next(iter(curves.values()))):
+        cells = " | ".join(f"{1000 * c[i]['fit']:11.1f}" for c in curves.values())
+        print(f"{point['step']:>6} | {cells}")
+    return {
+        "root": str(a.root),
+        "episodes": a.episodes,
+        "frames": int(open_.sum()),
+        "batch_size": a.batch_size,
+        "schedule": schedule,
+        "mean_action_error": mean_error,
+        "curves": curves,
+    }
