@@ -447,3 +447,19 @@ def test_still_labels_can_be_left_out_of_the_loss():
         counted = plain.forward({**batch, "action": still})[0]
     torch.testing.assert_close(got, expected)
     assert not torch.allclose(counted, expected)
+
+
+def test_the_translation_gain_scales_only_the_networks_translation_within_its_bound():
+    """--policy.translation_gain multiplies the network's translation at run time (clamped to the
+    controller's bound), leaves its rotation as it is, and is checked."""
+    torch.manual_seed(0)
+    plain, doubled = GenH2RPolicy(_config()).eval(), GenH2RPolicy(_config(translation_gain=2.0)).eval()
+    doubled.load_state_dict(plain.state_dict())
+    frame = _single_frame(_batch())
+    plain.reset(), doubled.reset()
+    a, b = plain.select_action(frame), doubled.select_action(frame)
+    bound = plain.config.max_delta_pos
+    torch.testing.assert_close(b[:, :3], (2 * a[:, :3]).clamp(-bound, bound))
+    torch.testing.assert_close(b[:, 3:], a[:, 3:])
+    with pytest.raises(ValueError, match=r"translation_gain must be in \(0, 4\]"):
+        _config(translation_gain=0.0)

@@ -58,6 +58,12 @@ class GenH2RConfig(PreTrainedConfig):
     # The action: tanh scaled to the controller's bounds
     max_delta_pos: float = 0.06
     max_delta_rot: float = math.pi / 6
+    # Run time only: the network's translation times this before it is sent (1: as trained). The controller
+    # moves the TCP about 74 % of a commanded delta per step, so the planning expert, whose plan runs ahead
+    # of the arm, commands a median 29.7 mm where its state-based label (a step from where the arm is) says
+    # 15.5 mm: a policy imitating those labels moves at half the expert's speed (docs/results_dagger.md,
+    # "The labels are half the expert's step").
+    translation_gain: float = 1.0
 
     # The grasp rule (GA-DDPG heuristic): points in the closing region -> close, retreat, carry to goal.
     # The region is in the cloud's frame, the TCP (origin between the fingertips, +z the approach): the
@@ -98,6 +104,8 @@ class GenH2RConfig(PreTrainedConfig):
                 f"got history={self.history} and ICP {icp}: set --policy.flow_from_dataset=false to "
                 "compute the flow from the past frames with these settings"
             )
+        if not 0 < self.translation_gain <= 4:
+            raise ValueError(f"policy.translation_gain must be in (0, 4], got {self.translation_gain}")
         if self.prediction_weight < 0:
             raise ValueError(f"policy.prediction_weight must be >= 0, got {self.prediction_weight}")
 

@@ -218,6 +218,9 @@ class GenH2RPolicy(PreTrainedPolicy):
             past_tcp = torch.stack([f[1] for f in frames], 1)
             self._history.append((seen, tcp))
         delta = self.network_action(seen, tcp, past, past_tcp, flow)
+        if cfg.translation_gain != 1.0:
+            bound = cfg.max_delta_pos
+            delta = torch.cat([(delta[:, :3] * cfg.translation_gain).clamp(-bound, bound), delta[:, 3:]], -1)
 
         action = torch.cat([delta, torch.full_like(delta[:, :1], GRIPPER_OPEN)], -1)
         tcp_np = tcp.cpu().numpy().astype(np.float64)
