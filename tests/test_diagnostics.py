@@ -53,6 +53,8 @@ def test_labels_and_predictability_probes(replan_dataset, tmp_path):
     labels = json.loads((tmp_path / "labels.json").read_text())
     assert {r["subset"] for r in labels["label_noise"]} >= {"all"}
     assert all(np.isfinite(r["mean_action_error"]) for r in labels["label_noise"])
+    steps = labels["step_lengths"]  # a replan dataset stores what was executed beside each label
+    assert steps["frames"] > 0 and steps["executed"] > 0 and 0 < steps["moved_per_command"] < 2
     main(
         [
             "predictability",

@@ -316,7 +316,7 @@ def test_a_recipe_file_gives_the_options_and_the_command_line_overrides_it(tmp_p
     assert float(recorded["dart_fraction"]) == 0.0  # the command line over the file
     assert recorded["keep_failures"] in (True, "True")
     for shipped in (Path(__file__).parents[1] / "datasets").glob("*_*.json"):
-        if shipped.name != "dagger_simple_cpu.json":
+        if not shipped.name.startswith("dagger_"):  # DAgger recipes: test_dagger reads them
             assert read_recipe(shipped)["split"]  # every shipped dataset recipe reads
     recipe.write_text(json.dumps({"split": "simple_test", "planer": "landmark"}))
     with pytest.raises(SystemExit):

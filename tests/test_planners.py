@@ -242,3 +242,16 @@ def test_where_no_grasp_is_reachable_the_label_heads_back_to_the_ready_pose(simp
         simple_env.step(expert.label().action)
     after = np.linalg.norm(u.tcp_world_pose(0)[:3, 3] - expert._ready_tcp[:3, 3])
     assert after < before - 0.05, (before, after)
+
+
+def test_a_label_with_a_longer_lead_steps_further_along_the_same_fresh_path(simple_env):
+    """``label_lead=2`` steps to the fresh path's second waypoint: the same grasp and phase as the first's,
+    a longer step (about what the planning expert executes); a lead below 1 is refused."""
+    simple_env.reset(options={"scene_index": 0})
+    first = HandoverPlanner(simple_env, PlannerConfig("landmark")).label()
+    second = HandoverPlanner(simple_env, PlannerConfig("landmark", label_lead=2)).label()
+    assert first.phase == second.phase == "reach"
+    np.testing.assert_allclose(first.grasp_in_object, second.grasp_in_object)
+    assert np.linalg.norm(second.action[:3]) > 1.3 * np.linalg.norm(first.action[:3])
+    with pytest.raises(ValueError, match="label_lead must be >= 1"):
+        PlannerConfig("landmark", label_lead=0)

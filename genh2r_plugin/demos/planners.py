@@ -62,6 +62,10 @@ class PlannerConfig:
     insert_corridor: tuple[float, float, float] = (0.02, 0.02, 0.3)
     # where no grasp is reachable from the state, the label steps this far toward the ready pose's TCP
     ready_step: float = 0.03
+    # the waypoint of the fresh path that the reach label steps to: 1, its first (what ``act`` commands
+    # just after a replan); 2 is about the step the planning expert executes, whose plan runs ahead of the
+    # arm (its commands are twice a fresh first step: docs/results_dagger.md, section 5)
+    label_lead: int = 1
     # landmark foresight is capped at the next endpoint: from the forecaster (the paper's), the scene's
     # true segment ends, or none (the "w/o endpoints" ablation)
     endpoints: str = "forecast"
@@ -74,6 +78,8 @@ class PlannerConfig:
             raise ValueError(f"unknown planner {self.kind!r}; allowed: {list(PLANNERS)}")
         if self.endpoints not in ENDPOINTS:
             raise ValueError(f"unknown endpoints {self.endpoints!r}; allowed: {list(ENDPOINTS)}")
+        if self.label_lead < 1:
+            raise ValueError(f"label_lead must be >= 1 (the first waypoint is 1), got {self.label_lead}")
 
 
 _WAIT = np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)  # hold still, gripper open
@@ -360,7 +366,8 @@ class HandoverPlanner:
         if guard is not None:
             return ExpertLabel(guard, "back_away", grasp_in_object)
         pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
-        target = self.ik.fk(waypoints[0]) if waypoints else pre
+        lead = min(self.cfg.label_lead, len(waypoints)) - 1
+        target = self.ik.fk(waypoints[lead]) if waypoints else pre
         return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object)
 
     def _toward_ready(self, tcp: np.ndarray) -> np.ndarray:

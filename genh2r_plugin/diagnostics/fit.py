@@ -5,8 +5,8 @@ frames of a dataset's first ``--episodes`` episodes (the stored object motions, 
 them), from the same initial weights for every ``--lr``, and every ``--every`` steps scores the action
 loss on all of those frames in eval mode: how closely the network fits what it is trained on. Beside it,
 the loss of always answering the frames' mean action (a fit that learnt nothing of the scene). On 20
-landmark episodes at batch 32, Adam at the paper's 1e-3 stays near the mean action's loss while 1e-4 fits
-(docs/results_dagger.md, "The learning rate").
+landmark episodes at batch 32, Adam at the paper's 1e-3 stops improving after 100 steps while 1e-4 keeps
+fitting (docs/results_dagger.md, "The learning rate").
 """
 
 from __future__ import annotations

@@ -8,6 +8,10 @@ Two checks on the frames before the gripper closes:
    that a network can fit: under DART the expert corrects the last random push it got.
 2. The grasp rule on the expert's own clouds: the frame it first fires at, against the frame the expert
    closes at. Firing earlier closes on air in front of the object; never firing times out.
+3. Step lengths, on a ``--labels replan`` dataset (which stores what was executed beside the label): the
+   label's translation, the command executed, and how far the TCP then moved. The controller moves the
+   TCP part of a command per step, and the planning expert's plan runs ahead of the arm, so its commands
+   are longer than a step planned from where the arm is: a policy imitating the labels moves slower.
 """
 
 from __future__ import annotations
@@ -101,6 +105,30 @@ def region_config(a: argparse.Namespace, num_points: int = 1024) -> GenH2RConfig
     return handover_config(num_points, **region)
 
 
+def step_lengths(frames: dict[str, np.ndarray]) -> dict | None:
+    """Median translation (m) of the label, of the executed command and of the TCP's motion over the step,
+    on the frames where both keep the gripper open and a next frame of the episode follows; None for a
+    dataset without ``executed_action``."""
+    if "executed_action" not in frames:
+        return None
+    label, executed, episode = frames["action"], frames["executed_action"], frames["episode"]
+    tcp = frames["observation.state"][:, -7:-4]
+    rows = np.flatnonzero(
+        (episode[:-1] == episode[1:]) & gripper_open(label[:-1]) & gripper_open(executed[:-1])
+    )
+    if len(rows) == 0:
+        return None
+    moved = np.linalg.norm(tcp[rows + 1] - tcp[rows], axis=1)
+    command = np.linalg.norm(executed[rows, :3], axis=1)
+    return {
+        "frames": len(rows),
+        "label": float(np.median(np.linalg.norm(label[rows, :3], axis=1))),
+        "executed": float(np.median(command)),
+        "moved": float(np.median(moved)),
+        "moved_per_command": float(np.median(moved / np.maximum(command, 1e-9))),
+    }
+
+
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("root", type=Path, help="a LeRobotDataset root written by genh2r-generate")
     add_region_arguments(ap)
@@ -108,7 +136,11 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 
 
 def run(a: argparse.Namespace) -> dict:
-    frames = read_frames(a.root, ["action", OBS_POINTCLOUD, "episode_index"])
+    columns = ["action", OBS_POINTCLOUD, "episode_index", "observation.state"]
+    try:
+        frames = read_frames(a.root, [*columns, "executed_action"])
+    except KeyError:  # a dataset of the expert's plan labels: what it executed is its label
+        frames = read_frames(a.root, columns)
     dart_of = {int(r["episode_index"]): bool(r.get("dart", False)) for r in episode_metadata(a.root)}
     dart = np.array([dart_of[int(e)] for e in frames["episode_index"]])
     noise = label_noise(frames["action"], frames["episode"], dart)
@@ -126,4 +158,12 @@ def run(a: argparse.Namespace) -> dict:
         f"{100 * rule['fires_more_than_2_frames_early']:.1f} %, never {100 * rule['never_fires']:.1f} %, "
         f"median offset {rule['median_offset']} frames"
     )
-    return {"root": str(a.root), "label_noise": noise, "grasp_rule": rule}
+    steps = step_lengths(frames)
+    if steps is not None:
+        print(
+            f"\nstep lengths (median translation, {steps['frames']} frames): "
+            f"label {1000 * steps['label']:.1f} mm, executed {1000 * steps['executed']:.1f} mm, "
+            f"the TCP moved {1000 * steps['moved']:.1f} mm "
+            f"({100 * steps['moved_per_command']:.0f} % of the command)"
+        )
+    return {"root": str(a.root), "label_noise": noise, "grasp_rule": rule, "step_lengths": steps}

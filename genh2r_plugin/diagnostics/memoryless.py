@@ -17,9 +17,9 @@ from ..sim.metrics import EpisodeResult, compute_metrics
 from ..sim.rules import Outcome
 
 
-def run_episode(env, scene: int, planner: str) -> dict:
+def run_episode(env, scene: int, planner: str, label_lead: int = 1) -> dict:
     env.reset(options={"scene_index": scene})
-    expert = HandoverPlanner(env, PlannerConfig(planner))
+    expert = HandoverPlanner(env, PlannerConfig(planner, label_lead=label_lead))
     u, closed_at, hand, phases = env.unwrapped, None, None, {}
     while True:
         if closed_at is None:
@@ -47,6 +47,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--split", default="simple_test")
     ap.add_argument("--scenes", type=int, nargs=2, default=[0, 24], metavar=("START", "STOP"))
     ap.add_argument("--planner", default="landmark", choices=PLANNERS)
+    ap.add_argument(
+        "--label-lead", type=int, default=1, help="the waypoint of the fresh path a reach label steps to"
+    )
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/memoryless.json"))
 
 
@@ -61,8 +64,15 @@ def run(a: argparse.Namespace) -> dict:
     torch.set_num_threads(1)
     env = gym.make(ENV_ID, split=a.split, camera="raycast")
     scenes = tqdm(range(start, stop), desc=f"memoryless {a.planner} on {a.split}", unit="scene")
-    episodes = [run_episode(env, s, a.planner) for s in scenes]
+    PlannerConfig(a.planner, label_lead=a.label_lead)  # a bad value fails before the first episode
+    episodes = [run_episode(env, s, a.planner, a.label_lead) for s in scenes]
     env.close()
     metrics = compute_metrics([EpisodeResult(e["outcome"], e["time"]) for e in episodes])
     print(metrics.summary())
-    return {"split": a.split, "planner": a.planner, "metrics": metrics.to_dict(), "episodes": episodes}
+    return {
+        "split": a.split,
+        "planner": a.planner,
+        "label_lead": a.label_lead,
+        "metrics": metrics.to_dict(),
+        "episodes": episodes,
+    }

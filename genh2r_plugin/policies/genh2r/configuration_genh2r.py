@@ -61,7 +61,7 @@ class GenH2RConfig(PreTrainedConfig):
     # Run time only: the network's translation times this before it is sent (1: as trained). The controller
     # moves the TCP about 74 % of a commanded delta per step, so the planning expert, whose plan runs ahead
     # of the arm, commands a median 29.7 mm where its state-based label (a step from where the arm is) says
-    # 15.5 mm: a policy imitating those labels moves at half the expert's speed (docs/results_dagger.md,
+    # 15.3 mm: a policy imitating those labels moves at half the expert's speed (docs/results_dagger.md,
     # "The labels are half the expert's step").
     translation_gain: float = 1.0
 
