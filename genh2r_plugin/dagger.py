@@ -466,6 +466,7 @@ def ship(run_dir: Path, dest: Path, recipe_path: str) -> Path:
     from .reproduce.commands import current_commit
 
     commit = current_commit()
+    first_eval = recipe.get("eval_start", 0)  # a run recorded before eval_start existed: 0
     (dest / "README.md").write_text(
         MODEL_CARD.format(
             name=dest.name,
@@ -476,8 +477,8 @@ def ship(run_dir: Path, dest: Path, recipe_path: str) -> Path:
             wall_min=sum(s["wall_s"] for s in state["stages"].values()) / 60,
             recipe=json.dumps(recipe, indent=1),
             eval_split=recipe["eval_split"],
-            first_eval=recipe.get("eval_start", 0),
-            last_eval=recipe.get("eval_start", 0) + recipe["eval_scenes"] - 1,
+            first_eval=first_eval,
+            last_eval=first_eval + recipe["eval_scenes"] - 1,
             curve_rows=rows,
         )
     )

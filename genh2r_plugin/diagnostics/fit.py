@@ -23,7 +23,7 @@ from ..constants import FUTURE_OBJECT_POSES, OBS_POINTCLOUD, PAST_OBJECT_MOTION
 from ..policies.genh2r.configuration_genh2r import handover_config
 from ..policies.genh2r.modeling_genh2r import GenH2RPolicy
 from .dataset import gripper_open, read_frames
-from .predictability import point_error
+from .predictability import mean_action_error
 
 COLUMNS = [
     OBS_POINTCLOUD,
@@ -69,6 +69,7 @@ def fit_curve(data: dict[str, torch.Tensor], lr: float, a: argparse.Namespace) -
     opt = torch.optim.Adam(policy.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, a.steps, eta_min=1e-6) if a.cosine else None
     n, rng = len(data["index"]), np.random.default_rng(a.seed)
+    open_ = gripper_open(data["action"].numpy())  # the frames the action loss counts
 
     def batch(rows: np.ndarray) -> dict:
         return pre({k: v[rows] for k, v in data.items()})
@@ -76,7 +77,6 @@ def fit_curve(data: dict[str, torch.Tensor], lr: float, a: argparse.Namespace) -
     def score() -> float:
         policy.eval()
         total = weight = 0.0
-        open_ = gripper_open(data["action"].numpy())
         with torch.no_grad():
             for start in range(0, n, EVAL_BATCH):
                 rows = np.arange(start, min(start + EVAL_BATCH, n))
@@ -115,8 +115,7 @@ def run(a: argparse.Namespace) -> dict:
     data = _tensors(a.root, a.episodes)
     labels = data["action"]
     open_ = torch.from_numpy(gripper_open(labels.numpy()))
-    mean_action = labels[open_, :6].mean(0, keepdim=True).expand(int(open_.sum()), -1)
-    mean_error = float(point_error(mean_action.double(), labels[open_, :6].double()).mean())
+    mean_error = mean_action_error(labels[open_, :6].double())
     curves = {f"{lr:g}": fit_curve(data, lr, a) for lr in a.lr}
     schedule = "cosine" if a.cosine else "constant"
     print(f"\n{a.root}: the first {a.episodes} episodes ({int(open_.sum())} frames before the close)")

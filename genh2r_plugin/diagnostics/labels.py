@@ -27,7 +27,7 @@ from ..motion import network_pointcloud
 from ..policies.genh2r.configuration_genh2r import GenH2RConfig, handover_config
 from ..policies.genh2r.modeling_genh2r import closing_region_count
 from .dataset import episode_metadata, first_close, gripper_open, read_frames
-from .predictability import point_error
+from .predictability import mean_action_error, point_error
 
 
 def label_noise(action: np.ndarray, episode: np.ndarray, dart: np.ndarray) -> list[dict]:
@@ -47,7 +47,7 @@ def label_noise(action: np.ndarray, episode: np.ndarray, dart: np.ndarray) -> li
                 "subset": name,
                 "episodes": int(np.unique(episode[m]).size),
                 "frames": int(m.sum()),
-                "mean_action_error": float(point_error(y.mean(0, keepdim=True).expand(len(y), -1), y).mean()),
+                "mean_action_error": mean_action_error(y),
                 "consecutive_label_distance": float(step_error[pairs & subset[1:]].mean()),
             }
         )

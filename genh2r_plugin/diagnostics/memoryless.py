@@ -17,9 +17,9 @@ from ..sim.metrics import EpisodeResult, compute_metrics
 from ..sim.rules import Outcome
 
 
-def run_episode(env, scene: int, planner: str, label_lead: int = 1) -> dict:
+def run_episode(env, scene: int, cfg: PlannerConfig) -> dict:
     env.reset(options={"scene_index": scene})
-    expert = HandoverPlanner(env, PlannerConfig(planner, label_lead=label_lead))
+    expert = HandoverPlanner(env, cfg)
     u, closed_at, hand, phases = env.unwrapped, None, None, {}
     while True:
         if closed_at is None:
@@ -61,11 +61,11 @@ def run(a: argparse.Namespace) -> dict:
     start, stop = a.scenes
     if not 0 <= start < stop:
         raise ValueError(f"--scenes START STOP must satisfy 0 <= START < STOP, got {start} {stop}")
+    cfg = PlannerConfig(a.planner, label_lead=a.label_lead)  # a bad value fails before the env starts
     torch.set_num_threads(1)
     env = gym.make(ENV_ID, split=a.split, camera="raycast")
     scenes = tqdm(range(start, stop), desc=f"memoryless {a.planner} on {a.split}", unit="scene")
-    PlannerConfig(a.planner, label_lead=a.label_lead)  # a bad value fails before the first episode
-    episodes = [run_episode(env, s, a.planner, a.label_lead) for s in scenes]
+    episodes = [run_episode(env, s, cfg) for s in scenes]
     env.close()
     metrics = compute_metrics([EpisodeResult(e["outcome"], e["time"]) for e in episodes])
     print(metrics.summary())

@@ -39,6 +39,13 @@ def point_error(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return point_matching_distance(delta_to_matrix(a), delta_to_matrix(b))
 
 
+def mean_action_error(labels: torch.Tensor, mean_of: torch.Tensor | None = None) -> float:
+    """The policy's loss on ``labels`` (6D) of always answering the mean of ``mean_of`` (default: of
+    ``labels`` themselves): the score of a fit that learnt nothing of the scene."""
+    mean = (labels if mean_of is None else mean_of).mean(0, keepdim=True).expand(len(labels), -1)
+    return point_error(mean, labels).mean().item()
+
+
 def _grasp_in_tcp(tcp, obj, action, episode) -> torch.Tensor:
     """(frames, 12) the grasp each episode's expert closed on (the TCP at its first close, held in the
     object's frame), as seen from the current TCP. Zero where it never closed."""
@@ -98,8 +105,7 @@ def fit(x, y, train, val, steps: int, seed: int = 0) -> dict:
                 if v < best:
                     best = v
                     best_train = point_error(torch.tanh(net(xn[train])) * scale, y[train]).mean().item()
-    mean = y[train].mean(0, keepdim=True).expand(int(val.sum()), -1)
-    return {"mlp_val": best, "mlp_train": best_train, "mean_val": point_error(mean, y[val]).mean().item()}
+    return {"mlp_val": best, "mlp_train": best_train, "mean_val": mean_action_error(y[val], y[train])}
 
 
 def predictability(roots: list[Path], fractions: list[float], steps: int, inputs: str) -> dict:

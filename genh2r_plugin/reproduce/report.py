@@ -365,8 +365,8 @@ def _markdown(results: dict, scale: Scale) -> str:
         "",
         *_phase_table(t["main"] + t["ablation"] + t["data"], splits[0]),
     ]
+    base = [r for r in t["main"] if r["method"] == "genh2r from landmark demonstrations"]
     if s["ablations"]:
-        base = [r for r in t["main"] if r["method"] == "genh2r from landmark demonstrations"]
         lines += [
             "## Table 2 form: ablations (landmark demonstrations, first seed)",
             "",
@@ -377,7 +377,6 @@ def _markdown(results: dict, scale: Scale) -> str:
             *_endpoints_section(t["endpoints"], scale),
         ]
     if s["data_fraction"]:
-        base = [r for r in t["main"] if r["method"] == "genh2r from landmark demonstrations"]
         lines += [
             "## Data scale (first seed)",
             "",
