@@ -65,6 +65,7 @@ class DaggerRecipe:
     endpoints: str = "forecast"
     expert_scenes: int = 160  # round 0
     dart_fraction: float = 0.5  # round 0's share of DART episodes
+    label_lead: int = 1  # the waypoint of a fresh path the state-based label steps to (genh2r-generate)
     rounds: tuple[DaggerRound, ...] = ()
     train: TrainSettings = field(default_factory=TrainSettings)
     eval_split: str = "simple_test"
@@ -112,6 +113,10 @@ class DaggerRecipe:
                 raise ValueError(
                     f"{path}: rounds[{k - 1}] needs scenes >= 1, steps >= 1 and beta in [0, 1]; got {r}"
                 )
+        if self.label_lead < 1:
+            raise ValueError(
+                f"{path}: label_lead must be >= 1 (a fresh path's first waypoint), got {self.label_lead}"
+            )
         if self.eval_scenes < 1 or self.workers < 1 or self.train.first_steps < 1:
             raise ValueError(f"{path}: eval_scenes, workers and train.first_steps must be >= 1")
         if self.eval_start < 0:
@@ -251,6 +256,7 @@ class DaggerRun:
             dart_fraction=r.dart_fraction,  # round 0's; a driven episode has no DART
             endpoints=r.endpoints,
             labels="replan",
+            label_lead=r.label_lead,
             driver=driver,
             dagger_round=k,
         )

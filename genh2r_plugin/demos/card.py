@@ -78,11 +78,13 @@ def card_kwargs(config: dict, report: dict) -> dict:
     if str(config.get("keep_failures", False)) == "True":
         cmd += " --keep-failures"
     replan = config.get("labels", "plan") == "replan"
+    lead = int(config.get("label_lead", 1))  # a dataset made before label_lead existed: 1
     if replan:
-        cmd += " --labels replan"
+        cmd += " --labels replan" + (f" --label-lead {lead}" if lead != 1 else "")
     labels = (
         "the expert's state-based label (`--labels replan`): the action it takes when it plans afresh "
-        "from the frame's state, with no memory of an earlier plan; what was executed is "
+        "from the frame's state, with no memory of an earlier plan, stepping to the fresh path's "
+        f"waypoint {lead} (`--label-lead`); what was executed is "
         "`executed_action`, the DAgger round `dagger_round`"
         if replan
         else "the action the expert executed from its current plan (DART noise, where applied, is not in it)"

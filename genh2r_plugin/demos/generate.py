@@ -51,6 +51,7 @@ RECIPE_FIELDS = (
     "endpoints",
     "wrist_rgb",
     "labels",
+    "label_lead",
 )
 # What the ``action`` column holds: "plan", the action the expert executed from its current plan (the
 # paper's); "replan", the expert's state-based label (``HandoverPlanner.label``: planned afresh from the
@@ -81,6 +82,9 @@ class GenerateConfig:
     endpoints: str = "forecast"  # landmark's endpoints: forecast | true | none
     wrist_rgb: int = 0  # > 0: also store the wrist camera's RGB, this many pixels square (camera "sapien")
     labels: str = "plan"  # LABELS
+    # with labels "replan": the waypoint of the fresh path the reach label steps to (PlannerConfig.label_lead;
+    # 2 is about the step the planning expert executes, 1 the first waypoint of a fresh plan)
+    label_lead: int = 1
     # DAgger (genh2r-dagger): who drives the episodes instead of the expert (a picklable spec with
     # ``make(env)``, see ``EpisodeDriver``), and the round number recorded in ``dagger_round``
     driver: object | None = None
@@ -110,6 +114,14 @@ class GenerateConfig:
             raise ValueError(f"unknown labels {self.labels!r}; allowed: {list(LABELS)}")
         if self.labels == "replan" and self.planner == "scripted":
             raise ValueError("--labels replan needs a planner (destination, dense, landmark), not 'scripted'")
+        if self.label_lead < 1:
+            raise ValueError(
+                f"--label-lead must be >= 1 (the fresh path's first waypoint is 1), got {self.label_lead}"
+            )
+        if self.label_lead != 1 and self.labels != "replan":
+            raise ValueError(
+                f"--label-lead {self.label_lead} needs --labels replan: it places the state-based label"
+            )
         if self.driver is not None and self.labels != "replan":
             raise ValueError("a driven (DAgger) run needs --labels replan: the expert labels what it visits")
         if self.checkpoint_every < 1:
@@ -203,6 +215,7 @@ def run_episode(
     labels: str = "plan",
     driver_spec=None,
     dagger_round: int = 0,
+    label_lead: int = 1,
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
     (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back). With
@@ -233,7 +246,7 @@ def run_episode(
     expert = (
         ScriptedHandover(env)
         if planner == "scripted"
-        else HandoverPlanner(env, PlannerConfig(planner, endpoints=endpoints))
+        else HandoverPlanner(env, PlannerConfig(planner, endpoints=endpoints, label_lead=label_lead))
     )
     driver = None
     if driver_spec is not None:
@@ -418,6 +431,7 @@ def _episode_results(cfg: GenerateConfig, todo: list[int]):
             cfg.labels,
             cfg.driver,
             cfg.dagger_round,
+            cfg.label_lead,
         )
         for i in todo
     ]
@@ -631,6 +645,13 @@ def main(argv: list[str] | None = None) -> None:
         "planned afresh from every frame; adds executed_action and dagger_round)",
     )
     p.add_argument(
+        "--label-lead",
+        type=int,
+        default=1,
+        help="with --labels replan: the waypoint of the fresh path the reach label steps to (1: its first; "
+        "2: about the step the planning expert executes)",
+    )
+    p.add_argument(
         "--wrist-rgb",
         type=int,
         default=0,
@@ -669,6 +690,7 @@ def main(argv: list[str] | None = None) -> None:
         endpoints=a.endpoints,
         wrist_rgb=a.wrist_rgb,
         labels=a.labels,
+        label_lead=a.label_lead,
     )
     try:
         cfg.validate()
