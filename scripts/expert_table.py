@@ -1,10 +1,14 @@
 """The experts' table: S, T, AS and the failure breakdown of each planner on test scenes.
 
-    .venv/bin/python scripts/expert_table.py --t0 200 --simple 100 [--dense-t0 200 --dense-simple 100] \\
-        [--workers 1] [--root outputs/expert_table] [--out docs/expert_table.md]
+    .venv/bin/python scripts/expert_table.py --t0 200 --simple 100 --unseen 100 \\
+        [--dense-t0 200 --dense-simple 100 --dense-unseen 100] [--planners landmark dense destination] \\
+        [--object-source DIR] [--workers 1] [--root outputs/expert_table] [--out docs/expert_table.md]
 
 Each (split, planner) is one ``genh2r-generate`` run over scenes 0..N-1 with every episode kept, so it
-is resumable: run it again and only the missing scenes are simulated. Writes a Markdown table and JSON.
+is resumable: run it again and only the missing scenes are simulated. Writes a Markdown table and JSON:
+S, T, AS and the outcomes, then "When the experts fail", each failure by the phase it happened in
+(``genh2r_plugin.demos.failures``). With ``--object-source`` the scenes hold the user's own meshes (the
+runs and the table go under ``<root>_<folder name>`` unless ``--root`` / ``--out`` are given).
 """
 
 from __future__ import annotations
@@ -14,7 +18,11 @@ import json
 import logging
 import subprocess
 import time
+from collections import Counter
 from pathlib import Path
+
+from genh2r_plugin.demos.failures import FAILURE_CAUSES, LAST_WINDOW_S, WAITING_MOTION, failure_cause
+from genh2r_plugin.demos.planners import PLANNERS
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -25,38 +33,66 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--simple", type=int, default=100, help="simple_test scenes for destination and landmark")
     ap.add_argument("--dense-t0", type=int, default=None, help="t0_test scenes for dense (default: --t0)")
     ap.add_argument("--dense-simple", type=int, default=None)
+    ap.add_argument("--unseen", type=int, default=100, help="unseen_test scenes for destination and landmark")
+    ap.add_argument("--dense-unseen", type=int, default=None)
+    ap.add_argument(
+        "--planners",
+        nargs="+",
+        default=list(PLANNERS),
+        choices=PLANNERS,
+        help="the rows to run (all rows found under --root are written)",
+    )
+    ap.add_argument("--object-source", default=None, help="a folder of your own meshes (genh2r-generate's)")
     ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--root", type=Path, default=Path("outputs/expert_table"))
-    ap.add_argument("--out", type=Path, default=Path("docs/expert_table.md"))
+    ap.add_argument("--root", type=Path, default=None, help="default outputs/expert_table")
+    ap.add_argument("--out", type=Path, default=None, help="default docs/expert_table.md")
     ap.add_argument("--report-only", action="store_true", help="write the table from the runs so far")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    source = None if args.object_source is None else Path(args.object_source)
+    if args.root is None:
+        args.root = Path("outputs/expert_table" + (f"_{source.name}" if source else ""))
+    if args.out is None:
+        args.out = args.root / "expert_table.md" if source else Path("docs/expert_table.md")
 
-    sizes = {"simple_test": (args.simple, args.dense_simple), "t0_test": (args.t0, args.dense_t0)}
+    sizes = {
+        "simple_test": (args.simple, args.dense_simple),
+        "t0_test": (args.t0, args.dense_t0),
+        "unseen_test": (args.unseen, args.dense_unseen),
+    }
     runs = []  # the slow dense planner last, so that a cut-short run still has the other rows
     for planner in ("landmark", "destination", "dense"):
         for split, (n, n_dense) in sizes.items():
             count = (n if n_dense is None else n_dense) if planner == "dense" else n
             if count > 0:
                 runs.append((split, planner, count))
-    rows = []
-    for split, planner, count in runs:
-        root = args.root / f"{split}_{planner}"
-        if not args.report_only:
-            cfg = GenerateConfig(
-                split,
-                planner,
-                count,
-                root=root,
-                repo_id=f"local/{root.name}",
-                workers=args.workers,
-                keep_failures=True,
-            )
-            generate(cfg)
-        row = _row(root, split, planner, count)
+    rows = {}
+    for split, planner, count in runs:  # what is already there first, so the table is whole at every step
+        row = _row(args.root / f"{split}_{planner}", split, planner, count)
         if row:
-            rows.append(row)
-        _write(args.out, rows)
+            rows[split, planner] = row
+    for split, planner, count in runs:
+        if args.report_only or planner not in args.planners:
+            continue
+        root = args.root / f"{split}_{planner}"
+        cfg = GenerateConfig(
+            split,
+            planner,
+            count,
+            root=root,
+            repo_id=f"local/{root.name}",
+            workers=args.workers,
+            keep_failures=True,
+            object_source=None if source is None else str(source),
+        )
+        try:
+            cfg.validate()
+        except ValueError as exc:
+            ap.error(str(exc))
+        generate(cfg)
+        rows[split, planner] = _row(root, split, planner, count)
+        _write(args.out, list(rows.values()), source)
+    _write(args.out, list(rows.values()), source)
 
 
 def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
@@ -71,6 +107,8 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
         return None
     m = compute_metrics([EpisodeResult(v["outcome"], v["time"]) for _, v in sorted(attempts.items())])
     wall = [v["wall_s"] for v in attempts.values()]
+    traced = [v for v in attempts.values() if "trace" in v]  # runs before the traces have none
+    causes = Counter(failure_cause(v["outcome"], v["trace"]) for v in traced)
     return {
         "split": split,
         "planner": planner,
@@ -79,17 +117,22 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
         **m.to_dict(),
         "wall_s_per_episode": sum(wall) / len(wall),
         "core_hours": sum(wall) / 3600,
+        "traced": len(traced),
+        "failure_causes": {c: causes[c] for c in FAILURE_CAUSES},
     }
 
 
-def _write(out: Path, rows: list[dict]) -> None:
+def _write(out: Path, rows: list[dict], source: Path | None = None) -> None:
     from genh2r_plugin.demos import EXPERT_VERSION
 
+    objects = f"the user's meshes in `{source}`" if source else "the procedural objects"
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
     ).stdout.strip()
     lines = [
         "# Expert planners on the test splits",
+        "",
+        f"Objects: {objects}.",
         "",
         f"Produced by `scripts/expert_table.py` (written at commit `{commit}`, {time.strftime('%Y-%m-%d')};",
         f"{sum(r['core_hours'] for r in rows):.1f} core-hours of episodes). Scenes 0..N-1 of each split (a",
@@ -109,10 +152,37 @@ def _write(out: Path, rows: list[dict]) -> None:
             f"{r['average_success']:.1f} | {r['hand_contact_rate']:.1f} | {r['drop_rate']:.1f} | "
             f"{r['timeout_rate']:.1f} | {r['wall_s_per_episode']:.1f} |"
         )
+    lines += _failure_table(rows)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n")
     record = {"commit": commit, "expert_version": EXPERT_VERSION, "rows": rows}
     out.with_suffix(".json").write_text(json.dumps(record, indent=2))
+
+
+def _failure_table(rows: list[dict]) -> list[str]:
+    """Each failure by the phase it happened in, in percent of the row's traced scenes (one planner
+    episode's record: ``genh2r_plugin.demos.failures``); rows run before the traces are left out."""
+    traced = [r for r in rows if r.get("traced")]
+    if not traced:
+        return []
+    lines = [
+        "",
+        "## When the experts fail",
+        "",
+        "Every failed episode by the phase it ended in, in percent of the scenes (the same runs as above).",
+        "No grasp: the planner never held a reachable, hand-clear grasp. Reaching: before the stand-off;",
+        "inserting: from the stand-off into the grasp; the close: after the gripper closed. A timeout was",
+        f"waiting when the TCP moved less than {WAITING_MOTION * 100:.0f} cm in the last "
+        f"{LAST_WINDOW_S:g} s.",
+        "",
+        "| split | planner | scenes | " + " | ".join(FAILURE_CAUSES) + " |",
+        "|---|---|---|" + "---|" * len(FAILURE_CAUSES),
+    ]
+    for r in traced:
+        n, causes = r["traced"], r["failure_causes"]
+        cells = " | ".join(f"{100 * causes[c] / n:.1f}" for c in FAILURE_CAUSES)
+        lines.append(f"| {r['split']} | {r['planner']} | {n} | {cells} |")
+    return lines
 
 
 if __name__ == "__main__":

@@ -104,6 +104,9 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
         (["--dart-fraction", "1.5"], "--dart-fraction must be in [0, 1]"),
         (["--wrist-rgb", "64"], "--wrist-rgb needs --camera sapien (got 'raycast')"),
         (["--wrist-rgb", "8", "--camera", "sapien"], "--wrist-rgb must be 0 (no images) or 16..1024"),
+        (["--label-lead", "2"], "--label-lead 2 needs --labels replan"),
+        (["--label-lead", "0", "--labels", "replan", "--planner", "landmark"], "--label-lead must be >= 1"),
+        (["--object-source", "no_such_folder"], "object_source='no_such_folder' is not a folder"),
     ],
 )
 def test_bad_options_fail_before_any_work(tmp_path, capsys, args, message):
@@ -123,6 +126,21 @@ def test_bad_options_fail_before_any_work(tmp_path, capsys, args, message):
         main(argv)
     assert exit_.value.code == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
+
+def test_the_card_gives_the_label_lead_and_the_users_mesh_folder():
+    from genh2r_plugin.demos.card import card_kwargs
+
+    config = {"split": "simple_train", "planner": "landmark", "num_scenes": 4, "start": 0, "workers": 2,
+              "repo_id": "local/x", "labels": "replan", "label_lead": "2",
+              "object_source": "None"}  # fmt: skip
+    text = card_kwargs(config, {})["dataset_description"]
+    assert "--labels replan --label-lead 2" in text and "waypoint 2" in text
+    assert "--object-source" not in text and "procedural objects" in text
+    record = {"folder": "my", "meshes": 3, "skipped": [{"path": "my/x.obj", "reason": "empty file"}]}
+    text = card_kwargs({**config, "object_source": "my", "object_source_record": record}, {})
+    assert "--object-source my" in text["dataset_description"]
+    assert "3 usable; 1 skipped: `my/x.obj` (empty file)" in text["dataset_description"]
 
 
 def test_scene_ranges_name_every_attempted_scene_once():
@@ -294,6 +312,8 @@ def test_state_based_labels_of_another_labeller_version_are_not_mixed_in(tmp_pat
     cfg = GenerateConfig("simple_train", "landmark", 1, root, "local/v", labels="replan", keep_failures=True)
     generate(cfg)
     path = sidecar(root) / "generation_state.json"
+    with pytest.raises(RecipeMismatchError, match="config.label_lead is '1' .* got '2'"):
+        generate(replace(cfg, num_scenes=2, label_lead=2))  # labels placed elsewhere: not mixed in either
     state = json.loads(path.read_text())
     state["label_version"] = 1
     path.write_text(json.dumps(state))

@@ -75,6 +75,10 @@ def card_kwargs(config: dict, report: dict) -> dict:
     for name, default in (("camera", "raycast"), ("num_points", "1024"), ("wrist_rgb", "0")):
         if str(config.get(name, default)) != default:
             cmd += f" --{name.replace('_', '-')} {config[name]}"
+    source = config.get("object_source")
+    source = None if source in (None, "None") else source  # the recorded config holds str(None)
+    if source is not None:
+        cmd += f" --object-source {source}"
     if str(config.get("keep_failures", False)) == "True":
         cmd += " --keep-failures"
     replan = config.get("labels", "plan") == "replan"
@@ -104,6 +108,19 @@ def card_kwargs(config: dict, report: dict) -> dict:
         if wrist
         else ""
     )
+    record = config.get("object_source_record") or {}
+    skipped = record.get("skipped", [])
+    objects = (
+        f"the user's meshes in `{source}` ({record.get('meshes', '?')} usable"
+        + (
+            f"; {len(skipped)} skipped: " + "; ".join(f"`{m['path']}` ({m['reason']})" for m in skipped)
+            if skipped
+            else ""
+        )
+        + ")"
+        if source is not None
+        else "procedural objects (genh2r_plugin.scenes.objects)"
+    )
     points = config.get("num_points", 1024)
     start, count = int(config["start"]), int(config["num_scenes"])
     scenes = config.get("scenes") or f"{start}..{start + count - 1}"
@@ -113,7 +130,7 @@ LeRobot plugin, a reimplementation of GenH2R, CVPR 2024), on procedural objects 
 - **How it was generated**: `{cmd}`
 - **Expert**: `{config["planner"]}` (privileged: object and hand poses, the future trajectory, sampled
   antipodal grasps, seeded IK, joint-space trajectory optimisation), split `{config["split"]}`, scenes
-  {scenes}. Only successful episodes
+  {scenes}, objects: {objects}. Only successful episodes
   are kept unless `--keep-failures`; every attempt is in `meta/{EPISODES_FILE}` (kept episodes) and the
   generation report.
 - **Expert results on these scenes**: {report.get("summary") or "n/a"}

@@ -52,6 +52,7 @@ RECIPE_FIELDS = (
     "wrist_rgb",
     "labels",
     "label_lead",
+    "object_source",
 )
 # What the ``action`` column holds: "plan", the action the expert executed from its current plan (the
 # paper's); "replan", the expert's state-based label (``HandoverPlanner.label``: planned afresh from the
@@ -85,6 +86,9 @@ class GenerateConfig:
     # with labels "replan": the waypoint of the fresh path the reach label steps to (PlannerConfig.label_lead;
     # 2 is about the step the planning expert executes, 1 the first waypoint of a fresh plan)
     label_lead: int = 1
+    # a folder of the user's own meshes (OBJ/GLB/GLTF/STL/PLY) instead of the procedural objects, as the
+    # env's object_source; unusable files are skipped with their reason logged and recorded in the card
+    object_source: str | None = None
     # DAgger (genh2r-dagger): who drives the episodes instead of the expert (a picklable spec with
     # ``make(env)``, see ``EpisodeDriver``), and the round number recorded in ``dagger_round``
     driver: object | None = None
@@ -124,6 +128,10 @@ class GenerateConfig:
             )
         if self.driver is not None and self.labels != "replan":
             raise ValueError("a driven (DAgger) run needs --labels replan: the expert labels what it visits")
+        if self.object_source is not None:
+            from ..scenes.objects.user_meshes import load_mesh_folder
+
+            load_mesh_folder(str(self.object_source))  # a MeshFolderError (a ValueError) names the folder
         if self.checkpoint_every < 1:
             raise ValueError(f"--checkpoint-every must be >= 1, got {self.checkpoint_every}")
         if not 0 <= self.start or self.start + self.num_scenes > info.size:
@@ -159,6 +167,7 @@ class EpisodeRecord:
     wall_s: float
     frames: list = field(default_factory=list)
     dart: bool = False
+    trace: dict | None = None  # the planner's ExpertTrace (demos/failures.py); None: scripted or driven
 
 
 _WORKER_ENV = {}
@@ -216,6 +225,7 @@ def run_episode(
     driver_spec=None,
     dagger_round: int = 0,
     label_lead: int = 1,
+    object_source: str | None = None,
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
     (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back). With
@@ -230,16 +240,19 @@ def run_episode(
     import genh2r_plugin  # noqa: F401
 
     from ..sim.rules import Outcome
+    from .failures import TraceRecorder
     from .planners import HandoverPlanner, PlannerConfig
     from .scripted import ScriptedHandover
     from .writer import add_object_motions, frame_from_step
 
     torch.set_num_threads(1)
-    key = (split, camera, num_points, wrist_rgb)
+    key = (split, camera, num_points, wrist_rgb, object_source)
     if key not in _WORKER_ENV:
         _WORKER_ENV.clear()
         size = {"camera_size": wrist_rgb} if wrist_rgb else {}  # as GenH2RGymEnv does for --env.wrist_pixels
-        _WORKER_ENV[key] = gym.make(ENV_ID, split=split, camera=camera, num_points=num_points, **size)
+        _WORKER_ENV[key] = gym.make(
+            ENV_ID, split=split, camera=camera, num_points=num_points, object_source=object_source, **size
+        )
     env = _WORKER_ENV[key]
     t0 = time.perf_counter()
     obs, info = env.reset(options={"scene_index": index})
@@ -253,6 +266,7 @@ def run_episode(
         driver, dart, keep_failures = driver_spec.make(env), None, True
         driver.start(index)
     frames, steps, closed = [], 0, False
+    recorder = TraceRecorder() if driver is None and planner != "scripted" else None
     rng = np.random.default_rng(dart.seed) if dart else None
     while True:
         if driver is not None:  # DAgger: the driver acts; the expert labels until the driver closes
@@ -272,6 +286,8 @@ def run_episode(
         frames.append(frame)
         obs, _, term, trunc, info = env.step(executed)
         steps += 1
+        if recorder is not None:
+            recorder.observe(expert, env.unwrapped.tcp_world_pose(0)[:3, 3])
         if term or trunc:
             break
     outcome = Outcome(int(info["outcome"])).label
@@ -280,7 +296,14 @@ def run_episode(
     else:
         frames = []
     return EpisodeRecord(
-        index, outcome, float(info["outcome_time"]), steps, time.perf_counter() - t0, frames, dart is not None
+        index,
+        outcome,
+        float(info["outcome_time"]),
+        steps,
+        time.perf_counter() - t0,
+        frames,
+        dart is not None,
+        recorder.trace(expert).to_dict() if recorder is not None else None,
     )
 
 
@@ -432,6 +455,7 @@ def _episode_results(cfg: GenerateConfig, todo: list[int]):
             cfg.driver,
             cfg.dagger_round,
             cfg.label_lead,
+            cfg.object_source,
         )
         for i in todo
     ]
@@ -483,6 +507,15 @@ def generate(cfg: GenerateConfig) -> dict:
             "checkpoint": str(getattr(cfg.driver, "checkpoint", cfg.driver)),
             "beta": getattr(cfg.driver, "beta", None),
         }
+    if cfg.object_source is not None:  # what the card says about the folder
+        from ..scenes.objects.user_meshes import load_mesh_folder
+
+        usable, skipped = load_mesh_folder(str(cfg.object_source))
+        state["object_source"] = {
+            "folder": str(cfg.object_source),
+            "meshes": len(usable),
+            "skipped": [{"path": m.path, "reason": m.reason} for m in skipped],
+        }
     state["format"] = STATE_FORMAT
     _write_state(cfg.root, state)  # from now on, an interruption is recognised as one
     todo = [i for i in range(cfg.start, cfg.start + cfg.num_scenes) if i not in done]
@@ -517,6 +550,7 @@ def generate(cfg: GenerateConfig) -> dict:
                 "steps": rec.steps,
                 "wall_s": rec.wall_s,
                 "dart": rec.dart,
+                **({"trace": rec.trace} if rec.trace is not None else {}),
                 **({"dagger_round": cfg.dagger_round} if cfg.driver is not None else {}),
             }
             if since_checkpoint >= cfg.checkpoint_every:
@@ -562,6 +596,7 @@ def _card_config(state: dict) -> dict:
         **state["config"],
         "scenes": scene_ranges([int(k) for k, v in state["attempts"].items() if not v.get("dagger_round")]),
         "dagger_rounds": state.get("dagger_rounds", {}),
+        "object_source_record": state.get("object_source"),
     }
 
 
@@ -652,6 +687,12 @@ def main(argv: list[str] | None = None) -> None:
         "2: about the step the planning expert executes)",
     )
     p.add_argument(
+        "--object-source",
+        default=None,
+        help="a folder of your own meshes (OBJ/GLB/GLTF/STL/PLY) instead of the procedural objects; "
+        "unusable files are skipped, each with its reason logged and listed in the dataset card",
+    )
+    p.add_argument(
         "--wrist-rgb",
         type=int,
         default=0,
@@ -691,6 +732,7 @@ def main(argv: list[str] | None = None) -> None:
         wrist_rgb=a.wrist_rgb,
         labels=a.labels,
         label_lead=a.label_lead,
+        object_source=a.object_source,
     )
     try:
         cfg.validate()
