@@ -284,8 +284,10 @@ def test_a_run_resumes_from_a_published_record_on_another_machine(tmp_path):
 
 def test_ablations_are_named_and_a_record_of_index_named_runs_resumes_under_the_names(tmp_path):
     """An ablation's runs are named by its key, so reordering ABLATIONS relabels nothing; a record written
-    when they were named by position (ablation0...) is renamed as it is resumed, paths in markers too."""
-    from genh2r_plugin.reproduce import ABLATIONS, resume_from_record
+    when they were named by position (ablation0...) is renamed as genh2r-reproduce opens it (resumed or
+    reported), paths in markers too."""
+    from genh2r_plugin.reproduce import ABLATIONS
+    from genh2r_plugin.reproduce.cli import main
     from genh2r_plugin.reproduce.record import LEGACY_RUN_NAMES
 
     keys = [a.key for a in ABLATIONS]
@@ -301,15 +303,19 @@ def test_ablations_are_named_and_a_record_of_index_named_runs_resumes_under_the_
     (record / "stages").mkdir()
     command = {"command": ["lerobot-train", "--output_dir=/x/train/ablation0_s1000"], "wall_s": 1}
     (record / "stages" / "train_ablation0_s1000.json").write_text(json.dumps(command))
-    (record / "stages" / "train_ablation10_s1000.json").write_text("{}")  # not a legacy name: kept
+    (record / "stages" / "train_ablation10_s1000.json").write_text('{"wall_s": 1}')  # not a legacy name: kept
     out = tmp_path / "out"
-    resume_from_record(record, out)
+    main(["--scale", "small", "--out", str(out), "--resume-from", str(record), "--report-only"])
     assert (out / "eval" / "genh2r_no_endpoints_s1000_t0_test" / "genh2r_metrics.json").exists()
     assert (out / "imitation" / "genh2r_no_prediction_s1000.json").exists()
     marker = json.loads((out / "stages" / "train_genh2r_no_flow_s1000.json").read_text())
     assert marker["command"][1] == "--output_dir=/x/train/genh2r_no_flow_s1000"
     assert (out / "stages" / "train_ablation10_s1000.json").exists()
     assert not list(out.rglob("ablation[0-5]_s*"))
+    old = tmp_path / "old_run"  # a local run folder of that time, reported without --resume-from
+    shutil.copytree(record, old)
+    main(["--scale", "small", "--out", str(old), "--report-only"])
+    assert (old / "eval" / "genh2r_no_endpoints_s1000_t0_test" / "genh2r_metrics.json").exists()
     # the committed record is under the names already
     committed = Path(__file__).parents[1] / "docs" / "results_record"
     assert not list(committed.rglob("*ablation[0-9]_s*"))

@@ -26,7 +26,7 @@ import sys
 from pathlib import Path
 
 from .plan import SCALES
-from .record import RECORD_DIR, resume_from_record
+from .record import RECORD_DIR, rename_legacy_runs, resume_from_record
 from .report import all_evaluated, write_results
 from .stages import run
 
@@ -63,6 +63,11 @@ def main(argv: list[str] | None = None) -> None:
     command = "genh2r-reproduce " + " ".join(sys.argv[1:] if argv is None else argv)
     if a.resume_from:
         log.info("resumed %d recorded files from %s", resume_from_record(a.resume_from, out), a.resume_from)
+    renamed = rename_legacy_runs(out)  # a record or run folder from before ablations had names
+    if renamed:
+        log.info(
+            "renamed %d files of index-named ablation runs (ablation0 ...) to the ablations' names", renamed
+        )
     if a.report_only:  # keep the command that ran the stages
         previous = out / "results.json"
         command = json.loads(previous.read_text())["command"] if previous.exists() else command

@@ -38,9 +38,7 @@ def resume_from_record(record: Path, out: Path) -> int:
     (demonstrations and checkpoints are regenerated on demand; scenes and seeds are deterministic)."""
     if not (record / "stages").is_dir():
         raise FileNotFoundError(f"{record} is not a reproduce record (no stages/ folder)")
-    copied = copy_record(record, out, overwrite=False)
-    rename_legacy_runs(out)
-    return copied
+    return copy_record(record, out, overwrite=False)
 
 
 # Before ablations were named records, their runs were named by their place in the list; a record or a run

@@ -26,7 +26,6 @@ from .plan import (
     planner_args,
     planner_of,
 )
-from .record import rename_legacy_runs
 from .report import (
     CLEAN_TRAINING_SET,
     SHIPPED_CHECKPOINT,
@@ -186,7 +185,6 @@ def run(
 ) -> dict:
     scale = SCALES[scale_name]
     p = Pipeline(out, workers, device, ray_address)
-    rename_legacy_runs(out)  # a run folder of an older version
     check_expert_version(out)
     state = {"scale": scale_name, "command": command, "publish": publish}
     for split in scale.eval_splits:  # the experts themselves, on the evaluation scenes
