@@ -27,13 +27,14 @@ CARRY_ROTATION = (
 @dataclass(frozen=True)
 class PostGrasp:
     close_steps: int = 4  # 0.52 s with the gripper closing in place
-    retreat_steps: int = 3  # 9 cm back along the approach axis, away from the person's hand
+    retreat_steps: int = 3  # 9 cm back along the approach axis (at ``retreat_step``), away from the hand
     carry_step: float = 0.03  # metres per control step toward the goal
     goal: tuple[float, float, float] = GOAL_CENTER
     carry_rotation: tuple[tuple[float, float, float], ...] | None = CARRY_ROTATION  # None: keep the grasp's
     # the carry steps sideways while its straight line to the goal passes this close to the person's hand
     # (where the robot took the object from the far side, the line went through the hand)
     detour_radius: float = 0.15
+    retreat_step: float | None = None  # metres per retreat step; None: carry_step (the policy's script)
 
     def action(self, tcp_pose: np.ndarray, k: int, hand_center: np.ndarray | None = None) -> np.ndarray:
         """The 7D action for the ``k``-th control step (from 0) after the grasp was reached; ``hand_center``:
@@ -41,7 +42,8 @@ class PostGrasp:
         if k < self.close_steps:
             return np.array([0, 0, 0, 0, 0, 0, GRIPPER_CLOSE], np.float32)
         if k < self.close_steps + self.retreat_steps:
-            return np.array([0, 0, -self.carry_step, 0, 0, 0, GRIPPER_CLOSE], np.float32)
+            back = self.carry_step if self.retreat_step is None else self.retreat_step
+            return np.array([0, 0, -back, 0, 0, 0, GRIPPER_CLOSE], np.float32)
         target, sideways = np.asarray(self.goal, float), None
         if hand_center is not None and self.detour_radius > 0:
             sideways = self._sideways(tcp_pose[:3, 3], target, np.asarray(hand_center, float))

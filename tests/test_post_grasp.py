@@ -21,6 +21,10 @@ def test_it_closes_then_backs_out_along_the_approach_axis():
         np.testing.assert_array_equal(pg.action(tcp, k), [0, 0, 0, 0, 0, 0, GRIPPER_CLOSE])
     back = pg.action(tcp, pg.close_steps)
     np.testing.assert_allclose(back[:6], [0, 0, -pg.carry_step, 0, 0, 0], atol=1e-7)
+    fast = PostGrasp(carry_step=0.05, retreat_step=0.03)  # the experts' (PlannerConfig.post_grasp)
+    np.testing.assert_allclose(fast.action(tcp, fast.close_steps)[:3], [0, 0, -0.03], atol=1e-7)
+    carry = fast.action(tcp, fast.close_steps + fast.retreat_steps)
+    np.testing.assert_allclose(np.linalg.norm(carry[:3]), 0.05, atol=1e-6)
 
 
 def test_the_carry_goes_to_the_goal_turning_toward_the_carry_orientation():

@@ -4,5 +4,7 @@
 # one dataset or one results table. 2: the whole arm keeps clear of the person's hand at the chosen
 # grasp, and a plan the hand has moved into is dropped. 3: a reach step that would bring the arm within
 # 1 cm of where the hand will be backs away instead; the post-grasp carry turns to the arm's rest
-# orientation and goes around the hand.
-EXPERT_VERSION = 3
+# orientation and goes around the hand. 4: where no grasp is reachable for the planned pose, the planner
+# tries the ready-pose IK seed, the object's pose now and a quarter of the joint-limit margin (as the
+# state-based label does); the carry to the goal moves 5 cm a step, not 3.
+EXPERT_VERSION = 4

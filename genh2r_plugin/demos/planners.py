@@ -69,9 +69,13 @@ class PlannerConfig:
     # landmark foresight is capped at the next endpoint: from the forecaster (the paper's), the scene's
     # true segment ends, or none (the "w/o endpoints" ablation)
     endpoints: str = "forecast"
-    post_grasp: PostGrasp = PostGrasp(
-        goal=tuple(map(float, GOAL_CENTER))
-    )  # close, back out, carry to the goal
+    # close, back out 9 cm, carry to the goal at 5 cm a step (the policy's script carries at 3): a third of
+    # the version-3 landmark expert's t0 timeouts were still carrying at 13 s (docs/expert_table.md)
+    post_grasp: PostGrasp = PostGrasp(goal=tuple(map(float, GOAL_CENTER)), carry_step=0.05, retreat_step=0.03)
+    # where no grasp is reachable and hand-clear for the planned pose, try as the label does: seeded also
+    # from the ready pose, then the object's pose now, then a quarter of the joint-limit margin (on t0_val
+    # 0-23: S 12 -> 18 of 24, hand contact 8 -> 2; scripts/expert_variants.py)
+    plan_fallbacks: bool = True
 
     def __post_init__(self):
         if self.kind not in PLANNERS:
@@ -250,6 +254,13 @@ class HandoverPlanner:
                 choice = (grasp, q_pre)
         if choice is None:
             choice = self._fresh_choice(obj_pose, q_now, tcp)
+        if choice is None and self.cfg.plan_fallbacks:
+            now_pose, margin = object_pose_at(spec.trajectory, env.person_time(0)), self.cfg.limit_margin
+            for pose, m in ((obj_pose, margin), (now_pose, margin), (now_pose, margin / 4)):
+                choice = self._fresh_choice(pose, q_now, tcp, (READY_QPOS,), m)
+                if choice is not None:
+                    obj_pose, clear_of = pose, self._hand_clearance(pose)
+                    break
         self.plan_count += 1
         if choice is None:  # keep the previous plan while it stays clear of the hand, else wait
             if clear_of is not None and any(clear_of(q) < self.cfg.hand_clearance for q in self.waypoints):
