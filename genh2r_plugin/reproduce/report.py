@@ -321,6 +321,18 @@ def _imitation_table(rows: list[dict], split: str, intro: list[str] | None = Non
     ]
 
 
+def _expert_versions(results: dict) -> str:
+    from ..demos import EXPERT_VERSION
+
+    versions = results.get("expert_versions") or []
+    if not versions:
+        return ""
+    made = ", ".join(map(str, versions))
+    return f"; experts version {made}" + (
+        "" if versions == [EXPERT_VERSION] else f" (this code's: {EXPERT_VERSION})"
+    )
+
+
 def _markdown(results: dict, scale: Scale) -> str:
     s = results["config"]
     splits = tuple(s["eval_splits"])
@@ -336,7 +348,9 @@ def _markdown(results: dict, scale: Scale) -> str:
         f"Produced by `{results['command']}`; {results['wall_s'] / 60:.0f} min of stages so far "
         f"({status}); stages done: {results['stages_done']}, at commits "
         + ", ".join(f"`{c}` ({n})" for c, n in results.get("stage_commits", {}).items())
-        + f"; tables written at `{results['commit']}`.",
+        + f"; tables written at `{results['commit']}`"
+        + _expert_versions(results)
+        + ".",
         "",
         f"- Demonstrations: {s['demo_scenes']} attempted scenes of `{s['demo_split']}` per planner "
         f"(successful episodes kept), DART noise on {100 * s['dart_fraction']:.0f} % of them.",
@@ -484,7 +498,11 @@ def _first_seed(rows: list[dict]) -> list[dict]:
 def write_results(out: Path, scale: Scale, state: dict, finished: bool = False) -> dict:
     """Rewrite the tables and pictures from every stage done so far (and copy them to ``--publish``)."""
     tables = collect(out, scale)
-    markers = [json.loads(m.read_text()) for m in sorted((out / "stages").glob("*.json"))]
+    paths = sorted((out / "stages").glob("*.json"))
+    markers = [json.loads(m.read_text()) for m in paths]
+    demo_markers = [
+        m for p, m in zip(paths, markers, strict=True) if p.name.startswith(("demos_", "expert_"))
+    ]
     stage_commits: dict[str, int] = {}
     for m in markers:
         stage_commits[m.get("commit", "unknown")] = stage_commits.get(m.get("commit", "unknown"), 0) + 1
@@ -494,6 +512,8 @@ def write_results(out: Path, scale: Scale, state: dict, finished: bool = False) 
         "config": asdict(scale),
         "commit": current_commit(),
         "stage_commits": stage_commits,
+        # the experts behind every row (1: recorded before versions); a record of older experts says so
+        "expert_versions": sorted({m.get("expert_version", 1) for m in demo_markers}),
         "wall_s": sum(m["wall_s"] for m in markers),
         "stages_done": len(markers),
         "finished": finished,
