@@ -71,7 +71,7 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
     ds = LeRobotDataset("local/scripted", root=root)
     assert ds.num_episodes == len(kept) == second["kept_episodes"]
     assert second["metrics"]["counts"]["success"] == len(kept)
-    assert "scenes\n  3..10." in (root / "README.md").read_text()  # the card covers both runs
+    assert "scenes\n  3..10, objects: procedural" in (root / "README.md").read_text()  # both runs
     # a resume with another recipe would mix two kinds of episode: a clear error, nothing lost
     other = GenerateConfig("simple_test", "scripted", 9, root=root, repo_id="local/scripted", num_points=512)
     with pytest.raises(RecipeMismatchError, match=r"generation_state.json: config.num_points is '1024'"):
