@@ -255,12 +255,9 @@ class HandoverPlanner:
         if choice is None:
             choice = self._fresh_choice(obj_pose, q_now, tcp)
         if choice is None and self.cfg.plan_fallbacks:
-            now_pose, margin = object_pose_at(spec.trajectory, env.person_time(0)), self.cfg.limit_margin
-            for pose, m in ((obj_pose, margin), (now_pose, margin), (now_pose, margin / 4)):
-                choice = self._fresh_choice(pose, q_now, tcp, (READY_QPOS,), m)
-                if choice is not None:
-                    obj_pose, clear_of = pose, self._hand_clearance(pose)
-                    break
+            found = self._fallback_choice(q_now, tcp)
+            if found is not None:
+                choice, obj_pose = found
         self.plan_count += 1
         if choice is None:  # keep the previous plan while it stays clear of the hand, else wait
             if clear_of is not None and any(clear_of(q) < self.cfg.hand_clearance for q in self.waypoints):
@@ -294,6 +291,26 @@ class HandoverPlanner:
             min_clearance=self.cfg.hand_clearance,
             extra_seeds=extra_seeds,
         )
+
+    def _fallback_choice(self, q_now: np.ndarray, tcp: np.ndarray):
+        """((grasp pose, IK at its stand-off), object pose planned for) of the first of the fallbacks that
+        finds a reachable, hand-clear grasp; None where none does. The state-based label plans this way,
+        and ``_plan`` too where its own choice finds none (``plan_fallbacks``).
+
+        The pose planned for, then (a person still reaching is often beyond the arm's reach at t + 0.65 s)
+        the object's pose now. IK is seeded from here, then from the ready pose every episode starts at (a
+        constant, not a memory): mid-reach, a solve from the current joints often ends within the limit
+        margin. Last, the object now with a quarter of the limit margin: an arm stretched toward a person
+        still reaching in has its elbow near its limit. Where the person has stopped, the pose planned for
+        is the pose now, and it is tried once.
+        """
+        traj, margin, now = self.env.scene_specs[0].trajectory, self.cfg.limit_margin, self.env.person_time(0)
+        for t, m in dict.fromkeys(((self._target_time(), margin), (now, margin), (now, margin / 4))):
+            obj_pose = object_pose_at(traj, t)
+            choice = self._fresh_choice(obj_pose, q_now, tcp, (READY_QPOS,), m)
+            if choice is not None:
+                return choice, obj_pose
+        return None
 
     def _hand_next_step(self) -> Obstacle:
         """The hand where it will be at the next control step (privileged: the person's trajectory)."""
@@ -352,25 +369,13 @@ class HandoverPlanner:
             action = bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
             return ExpertLabel(action, "insert", grasp_in_object)
         q_now = env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
-        # The pose planned for, then (where no grasp there is reachable: a person still reaching is often
-        # beyond the arm's reach at t + 0.65 s, which ``act`` rides out on its earlier plan) the object's
-        # pose now. IK is seeded from here, then from the ready pose every episode starts at (a constant,
-        # not a memory): mid-reach, a solve from the current joints often ends within the limit margin.
-        # Last, the object now with a quarter of the limit margin: an arm stretched toward a person still
-        # reaching in has its elbow near its limit, and would otherwise wait where ``act`` moves on.
-        traj, choice, margin = env.scene_specs[0].trajectory, None, self.cfg.limit_margin
-        now = env.person_time(0)
-        for t, m in dict.fromkeys(((self._target_time(), margin), (now, margin), (now, margin / 4))):
-            obj_pose = object_pose_at(traj, t)
-            choice = self._fresh_choice(obj_pose, q_now, tcp, (READY_QPOS,), m)
-            if choice is not None:
-                break
-        if choice is None:  # nothing reachable from here: back toward the ready pose, where plans start
+        found = self._fallback_choice(q_now, tcp)
+        if found is None:  # nothing reachable from here: back toward the ready pose, where plans start
             guard = self._guard_action(tcp, None)
             if guard is not None:
                 return ExpertLabel(guard, "back_away", None)
             return ExpertLabel(self._toward_ready(tcp), "wait", None)
-        grasp, q_pre = choice
+        (grasp, q_pre), obj_pose = found
         waypoints = self._path(q_now, q_pre, obj_pose)
         guard = self._guard_action(tcp, waypoints[0] if waypoints else None)
         grasp_in_object = np.linalg.inv(obj_pose) @ grasp
