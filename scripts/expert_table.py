@@ -18,10 +18,9 @@ import json
 import logging
 import subprocess
 import time
-from collections import Counter
 from pathlib import Path
 
-from genh2r_plugin.demos.failures import FAILURE_CAUSES, LAST_WINDOW_S, WAITING_MOTION, failure_cause
+from genh2r_plugin.demos.failures import FAILURE_CAUSES, LAST_WINDOW_S, WAITING_MOTION, failure_counts
 from genh2r_plugin.demos.planners import PLANNERS
 
 
@@ -107,8 +106,7 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
         return None
     m = compute_metrics([EpisodeResult(v["outcome"], v["time"]) for _, v in sorted(attempts.items())])
     wall = [v["wall_s"] for v in attempts.values()]
-    traced = [v for v in attempts.values() if "trace" in v]  # runs before the traces have none
-    causes = Counter(failure_cause(v["outcome"], v["trace"]) for v in traced)
+    traced, causes = failure_counts(attempts.values())
     return {
         "split": split,
         "planner": planner,
@@ -117,8 +115,8 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
         **m.to_dict(),
         "wall_s_per_episode": sum(wall) / len(wall),
         "core_hours": sum(wall) / 3600,
-        "traced": len(traced),
-        "failure_causes": {c: causes[c] for c in FAILURE_CAUSES},
+        "traced": traced,
+        "failure_causes": causes,
     }
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-from collections import Counter
 from pathlib import Path
 
 from genh2r_plugin.constants import GOAL_CENTER
@@ -48,7 +47,7 @@ def main(argv: list[str] | None = None) -> None:
         return dataclasses.replace(real(*args, **kwargs), **VARIANTS[a.variant])
 
     planners.PlannerConfig = config
-    from genh2r_plugin.demos.failures import failure_cause
+    from genh2r_plugin.demos.failures import failure_counts
     from genh2r_plugin.demos.generate import GenerateConfig, generate, sidecar
     from genh2r_plugin.sim.metrics import EpisodeResult, compute_metrics
 
@@ -59,14 +58,14 @@ def main(argv: list[str] | None = None) -> None:
     generate(cfg)
     attempts = json.loads((sidecar(root) / "generation_state.json").read_text())["attempts"].values()
     m = compute_metrics([EpisodeResult(v["outcome"], v["time"]) for v in attempts])
-    causes = Counter(failure_cause(v["outcome"], v["trace"]) for v in attempts if v["outcome"] != "success")
+    _, causes = failure_counts(attempts)
     summary = {
         "variant": a.variant,
         "split": a.split,
         "scenes": len(attempts),
         **m.to_dict(),
         "wall_s_per_episode": sum(v["wall_s"] for v in attempts) / len(attempts),
-        "failure_causes": dict(causes.most_common()),
+        "failure_causes": causes,
     }
     (a.root / f"{a.split}_{a.variant}.json").write_text(json.dumps(summary, indent=1))
     print(json.dumps(summary, indent=1))

@@ -94,3 +94,16 @@ def test_the_expert_table_runs_on_a_users_meshes_and_tallies_failures_by_phase(t
     record = json.loads(out.with_suffix(".json").read_text())
     (row,) = record["rows"]
     assert row["traced"] == 2 and sum(row["failure_causes"].values()) == 2 - round(row["success_rate"] / 50)
+
+
+def test_failures_are_counted_per_cause_and_untraced_attempts_are_left_out():
+    from genh2r_plugin.demos.failures import failure_counts
+
+    attempts = [
+        {"outcome": "success", "trace": ExpertTrace("post_grasp", True, 0.2).to_dict()},
+        {"outcome": "timeout", "trace": ExpertTrace("reach", True, 0.0).to_dict()},
+        {"outcome": "timeout"},  # recorded before the traces
+    ]
+    traced, causes = failure_counts(attempts)
+    assert traced == 2 and list(causes) == list(FAILURE_CAUSES)
+    assert causes["timeout while waiting"] == 1 and sum(causes.values()) == 1

@@ -8,7 +8,8 @@ is derived from it (``failure_cause``), so a new breakdown never needs the episo
 
 from __future__ import annotations
 
-from collections import deque
+from collections import Counter, deque
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -82,3 +83,11 @@ def failure_cause(outcome: str, trace: dict | ExpertTrace) -> str | None:
             return "timeout after the close"
         return "timeout while waiting" if t.last_motion < WAITING_MOTION else "timeout while moving"
     raise ValueError(f"unknown outcome {outcome!r}; allowed: success, hand_contact, drop, timeout")
+
+
+def failure_counts(attempts: Iterable[dict]) -> tuple[int, dict[str, int]]:
+    """(how many attempts carry a trace, failures per cause in ``FAILURE_CAUSES`` order) of a generation
+    state's attempts; attempts recorded before the traces existed have none and are left out."""
+    traced = [a for a in attempts if "trace" in a]
+    causes = Counter(failure_cause(a["outcome"], a["trace"]) for a in traced)
+    return len(traced), {c: causes[c] for c in FAILURE_CAUSES}
