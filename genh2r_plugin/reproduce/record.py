@@ -3,11 +3,23 @@ which ``--publish`` copies into ``docs/results_record/<scale>/`` and ``--resume-
 
 from __future__ import annotations
 
+import json
 import re
 import shutil
 from pathlib import Path
 
 RECORD_DIR = "results_record"  # under --publish: what a run on another machine resumes from
+EXPERT_STAGES = ("demos_", "expert_")  # the stage markers of what the experts made (demonstrations, rows)
+
+
+def expert_versions(out: Path) -> dict[Path, int]:
+    """The experts' version recorded in each of ``out``'s expert stage markers (1: before versions)."""
+    markers = sorted((out / "stages").glob("*.json"))
+    return {
+        m: json.loads(m.read_text()).get("expert_version", 1)
+        for m in markers
+        if m.name.startswith(EXPERT_STAGES)
+    }
 
 
 def _record_files(root: Path) -> list[Path]:

@@ -13,7 +13,7 @@ import numpy as np
 
 from .commands import current_commit
 from .plan import Scale, episodes_to_evaluate, evaluations, has_endpoints, no_endpoints_experts, plan_runs
-from .record import RECORD_DIR, copy_record
+from .record import RECORD_DIR, copy_record, expert_versions
 
 log = logging.getLogger("genh2r.reproduce")
 
@@ -498,11 +498,7 @@ def _first_seed(rows: list[dict]) -> list[dict]:
 def write_results(out: Path, scale: Scale, state: dict, finished: bool = False) -> dict:
     """Rewrite the tables and pictures from every stage done so far (and copy them to ``--publish``)."""
     tables = collect(out, scale)
-    paths = sorted((out / "stages").glob("*.json"))
-    markers = [json.loads(m.read_text()) for m in paths]
-    demo_markers = [
-        m for p, m in zip(paths, markers, strict=True) if p.name.startswith(("demos_", "expert_"))
-    ]
+    markers = [json.loads(m.read_text()) for m in sorted((out / "stages").glob("*.json"))]
     stage_commits: dict[str, int] = {}
     for m in markers:
         stage_commits[m.get("commit", "unknown")] = stage_commits.get(m.get("commit", "unknown"), 0) + 1
@@ -513,7 +509,7 @@ def write_results(out: Path, scale: Scale, state: dict, finished: bool = False) 
         "commit": current_commit(),
         "stage_commits": stage_commits,
         # the experts behind every row (1: recorded before versions); a record of older experts says so
-        "expert_versions": sorted({m.get("expert_version", 1) for m in demo_markers}),
+        "expert_versions": sorted(set(expert_versions(out).values())),
         "wall_s": sum(m["wall_s"] for m in markers),
         "stages_done": len(markers),
         "finished": finished,

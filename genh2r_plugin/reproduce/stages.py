@@ -26,6 +26,7 @@ from .plan import (
     planner_args,
     planner_of,
 )
+from .record import expert_versions
 from .report import (
     CLEAN_TRAINING_SET,
     SHIPPED_CHECKPOINT,
@@ -266,15 +267,13 @@ def run(
 
 def check_expert_version(out: Path) -> None:
     """Refuse to continue a run whose demonstrations came from experts of another version."""
-    for marker in sorted((out / "stages").glob("*.json")):
-        if marker.name.startswith(("demos_", "expert_")):
-            version = json.loads(marker.read_text()).get("expert_version", 1)  # 1: before versions
-            if version != EXPERT_VERSION:
-                raise RuntimeError(
-                    f"{marker}: expert_version is {version}, but this code's experts are version "
-                    f"{EXPERT_VERSION}, and every row of the tables depends on them: start a new run "
-                    "(another --out, without --resume-from)"
-                )
+    for marker, version in expert_versions(out).items():
+        if version != EXPERT_VERSION:
+            raise RuntimeError(
+                f"{marker}: expert_version is {version}, but this code's experts are version "
+                f"{EXPERT_VERSION}, and every row of the tables depends on them: start a new run "
+                "(another --out, without --resume-from)"
+            )
 
 
 def recorded_episodes(out: Path, name: str) -> list[int] | None:
