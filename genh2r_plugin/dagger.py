@@ -54,6 +54,15 @@ class TrainSettings:
     round_lr: float = 3e-4  # every later round's peak (fine-tuning the previous checkpoint)
     decay_lr: float = 1e-5
     num_workers: int = 2
+    # genh2r policy fields set in every round's training (``--policy.<name>=<value>``), e.g.
+    # {"near_object_weight": 4.0}; a name GenH2RConfig lacks is refused
+    policy: dict = field(default_factory=dict)
+
+    def policy_args(self) -> list[str]:
+        return [
+            f"--policy.{k}={json.dumps(v) if isinstance(v, (list, dict)) else v}"
+            for k, v in self.policy.items()
+        ]
 
 
 @dataclass(frozen=True)
@@ -119,6 +128,12 @@ class DaggerRecipe:
             )
         if self.eval_scenes < 1 or self.workers < 1 or self.train.first_steps < 1:
             raise ValueError(f"{path}: eval_scenes, workers and train.first_steps must be >= 1")
+        from .policies.genh2r.configuration_genh2r import GenH2RConfig
+
+        allowed = {f.name for f in fields(GenH2RConfig)}
+        unknown = sorted(set(self.train.policy) - allowed)
+        if unknown:
+            raise ValueError(f"{path}: train.policy: unknown genh2r policy field(s) {unknown}")
         if self.eval_start < 0:
             raise ValueError(f"{path}: eval_start must be >= 0, got {self.eval_start}")
         trained_end = sum(self.scene_range(len(self.rounds)))
@@ -210,6 +225,7 @@ class DaggerRun:
             defaults = DaggerRecipe().to_dict()
             added = {k: defaults[k] for k in defaults.keys() - state["recipe"].keys()}
             recorded = {**added, **state["recipe"]}
+            recorded["train"] = {**defaults["train"], **recorded["train"]}
             if recorded != self.recipe.to_dict():
                 raise ValueError(
                     f"{path}: recipe differs from the one this run was started with; use a new --out, "
@@ -277,6 +293,7 @@ class DaggerRun:
         steps = t.first_steps if k == 0 else r.rounds[k - 1].steps
         peak = t.peak_lr if k == 0 else t.round_lr
         policy = ["--policy.type=genh2r"] if k == 0 else [f"--policy.path={self.checkpoint(k - 1)}"]
+        policy += t.policy_args()
         args = lerobot_train_args(
             self.bin, self.dataset, policy, self.device, steps, t.batch_size, out, r.seed + k, t.num_workers
         )

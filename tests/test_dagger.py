@@ -41,6 +41,12 @@ def test_a_bad_recipe_names_the_file_and_the_field(tmp_path):
         _write(tmp_path, expert_scenes=10, rounds=rounds, eval_split="simple_train", eval_start=14)
     )
     assert held_out.eval_start == 14
+    with pytest.raises(
+        ValueError, match=r"train\.policy: unknown genh2r policy field\(s\) \['near_weight'\]"
+    ):
+        DaggerRecipe.load(_write(tmp_path, train={"policy": {"near_weight": 4.0}}))
+    weighted = DaggerRecipe.load(_write(tmp_path, train={"policy": {"near_object_weight": 4.0}}))
+    assert weighted.train.policy_args() == ["--policy.near_object_weight=4.0"]
 
 
 def test_the_shipped_recipes_load():

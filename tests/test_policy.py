@@ -449,6 +449,31 @@ def test_still_labels_can_be_left_out_of_the_loss():
     assert not torch.allclose(counted, expected)
 
 
+def test_frames_near_the_object_weigh_more_in_the_action_loss():
+    """--policy.near_object_weight=w: the action loss is the mean of the frames' losses weighted w where the
+    nearest object point is within near_object_distance of the TCP and 1 elsewhere; w=1 is the plain mean;
+    bad values are refused."""
+    torch.manual_seed(0)
+    batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch().items()}
+    batch["past_object_motion"] = _still(len(batch["action"]))
+    batch["observation.pointcloud"][:2, :, 2] -= 0.25  # frames 0-1: the object 5 cm from the TCP
+    batch["action"][:2, :3] = -0.03  # ... and labels unlike the others'
+    plain, weighted = GenH2RPolicy(_config()).eval(), GenH2RPolicy(_config(near_object_weight=3.0)).eval()
+    weighted.load_state_dict(plain.state_dict())
+    with torch.no_grad():
+        each = torch.tensor(
+            [plain.forward({k: v[i : i + 1] for k, v in batch.items()})[1]["loss_action"] for i in range(4)]
+        )
+        got = weighted.forward(batch)[1]["loss_action"]
+        mean = plain.forward(batch)[1]["loss_action"]
+    w = torch.tensor([3.0, 3.0, 1.0, 1.0])
+    assert got == pytest.approx(float((w * each).sum() / w.sum()), rel=1e-5)
+    assert mean == pytest.approx(float(each.mean()), rel=1e-5)
+    assert got != pytest.approx(mean, rel=1e-3)
+    with pytest.raises(ValueError, match="near_object_weight and policy.near_object_distance must be > 0"):
+        _config(near_object_weight=0.0)
+
+
 def test_the_translation_gain_scales_only_the_networks_translation_within_its_bound():
     """--policy.translation_gain multiplies the network's translation at run time (clamped to the
     controller's bound), leaves its rotation as it is, and is checked."""

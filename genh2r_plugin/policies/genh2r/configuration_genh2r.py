@@ -41,6 +41,12 @@ class GenH2RConfig(PreTrainedConfig):
     # waiting where it finds no reachable grasp (19 % of a driven DAgger round's labels). Measured on that
     # round, it did not change what the fine-tuned policy does (docs/results_dagger.md, section 4).
     skip_still_labels: bool = False
+    # Weight in the action loss of the frames whose nearest seen object point lies within
+    # ``near_object_distance`` (m) of the TCP, against 1 for the others (1: every frame alike). The learned
+    # policies arrive and then fail in the last 10 cm, which is 19 % of the open-gripper training frames
+    # (docs/results_dagger.md, section 7).
+    near_object_weight: float = 1.0
+    near_object_distance: float = 0.1
 
     # PointNet++ (as the official network): (centres, radius, samples, MLP) per set abstraction
     sa1: tuple[int, float, int, tuple[int, ...]] = (32, 0.02, 64, (64, 64, 128))
@@ -106,6 +112,11 @@ class GenH2RConfig(PreTrainedConfig):
             )
         if not 0 < self.translation_gain <= 4:
             raise ValueError(f"policy.translation_gain must be in (0, 4], got {self.translation_gain}")
+        if self.near_object_weight <= 0 or self.near_object_distance <= 0:
+            raise ValueError(
+                "policy.near_object_weight and policy.near_object_distance must be > 0, got "
+                f"{self.near_object_weight} and {self.near_object_distance}"
+            )
         if self.prediction_weight < 0:
             raise ValueError(f"policy.prediction_weight must be >= 0, got {self.prediction_weight}")
 

@@ -94,6 +94,15 @@ def closing_region_count(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
     return inside.sum(-1)
 
 
+def near_object_weights(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
+    """(B, N, 5) network-layout clouds in the TCP frame -> (B) each frame's weight in the action loss:
+    ``cfg.near_object_weight`` where a seen object point lies within ``cfg.near_object_distance`` of the
+    TCP, else 1 (a frame that sees no object point is far)."""
+    dist = pc[..., :3].norm(dim=-1).masked_fill(pc[..., 3] <= 0, float("inf")).amin(-1)
+    near = dist < cfg.near_object_distance
+    return torch.where(near, cfg.near_object_weight, 1.0).to(pc.dtype)
+
+
 class GenH2RPolicy(PreTrainedPolicy):
     config_class = GenH2RConfig
     name = "genh2r"
@@ -175,7 +184,8 @@ class GenH2RPolicy(PreTrainedPolicy):
         denom = mask.sum().clamp_min(1.0)
         pts = self.gripper_points
         action_dist = point_matching_distance(delta_to_matrix(delta), delta_to_matrix(expert[:, :6]), pts)
-        loss_action = (action_dist * mask).sum() / denom
+        weight = mask * near_object_weights(cur, cfg)
+        loss_action = (action_dist * weight).sum() / weight.sum().clamp_min(1e-12)
         loss, logs = loss_action, {"loss_action": loss_action.item()}
         if motion is not None:
             # the object's motion from now to each future frame, in the current end-effector frame
