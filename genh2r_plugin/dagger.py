@@ -75,6 +75,7 @@ class DaggerRecipe:
     expert_scenes: int = 160  # round 0
     dart_fraction: float = 0.5  # round 0's share of DART episodes
     label_lead: int = 1  # the waypoint of a fresh path the state-based label steps to (genh2r-generate)
+    label_reach: str = "path"  # the reach label: along the path, or straight (genh2r-generate --label-reach)
     rounds: tuple[DaggerRound, ...] = ()
     train: TrainSettings = field(default_factory=TrainSettings)
     eval_split: str = "simple_test"
@@ -128,7 +129,13 @@ class DaggerRecipe:
             )
         if self.eval_scenes < 1 or self.workers < 1 or self.train.first_steps < 1:
             raise ValueError(f"{path}: eval_scenes, workers and train.first_steps must be >= 1")
+        from .demos.planners import LABEL_REACH
         from .policies.genh2r.configuration_genh2r import GenH2RConfig
+
+        if self.label_reach not in LABEL_REACH:
+            raise ValueError(
+                f"{path}: label_reach must be one of {list(LABEL_REACH)}, got {self.label_reach!r}"
+            )
 
         allowed = {f.name for f in fields(GenH2RConfig)}
         unknown = sorted(set(self.train.policy) - allowed)
@@ -273,6 +280,7 @@ class DaggerRun:
             endpoints=r.endpoints,
             labels="replan",
             label_lead=r.label_lead,
+            label_reach=r.label_reach,
             driver=driver,
             dagger_round=k,
         )

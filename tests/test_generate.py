@@ -106,6 +106,8 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
         (["--wrist-rgb", "8", "--camera", "sapien"], "--wrist-rgb must be 0 (no images) or 16..1024"),
         (["--label-lead", "2"], "--label-lead 2 needs --labels replan"),
         (["--label-lead", "0", "--labels", "replan", "--planner", "landmark"], "--label-lead must be >= 1"),
+        (["--label-reach", "straight"], "--label-reach straight needs --labels replan"),
+        (["--label-reach", "curved"], "unknown --label-reach 'curved'"),
         (["--object-source", "no_such_folder"], "object_source='no_such_folder' is not a folder"),
     ],
 )
@@ -136,6 +138,8 @@ def test_the_card_gives_the_label_lead_and_the_users_mesh_folder():
               "object_source": "None"}  # fmt: skip
     text = card_kwargs(config, {})["dataset_description"]
     assert "--labels replan --label-lead 2" in text and "waypoint 2" in text
+    straight = card_kwargs({**config, "label_reach": "straight"}, {})["dataset_description"]
+    assert "--label-reach straight" in straight and "straight toward the grasp's stand-off" in straight
     assert "--object-source" not in text and "procedural objects" in text
     record = {"folder": "my", "meshes": 3, "skipped": [{"path": "my/x.obj", "reason": "empty file"}]}
     text = card_kwargs({**config, "object_source": "my", "object_source_record": record}, {})

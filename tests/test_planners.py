@@ -12,6 +12,7 @@ from genh2r_plugin.demos.ik import ArmIK
 from genh2r_plugin.demos.optimizer import Obstacle, RobotPoints, optimize_path, resample_path
 from genh2r_plugin.demos.planners import HandoverPlanner, PlannerConfig
 from genh2r_plugin.geometry import make_pose
+from genh2r_plugin.scenes.trajectories import object_pose_at
 from genh2r_plugin.sim.rules import Outcome
 
 
@@ -255,3 +256,25 @@ def test_a_label_with_a_longer_lead_steps_further_along_the_same_fresh_path(simp
     assert np.linalg.norm(second.action[:3]) > 1.3 * np.linalg.norm(first.action[:3])
     with pytest.raises(ValueError, match="label_lead must be >= 1"):
         PlannerConfig("landmark", label_lead=0)
+
+
+def test_a_straight_reach_label_steps_toward_the_same_grasps_standoff(simple_env):
+    """``label_reach="straight"``: the same grasp and phase as the path's label, a step of at most
+    ``straight_step`` straight toward that grasp's stand-off (no joint path); an unknown mode is refused."""
+    simple_env.reset(options={"scene_index": 0})
+    path = HandoverPlanner(simple_env, PlannerConfig("landmark")).label()
+    cfg = PlannerConfig("landmark", label_reach="straight")
+    expert = HandoverPlanner(simple_env, cfg)
+    straight = expert.label()
+    assert path.phase == straight.phase == "reach"
+    np.testing.assert_allclose(path.grasp_in_object, straight.grasp_in_object)
+    u = simple_env.unwrapped
+    tcp = u.tcp_world_pose(0)
+    planned_for = object_pose_at(u.scene_specs[0].trajectory, expert._target_time())  # 0.65 s ahead
+    pre = planned_for @ straight.grasp_in_object @ make_pose(translation=[0, 0, -cfg.standoff])
+    toward = np.linalg.inv(tcp)[:3, :3] @ (pre[:3, 3] - tcp[:3, 3])  # the stand-off in the TCP frame
+    assert np.linalg.norm(straight.action[:3]) == pytest.approx(cfg.straight_step, rel=1e-4)
+    cosine = straight.action[:3] @ toward / np.linalg.norm(straight.action[:3]) / np.linalg.norm(toward)
+    assert cosine > 0.999
+    with pytest.raises(ValueError, match="unknown label_reach 'curved'"):
+        PlannerConfig("landmark", label_reach="curved")

@@ -83,12 +83,18 @@ def card_kwargs(config: dict, report: dict) -> dict:
         cmd += " --keep-failures"
     replan = config.get("labels", "plan") == "replan"
     lead = int(config.get("label_lead", 1))  # a dataset made before label_lead existed: 1
+    reach = config.get("label_reach", "path")  # a dataset made before label_reach existed: path
     if replan:
         cmd += " --labels replan" + (f" --label-lead {lead}" if lead != 1 else "")
+        cmd += f" --label-reach {reach}" if reach != "path" else ""
+    step = (
+        "stepping straight toward the grasp's stand-off (`--label-reach straight`)"
+        if reach == "straight"
+        else f"stepping to the fresh path's waypoint {lead} (`--label-lead`)"
+    )
     labels = (
         "the expert's state-based label (`--labels replan`): the action it takes when it plans afresh "
-        "from the frame's state, with no memory of an earlier plan, stepping to the fresh path's "
-        f"waypoint {lead} (`--label-lead`); what was executed is "
+        f"from the frame's state, with no memory of an earlier plan, {step}; what was executed is "
         "`executed_action`, the DAgger round `dagger_round`"
         if replan
         else "the action the expert executed from its current plan (DART noise, where applied, is not in it)"

@@ -52,6 +52,7 @@ RECIPE_FIELDS = (
     "wrist_rgb",
     "labels",
     "label_lead",
+    "label_reach",
     "object_source",
 )
 # What the ``action`` column holds: "plan", the action the expert executed from its current plan (the
@@ -86,6 +87,9 @@ class GenerateConfig:
     # with labels "replan": the waypoint of the fresh path the reach label steps to (PlannerConfig.label_lead;
     # 2 is about the step the planning expert executes, 1 the first waypoint of a fresh plan)
     label_lead: int = 1
+    # with labels "replan": how the reach label steps toward the grasp's stand-off (PlannerConfig.label_reach:
+    # "path", along the optimised joint path; "straight", a bounded straight step from the TCP)
+    label_reach: str = "path"
     # a folder of the user's own meshes (OBJ/GLB/GLTF/STL/PLY) instead of the procedural objects, as the
     # env's object_source; unusable files are skipped with their reason logged and recorded in the card
     object_source: str | None = None
@@ -125,6 +129,14 @@ class GenerateConfig:
         if self.label_lead != 1 and self.labels != "replan":
             raise ValueError(
                 f"--label-lead {self.label_lead} needs --labels replan: it places the state-based label"
+            )
+        from .planners import LABEL_REACH
+
+        if self.label_reach not in LABEL_REACH:
+            raise ValueError(f"unknown --label-reach {self.label_reach!r}; allowed: {list(LABEL_REACH)}")
+        if self.label_reach != "path" and self.labels != "replan":
+            raise ValueError(
+                f"--label-reach {self.label_reach} needs --labels replan: it shapes the state-based label"
             )
         if self.driver is not None and self.labels != "replan":
             raise ValueError("a driven (DAgger) run needs --labels replan: the expert labels what it visits")
@@ -226,6 +238,7 @@ def run_episode(
     dagger_round: int = 0,
     label_lead: int = 1,
     object_source: str | None = None,
+    label_reach: str = "path",
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
     (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back). With
@@ -259,7 +272,9 @@ def run_episode(
     expert = (
         ScriptedHandover(env)
         if planner == "scripted"
-        else HandoverPlanner(env, PlannerConfig(planner, endpoints=endpoints, label_lead=label_lead))
+        else HandoverPlanner(
+            env, PlannerConfig(planner, endpoints=endpoints, label_lead=label_lead, label_reach=label_reach)
+        )
     )
     driver = None
     if driver_spec is not None:
@@ -456,6 +471,7 @@ def _episode_results(cfg: GenerateConfig, todo: list[int]):
             cfg.dagger_round,
             cfg.label_lead,
             cfg.object_source,
+            cfg.label_reach,
         )
         for i in todo
     ]
@@ -687,6 +703,12 @@ def main(argv: list[str] | None = None) -> None:
         "2: about the step the planning expert executes)",
     )
     p.add_argument(
+        "--label-reach",
+        default="path",
+        help="with --labels replan: path (the reach label steps along the optimised joint path) | straight "
+        "(a bounded straight step toward the grasp's stand-off, which the wrist cloud shows)",
+    )
+    p.add_argument(
         "--object-source",
         default=None,
         help="a folder of your own meshes (OBJ/GLB/GLTF/STL/PLY) instead of the procedural objects; "
@@ -732,6 +754,7 @@ def main(argv: list[str] | None = None) -> None:
         wrist_rgb=a.wrist_rgb,
         labels=a.labels,
         label_lead=a.label_lead,
+        label_reach=a.label_reach,
         object_source=a.object_source,
     )
     try:

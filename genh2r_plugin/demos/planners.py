@@ -41,6 +41,10 @@ PLANNERS = ("destination", "dense", "landmark")
 # grasp is reachable the label steps toward the ready pose instead of standing still.
 LABEL_VERSION = 2
 ENDPOINTS = ("forecast", "true", "none")
+# how the state-based label reaches for the grasp's stand-off: a step along the optimised joint path
+# (``label_lead``), or a straight, bounded step in the TCP's space (a function of where the grasp lies from
+# the gripper, which the wrist cloud shows; the path also depends on the arm's joints, which it does not)
+LABEL_REACH = ("path", "straight")
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,8 @@ class PlannerConfig:
     # just after a replan); 2 is about the step the planning expert executes, whose plan runs ahead of the
     # arm (its commands are twice a fresh first step: docs/results_dagger.md, section 5)
     label_lead: int = 1
+    label_reach: str = "path"  # LABEL_REACH
+    straight_step: float = 0.03  # metres a straight reach label commands (the lead-2 labels' median)
     # landmark foresight is capped at the next endpoint: from the forecaster (the paper's), the scene's
     # true segment ends, or none (the "w/o endpoints" ablation)
     endpoints: str = "forecast"
@@ -82,6 +88,8 @@ class PlannerConfig:
             raise ValueError(f"unknown planner {self.kind!r}; allowed: {list(PLANNERS)}")
         if self.endpoints not in ENDPOINTS:
             raise ValueError(f"unknown endpoints {self.endpoints!r}; allowed: {list(ENDPOINTS)}")
+        if self.label_reach not in LABEL_REACH:
+            raise ValueError(f"unknown label_reach {self.label_reach!r}; allowed: {list(LABEL_REACH)}")
         if self.label_lead < 1:
             raise ValueError(f"label_lead must be >= 1 (the first waypoint is 1), got {self.label_lead}")
 
@@ -376,12 +384,18 @@ class HandoverPlanner:
                 return ExpertLabel(guard, "back_away", None)
             return ExpertLabel(self._toward_ready(tcp), "wait", None)
         (grasp, q_pre), obj_pose = found
+        grasp_in_object = np.linalg.inv(obj_pose) @ grasp
+        pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
+        if self.cfg.label_reach == "straight":
+            guard = self._guard_action(tcp, None)
+            if guard is not None:
+                return ExpertLabel(guard, "back_away", grasp_in_object)
+            action = bounded_action(tcp, pre, 1.0, max_pos=self.cfg.straight_step)
+            return ExpertLabel(action, "reach", grasp_in_object)
         waypoints = self._path(q_now, q_pre, obj_pose)
         guard = self._guard_action(tcp, waypoints[0] if waypoints else None)
-        grasp_in_object = np.linalg.inv(obj_pose) @ grasp
         if guard is not None:
             return ExpertLabel(guard, "back_away", grasp_in_object)
-        pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
         lead = min(self.cfg.label_lead, len(waypoints)) - 1
         target = self.ik.fk(waypoints[lead]) if waypoints else pre
         return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object)

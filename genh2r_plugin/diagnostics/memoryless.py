@@ -12,7 +12,7 @@ import argparse
 from pathlib import Path
 
 from ..constants import ENV_ID
-from ..demos.planners import PLANNERS, HandoverPlanner, PlannerConfig
+from ..demos.planners import LABEL_REACH, PLANNERS, HandoverPlanner, PlannerConfig
 from ..sim.metrics import EpisodeResult, compute_metrics
 from ..sim.rules import Outcome
 
@@ -50,6 +50,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument(
         "--label-lead", type=int, default=1, help="the waypoint of the fresh path a reach label steps to"
     )
+    ap.add_argument(
+        "--label-reach", default="path", choices=LABEL_REACH, help="a reach label along the path or straight"
+    )
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/memoryless.json"))
 
 
@@ -61,7 +64,9 @@ def run(a: argparse.Namespace) -> dict:
     start, stop = a.scenes
     if not 0 <= start < stop:
         raise ValueError(f"--scenes START STOP must satisfy 0 <= START < STOP, got {start} {stop}")
-    cfg = PlannerConfig(a.planner, label_lead=a.label_lead)  # a bad value fails before the env starts
+    cfg = PlannerConfig(
+        a.planner, label_lead=a.label_lead, label_reach=a.label_reach
+    )  # a bad value fails before the env starts
     torch.set_num_threads(1)
     env = gym.make(ENV_ID, split=a.split, camera="raycast")
     scenes = tqdm(range(start, stop), desc=f"memoryless {a.planner} on {a.split}", unit="scene")
@@ -73,6 +78,7 @@ def run(a: argparse.Namespace) -> dict:
         "split": a.split,
         "planner": a.planner,
         "label_lead": a.label_lead,
+        "label_reach": a.label_reach,
         "metrics": metrics.to_dict(),
         "episodes": episodes,
     }
