@@ -278,3 +278,18 @@ def test_a_straight_reach_label_steps_toward_the_same_grasps_standoff(simple_env
     assert cosine > 0.999
     with pytest.raises(ValueError, match="unknown label_reach 'curved'"):
         PlannerConfig("landmark", label_reach="curved")
+
+
+def test_a_planner_acting_by_label_executes_its_state_based_label(simple_env):
+    """``act_by_label``: each step before the close the action is the label of the state (computed by
+    the planner, or handed in), and the planner's phase and grasp follow the label's."""
+    simple_env.reset(options={"scene_index": 0})
+    cfg = PlannerConfig("landmark", label_reach="straight", act_by_label=True)
+    expert = HandoverPlanner(simple_env, cfg)
+    for _ in range(3):
+        label = expert.label()
+        action = expert.act()
+        np.testing.assert_allclose(action, label.action)
+        assert expert.phase == "reach" and expert.grasp_in_object is not None
+        np.testing.assert_array_equal(expert.act(label), label.action)
+        simple_env.step(action)

@@ -290,7 +290,7 @@ def run_episode(
             label = fresh.action if fresh is not None else executed
         else:  # the expert acts on its plan; the label: that action, or the state-based one before the close
             fresh = expert.label() if labels == "replan" and not closed else None
-            planned = expert.act()
+            planned = expert.act() if fresh is None else expert.act(fresh)
             closed = closed or planned[6] < 0
             label = fresh.action if fresh is not None and not closed else planned
             executed = planned + dart.noise(rng) if dart and steps < dart.steps else planned

@@ -82,6 +82,9 @@ class PlannerConfig:
     # from the ready pose, then the object's pose now, then a quarter of the joint-limit margin (on t0_val
     # 0-23: S 12 -> 18 of 24, hand contact 8 -> 2; scripts/expert_variants.py)
     plan_fallbacks: bool = True
+    # execute the state-based label (``label``) each step instead of following a plan: a memoryless,
+    # reactive expert whose demonstrations are its own labels (the close, then the same post-grasp script)
+    act_by_label: bool = False
 
     def __post_init__(self):
         if self.kind not in PLANNERS:
@@ -430,10 +433,20 @@ class HandoverPlanner:
         return in_object[k], at_grasp
 
     # -- the action
-    def act(self) -> np.ndarray:
+    def act(self, label: ExpertLabel | None = None) -> np.ndarray:
+        """The next action. With ``act_by_label`` it is the state-based label (``label``, where the caller
+        has computed it for this state already) until the label says close."""
         env = self.env
         tcp = env.tcp_world_pose(0)
         self.step += 1
+        if self.cfg.act_by_label and self.phase != "post_grasp":
+            label = self.label() if label is None else label
+            self.grasp_in_object = label.grasp_in_object
+            if label.phase != "close":
+                self.phase = "insert" if label.phase == "insert" else "reach"
+                return label.action
+            self.phase, self.counter = "post_grasp", 0
+            self.hand_center = self.hand_center_now()
         if self.phase == "reach":
             if self._due() or self.replan_now:
                 self.replan_now = False

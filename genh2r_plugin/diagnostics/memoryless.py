@@ -1,14 +1,16 @@
 """The memoryless expert: execute the state-based labels themselves, closed loop.
 
-A policy that imitated ``HandoverPlanner.label`` perfectly would act as this expert does: each step it
-executes the label planned afresh from the current state (no memory of an earlier plan), and once the label
-says close, it runs the shared post-grasp script (``post_grasp.PostGrasp``) open loop, as the policy's grasp
-rule does. Its S, T and AS are the ceiling of what imitating these labels can reach.
+A policy that imitated ``HandoverPlanner.label`` perfectly would act as this expert does (the planner with
+``act_by_label``): each step it executes the label planned afresh from the current state (no memory of an
+earlier plan), and once the label says close, it runs the shared post-grasp script
+(``post_grasp.PostGrasp``) open loop, as the policy's grasp rule does. Its S, T and AS are the ceiling of
+what imitating these labels can reach.
 """
 
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 
 from ..constants import ENV_ID
@@ -18,21 +20,16 @@ from ..sim.rules import Outcome
 
 
 def run_episode(env, scene: int, cfg: PlannerConfig) -> dict:
+    """One episode of the planner executing its own state-based labels (``act_by_label``)."""
     env.reset(options={"scene_index": scene})
-    expert = HandoverPlanner(env, cfg)
-    u, closed_at, hand, phases = env.unwrapped, None, None, {}
+    expert = HandoverPlanner(env, replace(cfg, act_by_label=True))
+    phases: dict[str, int] = {}
     while True:
-        if closed_at is None:
+        label = None
+        if expert.phase != "post_grasp":
             label = expert.label()
             phases[label.phase] = phases.get(label.phase, 0) + 1
-            if label.phase == "close":
-                closed_at, hand = 0, expert.hand_center_now()
-        if closed_at is not None:
-            action = expert.cfg.post_grasp.action(u.tcp_world_pose(0), closed_at, hand)
-            closed_at += 1
-        else:
-            action = label.action
-        *_, terminated, truncated, info = env.step(action)
+        *_, terminated, truncated, info = env.step(expert.act(label))
         if terminated or truncated:
             break
     return {
