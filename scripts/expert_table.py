@@ -42,6 +42,12 @@ def main(argv: list[str] | None = None) -> None:
         help="the rows to run (all rows found under --root are written)",
     )
     ap.add_argument("--object-source", default=None, help="a folder of your own meshes (genh2r-generate's)")
+    ap.add_argument(
+        "--act-by-label",
+        action="store_true",
+        help="the experts execute their state-based labels (genh2r-generate --act-by-label)",
+    )
+    ap.add_argument("--label-reach", default="path", help="with --act-by-label: path | straight")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--root", type=Path, default=None, help="default outputs/expert_table")
     ap.add_argument("--out", type=Path, default=None, help="default docs/expert_table.md")
@@ -83,6 +89,8 @@ def main(argv: list[str] | None = None) -> None:
             workers=args.workers,
             keep_failures=True,
             object_source=None if source is None else str(source),
+            act_by_label=args.act_by_label,
+            label_reach=args.label_reach,
         )
         try:
             cfg.validate()
@@ -101,7 +109,13 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
     path = root.with_name(root.name + ".genh2r") / "generation_state.json"
     if not path.exists():
         return None
-    attempts = {int(k): v for k, v in json.loads(path.read_text())["attempts"].items() if int(k) < count}
+    state = json.loads(path.read_text())
+    attempts = {int(k): v for k, v in state["attempts"].items() if int(k) < count}
+    config = state.get("config", {})
+    if (
+        str(config.get("act_by_label", False)) == "True"
+    ):  # the reactive expert (genh2r-generate --act-by-label)
+        planner = f"{planner} by its {config.get('label_reach', 'path')} labels"
     if not attempts:
         return None
     m = compute_metrics([EpisodeResult(v["outcome"], v["time"]) for _, v in sorted(attempts.items())])

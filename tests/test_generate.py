@@ -309,6 +309,27 @@ def test_replan_labels_are_recorded_beside_what_was_executed(tmp_path):
         GenerateConfig("simple_train", "landmark", 1, root, "x", labels="oracle").validate()
 
 
+def test_an_expert_acting_by_its_straight_labels_executes_what_it_labels(tmp_path):
+    """``--act-by-label --label-reach straight --labels replan``: before the close every executed action
+    is the frame's label (no DART here), the reach steps are at most 3 cm, and the card says so."""
+    from genh2r_plugin.demos.generate import GenerateConfig, generate
+    from genh2r_plugin.diagnostics.dataset import read_frames
+
+    root = tmp_path / "ds"
+    cfg = GenerateConfig("simple_train", "landmark", 1, root, "local/a", labels="replan", keep_failures=True,
+                         label_reach="straight", act_by_label=True)  # fmt: skip
+    generate(cfg)
+    frames = read_frames(root, ["action", "executed_action"])
+    reach = frames["action"][:, 6] > 0
+    assert reach.sum() > 5
+    np.testing.assert_array_equal(frames["action"][reach], frames["executed_action"][reach])
+    assert np.linalg.norm(frames["action"][reach, :3], axis=1).max() <= 0.03 + 1e-6
+    card = (root / "README.md").read_text()
+    assert "--label-reach straight --act-by-label" in card and "executes its state-based label" in card
+    with pytest.raises(ValueError, match="--act-by-label needs a planner"):
+        replace(cfg, planner="scripted", labels="plan", label_reach="path").validate()
+
+
 def test_state_based_labels_of_another_labeller_version_are_not_mixed_in(tmp_path):
     from genh2r_plugin.demos.generate import ExpertVersionError, GenerateConfig, generate, sidecar
 

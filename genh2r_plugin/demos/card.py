@@ -84,9 +84,11 @@ def card_kwargs(config: dict, report: dict) -> dict:
     replan = config.get("labels", "plan") == "replan"
     lead = int(config.get("label_lead", 1))  # a dataset made before label_lead existed: 1
     reach = config.get("label_reach", "path")  # a dataset made before label_reach existed: path
+    acts = str(config.get("act_by_label", False)) == "True"  # a dataset made before it existed: False
     if replan:
         cmd += " --labels replan" + (f" --label-lead {lead}" if lead != 1 else "")
-        cmd += f" --label-reach {reach}" if reach != "path" else ""
+    cmd += f" --label-reach {reach}" if reach != "path" else ""
+    cmd += " --act-by-label" if acts else ""
     step = (
         "stepping straight toward the grasp's stand-off (`--label-reach straight`)"
         if reach == "straight"
@@ -99,6 +101,11 @@ def card_kwargs(config: dict, report: dict) -> dict:
         if replan
         else "the action the expert executed from its current plan (DART noise, where applied, is not in it)"
     )
+    if acts:
+        labels += (
+            "; the expert executes its state-based label each step (`--act-by-label`: memoryless, it "
+            "plans afresh from every state)"
+        )
     rounds = config.get("dagger_rounds") or {}
     dagger = "".join(
         f"\n  - round {k}: scenes {r['scenes']}, driven by `{r['checkpoint']}` (the expert's label executed "

@@ -53,6 +53,7 @@ RECIPE_FIELDS = (
     "labels",
     "label_lead",
     "label_reach",
+    "act_by_label",
     "object_source",
 )
 # What the ``action`` column holds: "plan", the action the expert executed from its current plan (the
@@ -90,6 +91,9 @@ class GenerateConfig:
     # with labels "replan": how the reach label steps toward the grasp's stand-off (PlannerConfig.label_reach:
     # "path", along the optimised joint path; "straight", a bounded straight step from the TCP)
     label_reach: str = "path"
+    # the planner executes its own state-based label each step instead of its plan
+    # (PlannerConfig.act_by_label: a memoryless, reactive expert; its demonstrations are its labels)
+    act_by_label: bool = False
     # a folder of the user's own meshes (OBJ/GLB/GLTF/STL/PLY) instead of the procedural objects, as the
     # env's object_source; unusable files are skipped with their reason logged and recorded in the card
     object_source: str | None = None
@@ -134,10 +138,13 @@ class GenerateConfig:
 
         if self.label_reach not in LABEL_REACH:
             raise ValueError(f"unknown --label-reach {self.label_reach!r}; allowed: {list(LABEL_REACH)}")
-        if self.label_reach != "path" and self.labels != "replan":
+        if self.label_reach != "path" and self.labels != "replan" and not self.act_by_label:
             raise ValueError(
-                f"--label-reach {self.label_reach} needs --labels replan: it shapes the state-based label"
+                f"--label-reach {self.label_reach} needs --labels replan or --act-by-label: it shapes the "
+                "state-based label"
             )
+        if self.act_by_label and self.planner == "scripted":
+            raise ValueError("--act-by-label needs a planner (destination, dense, landmark), not 'scripted'")
         if self.driver is not None and self.labels != "replan":
             raise ValueError("a driven (DAgger) run needs --labels replan: the expert labels what it visits")
         if self.object_source is not None:
@@ -239,6 +246,7 @@ def run_episode(
     label_lead: int = 1,
     object_source: str | None = None,
     label_reach: str = "path",
+    act_by_label: bool = False,
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
     (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back). With
@@ -273,7 +281,14 @@ def run_episode(
         ScriptedHandover(env)
         if planner == "scripted"
         else HandoverPlanner(
-            env, PlannerConfig(planner, endpoints=endpoints, label_lead=label_lead, label_reach=label_reach)
+            env,
+            PlannerConfig(
+                planner,
+                endpoints=endpoints,
+                label_lead=label_lead,
+                label_reach=label_reach,
+                act_by_label=act_by_label,
+            ),
         )
     )
     driver = None
@@ -472,6 +487,7 @@ def _episode_results(cfg: GenerateConfig, todo: list[int]):
             cfg.label_lead,
             cfg.object_source,
             cfg.label_reach,
+            cfg.act_by_label,
         )
         for i in todo
     ]
@@ -709,6 +725,12 @@ def main(argv: list[str] | None = None) -> None:
         "(a bounded straight step toward the grasp's stand-off, which the wrist cloud shows)",
     )
     p.add_argument(
+        "--act-by-label",
+        action="store_true",
+        help="the planner executes its state-based label each step (a memoryless, reactive expert) "
+        "instead of its plan",
+    )
+    p.add_argument(
         "--object-source",
         default=None,
         help="a folder of your own meshes (OBJ/GLB/GLTF/STL/PLY) instead of the procedural objects; "
@@ -755,6 +777,7 @@ def main(argv: list[str] | None = None) -> None:
         labels=a.labels,
         label_lead=a.label_lead,
         label_reach=a.label_reach,
+        act_by_label=a.act_by_label,
         object_source=a.object_source,
     )
     try:
