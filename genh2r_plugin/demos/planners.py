@@ -16,6 +16,10 @@ once at the grasp the shared ``post_grasp.PostGrasp`` script closes the gripper 
 along the approach axis and carries the object to the goal in 3 cm steps, around the person's hand.
 Every reach step is checked against where the hand will be one step later: if the arm's next
 configuration would come within ``step_clearance`` of it, the TCP backs away and the expert replans.
+
+``label()`` is the state-based label: the action planned afresh from the current state, with no memory of
+an earlier plan (DAgger's and DART's labels). With ``act_by_label`` an expert executes it every step
+instead of its plan: a memoryless, reactive expert (docs/experts.md).
 """
 
 from __future__ import annotations
