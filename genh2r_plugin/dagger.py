@@ -136,7 +136,6 @@ class DaggerRecipe:
             raise ValueError(
                 f"{path}: label_reach must be one of {list(LABEL_REACH)}, got {self.label_reach!r}"
             )
-
         allowed = {f.name for f in fields(GenH2RConfig)}
         unknown = sorted(set(self.train.policy) - allowed)
         if unknown:

@@ -20,6 +20,7 @@ import subprocess
 import time
 from pathlib import Path
 
+from genh2r_plugin.demos.card import recorded_flag
 from genh2r_plugin.demos.failures import FAILURE_CAUSES, LAST_WINDOW_S, WAITING_MOTION, failure_counts
 from genh2r_plugin.demos.planners import PLANNERS
 
@@ -112,9 +113,7 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
     state = json.loads(path.read_text())
     attempts = {int(k): v for k, v in state["attempts"].items() if int(k) < count}
     config = state.get("config", {})
-    if (
-        str(config.get("act_by_label", False)) == "True"
-    ):  # the reactive expert (genh2r-generate --act-by-label)
+    if recorded_flag(config, "act_by_label"):  # the reactive expert (genh2r-generate --act-by-label)
         planner = f"{planner} by its {config.get('label_reach', 'path')} labels"
     if not attempts:
         return None

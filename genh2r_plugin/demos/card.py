@@ -61,6 +61,12 @@ def write_episode_metadata(root: Path, records: list[dict]) -> None:
     tmp.replace(path)
 
 
+def recorded_flag(config: dict, name: str) -> bool:
+    """A boolean option of a generation state's recorded config (which holds str(value)); False where the
+    run was made before the option existed."""
+    return str(config.get(name, False)) == "True"
+
+
 def card_kwargs(config: dict, report: dict) -> dict:
     """Keyword arguments for LeRobot's dataset card template."""
     cmd = (
@@ -79,12 +85,12 @@ def card_kwargs(config: dict, report: dict) -> dict:
     source = None if source in (None, "None") else source  # the recorded config holds str(None)
     if source is not None:
         cmd += f" --object-source {source}"
-    if str(config.get("keep_failures", False)) == "True":
+    if recorded_flag(config, "keep_failures"):
         cmd += " --keep-failures"
     replan = config.get("labels", "plan") == "replan"
     lead = int(config.get("label_lead", 1))  # a dataset made before label_lead existed: 1
     reach = config.get("label_reach", "path")  # a dataset made before label_reach existed: path
-    acts = str(config.get("act_by_label", False)) == "True"  # a dataset made before it existed: False
+    acts = recorded_flag(config, "act_by_label")
     if replan:
         cmd += " --labels replan" + (f" --label-lead {lead}" if lead != 1 else "")
     cmd += f" --label-reach {reach}" if reach != "path" else ""

@@ -61,9 +61,8 @@ def run(a: argparse.Namespace) -> dict:
     start, stop = a.scenes
     if not 0 <= start < stop:
         raise ValueError(f"--scenes START STOP must satisfy 0 <= START < STOP, got {start} {stop}")
-    cfg = PlannerConfig(
-        a.planner, label_lead=a.label_lead, label_reach=a.label_reach
-    )  # a bad value fails before the env starts
+    # a bad value fails before the env starts
+    cfg = PlannerConfig(a.planner, label_lead=a.label_lead, label_reach=a.label_reach)
     torch.set_num_threads(1)
     env = gym.make(ENV_ID, split=a.split, camera="raycast")
     scenes = tqdm(range(start, stop), desc=f"memoryless {a.planner} on {a.split}", unit="scene")
