@@ -1,7 +1,8 @@
 """Benchmark demonstration generation: successful demos per core-hour per planner, the time split
 (physics, camera, IK, optimisation, dataset writing), bytes per frame on disk, and 1 -> 2 worker scaling.
 
-    .venv/bin/python scripts/bench_generate.py [--split simple_test] [--scenes 8]
+    .venv/bin/python scripts/bench_generate.py [--split simple_test] [--scenes 16] [--planners landmark]
+        [--scaling-scenes 24] [--no-act-by-label --label-reach path]   # the last two: version 4's experts
 
 Prints a table and writes JSON. Numbers from one run on a shared machine: compare ratios.
 """
@@ -33,7 +34,7 @@ class Timers:
         return inner
 
 
-def time_split(split: str, planner: str, scenes: list[int]) -> dict:
+def time_split(split: str, planner: str, scenes: list[int], options: dict | None = None) -> dict:
     """Run the expert in-process with timers around each stage, writing a real dataset."""
     import gymnasium as gym
     import torch
@@ -72,7 +73,7 @@ def time_split(split: str, planner: str, scenes: list[int]) -> dict:
         expert = (
             ScriptedHandover(env)
             if planner == "scripted"
-            else planners_mod.HandoverPlanner(env, planners_mod.PlannerConfig(planner))
+            else planners_mod.HandoverPlanner(env, planners_mod.PlannerConfig(planner, **(options or {})))
         )
         obs, info = u.get_obs(), u.get_info()
         frames = []
@@ -110,7 +111,7 @@ def time_split(split: str, planner: str, scenes: list[int]) -> dict:
     }
 
 
-def scaling(split: str, planner: str, scenes: int) -> dict:
+def scaling(split: str, planner: str, scenes: int, options: dict | None = None) -> dict:
     """Wall time of the ``genh2r-generate`` command with 1 and with 2 worker processes, each on the first
     ``scenes // 3`` and on the first ``scenes`` scenes.
 
@@ -124,11 +125,17 @@ def scaling(split: str, planner: str, scenes: int) -> dict:
 
     from genh2r_plugin.demos.generate import STATE_FILE, sidecar
 
+    options = options or {}
+
     def run(workers: int, count: int) -> dict:
         root = Path(tempfile.mkdtemp()) / "ds"
         cmd = [sys.executable, "-m", "genh2r_plugin.demos.generate", "--split", split, "--planner", planner]
         cmd += ["--num-scenes", str(count), "--workers", str(workers), "--root", str(root)]
         cmd += ["--repo-id", "local/bench", "--checkpoint-every", "1000"]
+        if "act_by_label" in options:
+            cmd += ["--act-by-label" if options["act_by_label"] else "--no-act-by-label"]
+        if "label_reach" in options:
+            cmd += ["--label-reach", options["label_reach"]]
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         wall = time.perf_counter() - t0
@@ -157,14 +164,26 @@ def main() -> None:
     p.add_argument("--scenes", type=int, default=16)
     p.add_argument("--planners", nargs="+", default=["destination", "landmark", "dense"])
     p.add_argument("--scaling-scenes", type=int, default=24, help="0 skips the 1 -> 2 worker run")
+    p.add_argument(
+        "--act-by-label",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the experts execute their labels (the default since version 5); --no-act-by-label: version 4's "
+        "planning experts (with --label-reach path)",
+    )
+    p.add_argument("--label-reach", default=None, help="straight (default) | clear | path")
     p.add_argument("--out", type=Path, default=Path("outputs/bench_generate.json"))
     a = p.parse_args()
+    options = {
+        k: v for k, v in (("act_by_label", a.act_by_label), ("label_reach", a.label_reach)) if v is not None
+    }
     results = {
         "split": a.split,
-        "planners": [time_split(a.split, pl, list(range(a.scenes))) for pl in a.planners],
+        "expert_options": options,
+        "planners": [time_split(a.split, pl, list(range(a.scenes)), options) for pl in a.planners],
     }
     if a.scaling_scenes:
-        results["scaling_landmark"] = scaling(a.split, "landmark", a.scaling_scenes)
+        results["scaling_landmark"] = scaling(a.split, "landmark", a.scaling_scenes, options)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(results, indent=2))
     print(f"\n{a.split}, {a.scenes} scenes per planner, 1 thread")

@@ -45,10 +45,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--object-source", default=None, help="a folder of your own meshes (genh2r-generate's)")
     ap.add_argument(
         "--act-by-label",
-        action="store_true",
-        help="the experts execute their state-based labels (genh2r-generate --act-by-label)",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the experts execute their state-based labels (the default since experts version 5); "
+        "--no-act-by-label: they follow their plans (genh2r-generate's option)",
     )
-    ap.add_argument("--label-reach", default="path", help="with --act-by-label: path | straight")
+    ap.add_argument(
+        "--label-reach", default=None, help="the label's reach: straight (default) | clear | path"
+    )
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--root", type=Path, default=None, help="default outputs/expert_table")
     ap.add_argument("--out", type=Path, default=None, help="default docs/expert_table.md")
@@ -113,8 +117,11 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
     state = json.loads(path.read_text())
     attempts = {int(k): v for k, v in state["attempts"].items() if int(k) < count}
     config = state.get("config", {})
-    if recorded_flag(config, "act_by_label"):  # the reactive expert (genh2r-generate --act-by-label)
-        planner = f"{planner} by its {config.get('label_reach', 'path')} labels"
+    reach = config.get("label_reach", "path")
+    if not recorded_flag(config, "act_by_label"):  # genh2r-generate --no-act-by-label, or version <= 4
+        planner = f"{planner} (planning)"
+    elif reach != "straight":  # the version-5 experts execute their straight labels: the planner's name
+        planner = f"{planner} by its {reach} labels"
     if not attempts:
         return None
     m = compute_metrics([EpisodeResult(v["outcome"], v["time"]) for _, v in sorted(attempts.items())])
@@ -125,6 +132,7 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
         "planner": planner,
         "scenes": len(attempts),
         "of": count,
+        "expert_version": state.get("expert_version", 1),
         **m.to_dict(),
         "wall_s_per_episode": sum(wall) / len(wall),
         "core_hours": sum(wall) / 3600,
@@ -136,6 +144,7 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
 def _write(out: Path, rows: list[dict], source: Path | None = None) -> None:
     from genh2r_plugin.demos import EXPERT_VERSION
 
+    versions = sorted({r["expert_version"] for r in rows}) or [EXPERT_VERSION]
     objects = f"the user's meshes in `{source}`" if source else "the procedural objects"
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
@@ -148,8 +157,10 @@ def _write(out: Path, rows: list[dict], source: Path | None = None) -> None:
         f"Produced by `scripts/expert_table.py` (written at commit `{commit}`, {time.strftime('%Y-%m-%d')};",
         f"{sum(r['core_hours'] for r in rows):.1f} core-hours of episodes). Scenes 0..N-1 of each split (a",
         "row with fewer scenes than asked is a run still in progress); privileged experts; landmark with",
-        "the forecaster's endpoints (experts version "
-        f"{EXPERT_VERSION}, `genh2r_plugin.demos.EXPERT_VERSION`). S and AS in percent, T in seconds;",
+        f"the forecaster's endpoints (experts version {', '.join(map(str, versions))} as the runs record it,",
+        "`genh2r_plugin.demos.EXPERT_VERSION`; from version 5 each expert executes its own straight",
+        'state-based labels; "(planning)": it follows its optimised plan, as up to version 4). S and AS',
+        "in percent, T in seconds;",
         "s / episode: one worker's wall time as recorded, a timing and not a result (a row run beside",
         "other work is slower; `scripts/bench_generate.py` measures speed on an idle machine).",
         "",
@@ -166,7 +177,7 @@ def _write(out: Path, rows: list[dict], source: Path | None = None) -> None:
     lines += _failure_table(rows)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n")
-    record = {"commit": commit, "expert_version": EXPERT_VERSION, "rows": rows}
+    record = {"commit": commit, "expert_versions": versions, "rows": rows}
     out.with_suffix(".json").write_text(json.dumps(record, indent=2))
 
 

@@ -140,6 +140,8 @@ def test_the_card_gives_the_label_lead_and_the_users_mesh_folder():
     assert "--labels replan --label-lead 2" in text and "waypoint 2" in text
     straight = card_kwargs({**config, "label_reach": "straight"}, {})["dataset_description"]
     assert "--label-reach straight" in straight and "straight toward the grasp's stand-off" in straight
+    clear = card_kwargs({**config, "label_reach": "clear"}, {})["dataset_description"]
+    assert "--label-reach clear" in clear and "deflected smoothly around the person's hand" in clear
     assert "--object-source" not in text and "procedural objects" in text
     record = {"folder": "my", "meshes": 3, "skipped": [{"path": "my/x.obj", "reason": "empty file"}]}
     text = card_kwargs({**config, "object_source": "my", "object_source_record": record}, {})
@@ -278,6 +280,31 @@ def test_wrist_images_are_stored_as_the_eval_env_gives_them(tmp_path):
     env.close()
     assert float((pixels - first).abs().max()) < 1e-6
     assert "--wrist-rgb 32" in (root / "README.md").read_text()
+
+
+def test_the_experts_execute_their_straight_labels_by_default_and_the_card_says_so():
+    """Experts version 5: a planner executes its state-based straight labels unless told
+    ``--no-act-by-label`` (version 4's planning expert); the scripted reference has no label. The resolved
+    options are what is recorded, and the card names them, so its command reproduces the dataset whatever
+    the defaults become; a run recorded before the options existed read as version 4's."""
+    from genh2r_plugin.demos.card import card_kwargs
+    from genh2r_plugin.demos.generate import RECORDED_BEFORE_FIELD, GenerateConfig
+
+    def cfg(planner: str = "landmark", **kw) -> GenerateConfig:
+        return GenerateConfig("simple_train", planner, 1, Path("r"), "local/r", **kw)
+
+    assert (cfg().act_by_label, cfg().label_reach) == (True, "straight")
+    assert (cfg("scripted").act_by_label, cfg("scripted").label_reach) == (False, "path")
+    assert (cfg(act_by_label=False).act_by_label, cfg(act_by_label=False).label_reach) == (False, "path")
+    assert cfg(act_by_label=False, labels="replan").label_reach == "straight"
+    config = {"split": "simple_train", "planner": "landmark", "num_scenes": 4, "start": 0, "workers": 1,
+              "repo_id": "local/x", "act_by_label": "True", "label_reach": "straight"}  # fmt: skip
+    text = card_kwargs(config, {})["dataset_description"]
+    assert "--label-reach straight --act-by-label" in text and "its state-based label" in text
+    planning = card_kwargs({**config, "act_by_label": "False", "label_reach": "path"}, {})
+    assert "--no-act-by-label" in planning["dataset_description"]
+    assert "from its current plan" in planning["dataset_description"]
+    assert RECORDED_BEFORE_FIELD == {"label_reach": "path", "act_by_label": False}
 
 
 def test_replan_labels_are_recorded_beside_what_was_executed(tmp_path):

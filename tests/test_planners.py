@@ -15,6 +15,10 @@ from genh2r_plugin.geometry import make_pose
 from genh2r_plugin.scenes.trajectories import object_pose_at
 from genh2r_plugin.sim.rules import Outcome
 
+# version 4's planning expert (it follows its optimised plan; its labels step along the path): the tests of
+# the plan, the replanning and the path labels name it; the default is version 5's reactive expert
+PLANNING = {"act_by_label": False, "label_reach": "path"}
+
 
 def test_resample_path_has_constant_steps():
     path = np.array([[0.0] * 7, [0.2] * 7, [1.0] * 7])  # uneven segments along one line, length sqrt(7)
@@ -65,17 +69,18 @@ def test_robot_points_follow_forward_kinematics_and_their_jacobian_is_the_slope(
         np.testing.assert_allclose(jac[:, :, j], slope, atol=2e-4)
 
 
-@pytest.mark.parametrize("kind", ["landmark", "destination"])
-def test_planner_takes_the_object_on_an_easy_scene(simple_env, kind):
+@pytest.mark.parametrize(
+    "kind, planning", [("landmark", False), ("destination", False), ("destination", True)]
+)
+def test_planner_takes_the_object_on_an_easy_scene(simple_env, kind, planning):
     simple_env.reset(options={"scene_index": 4})
-    planner = HandoverPlanner(simple_env, PlannerConfig(kind))
+    planner = HandoverPlanner(simple_env, PlannerConfig(kind, **(PLANNING if planning else {})))
     for _ in range(100):
         _, _, term, trunc, info = simple_env.step(planner.act())
         if term or trunc:
             break
     assert int(info["outcome"]) == Outcome.SUCCESS
-    if kind == "destination":
-        assert planner.plan_count == 1
+    assert planner.plan_count == (1 if planning else 0)  # destination plans once; the reactive expert never
 
 
 def test_unknown_planner_is_a_clear_error():
@@ -147,7 +152,7 @@ def test_the_planner_stops_following_a_plan_that_the_hand_has_moved_into(t0_env,
     from genh2r_plugin.demos import planners
 
     t0_env.reset(options={"scene_index": 0})
-    planner = HandoverPlanner(t0_env, PlannerConfig("landmark"))
+    planner = HandoverPlanner(t0_env, PlannerConfig("landmark", **PLANNING))
     planner.act()
     assert planner.waypoints and planner.grasp_in_object is not None
     # nothing reachable now, and the remaining path comes within 1.5 cm of where the hand will be
@@ -161,7 +166,7 @@ def test_the_planner_stops_following_a_plan_that_the_hand_has_moved_into(t0_env,
 
 def test_the_planner_backs_away_when_the_hand_will_be_where_the_arm_goes_next(t0_env, monkeypatch):
     t0_env.reset(options={"scene_index": 0})
-    planner = HandoverPlanner(t0_env, PlannerConfig("landmark"))
+    planner = HandoverPlanner(t0_env, PlannerConfig("landmark", **PLANNING))
     planner.act()
     assert planner.waypoints
     tcp = t0_env.unwrapped.tcp_world_pose(0)
@@ -186,7 +191,7 @@ def test_the_state_based_label_equals_the_expert_where_it_has_just_planned_afres
     """``label()`` plans from the state alone: where the expert has just replanned to the grasp a fresh
     choice picks, its action is the one the expert executes (the same target, IK seeds, path and guard)."""
     simple_env.reset(options={"scene_index": 0})
-    expert = HandoverPlanner(simple_env, PlannerConfig("landmark"))
+    expert = HandoverPlanner(simple_env, PlannerConfig("landmark", **PLANNING))
     compared = 0
     for _ in range(40):
         label = expert.label()
@@ -209,7 +214,7 @@ def test_the_label_reads_its_phase_from_the_state_and_leaves_the_plan_alone(simp
     """The expert's own plan, phase and counters are untouched by ``label()``; at the stand-off of the
     grasp the expert inserts into, the label inserts too, and at the grasp it closes."""
     simple_env.reset(options={"scene_index": 0})
-    expert = HandoverPlanner(simple_env, PlannerConfig("landmark"))
+    expert = HandoverPlanner(simple_env, PlannerConfig("landmark", **PLANNING))
     phases = []
     for _ in range(60):
         before = (expert.phase, expert.step, expert.plan_count, len(expert.waypoints), expert.counter)
@@ -249,8 +254,8 @@ def test_a_label_with_a_longer_lead_steps_further_along_the_same_fresh_path(simp
     """``label_lead=2`` steps to the fresh path's second waypoint: the same grasp and phase as the first's,
     a longer step (about what the planning expert executes); a lead below 1 is refused."""
     simple_env.reset(options={"scene_index": 0})
-    first = HandoverPlanner(simple_env, PlannerConfig("landmark")).label()
-    second = HandoverPlanner(simple_env, PlannerConfig("landmark", label_lead=2)).label()
+    first = HandoverPlanner(simple_env, PlannerConfig("landmark", **PLANNING)).label()
+    second = HandoverPlanner(simple_env, PlannerConfig("landmark", label_lead=2, **PLANNING)).label()
     assert first.phase == second.phase == "reach"
     np.testing.assert_allclose(first.grasp_in_object, second.grasp_in_object)
     assert np.linalg.norm(second.action[:3]) > 1.3 * np.linalg.norm(first.action[:3])
@@ -262,7 +267,7 @@ def test_a_straight_reach_label_steps_toward_the_same_grasps_standoff(simple_env
     """``label_reach="straight"``: the same grasp and phase as the path's label, a step of at most
     ``straight_step`` straight toward that grasp's stand-off (no joint path); an unknown mode is refused."""
     simple_env.reset(options={"scene_index": 0})
-    path = HandoverPlanner(simple_env, PlannerConfig("landmark")).label()
+    path = HandoverPlanner(simple_env, PlannerConfig("landmark", **PLANNING)).label()
     cfg = PlannerConfig("landmark", label_reach="straight")
     expert = HandoverPlanner(simple_env, cfg)
     straight = expert.label()
@@ -278,6 +283,50 @@ def test_a_straight_reach_label_steps_toward_the_same_grasps_standoff(simple_env
     assert cosine > 0.999
     with pytest.raises(ValueError, match="unknown label_reach 'curved'"):
         PlannerConfig("landmark", label_reach="curved")
+
+
+def test_a_clear_reach_label_turns_away_from_the_hand_smoothly(simple_env):
+    """``label_reach="clear"``: the straight step where the arm is far from the hand; near it, the step
+    loses its component into the hand and gains one away from it, by weights that grow continuously
+    (a hand 1 mm nearer changes the step by a fraction of a millimetre, not by the guard's 3 cm)."""
+    from genh2r_plugin.demos import planners
+
+    simple_env.reset(options={"scene_index": 0})
+    straight = HandoverPlanner(simple_env, PlannerConfig("landmark", label_reach="straight"))
+    clear = HandoverPlanner(simple_env, PlannerConfig("landmark", label_reach="clear"))
+    np.testing.assert_allclose(clear.label().action, straight.label().action, atol=1e-6)  # far from it
+    u = simple_env.unwrapped
+    tcp, q = u.tcp_world_pose(0), u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+    pre = make_pose(tcp[:3, :3], tcp[:3, 3] + np.array([0.0, 0.0, 0.1]))  # the stand-off 10 cm up
+
+    class HandAt:  # a flat hand surface below the arm's lowest point, its outward normal up
+        def __init__(self, gap: float):
+            self.gap = gap
+
+        def distance_and_gradient(self, pts, cutoff):
+            floor = clear.points.world(q[:7])[:, 2].min() - self.gap
+            return pts[:, 2] - floor, np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+
+    def step(gap: float) -> np.ndarray:
+        original = clear._hand_next_step
+        clear._hand_next_step = lambda: HandAt(gap)
+        try:
+            return clear._around_hand(tcp, pre, q)[:3, 3] - tcp[:3, 3]
+        finally:
+            clear._hand_next_step = original
+
+    far, near, nearer = step(0.2), step(0.03), step(0.029)
+    np.testing.assert_allclose(far, [0, 0, clear.cfg.straight_step], atol=1e-9)
+    assert near[2] > far[2]  # pushed further away (up) than the straight step
+    assert np.linalg.norm(nearer - near) < 1e-3
+    down = make_pose(tcp[:3, :3], tcp[:3, 3] - np.array([0.0, 0.0, 0.1]))  # the stand-off through the hand
+    original = clear._hand_next_step
+    clear._hand_next_step = lambda: HandAt(0.01)
+    try:
+        assert (clear._around_hand(tcp, down, q)[:3, 3] - tcp[:3, 3])[2] > -0.005
+    finally:
+        clear._hand_next_step = original
+    assert "clear" in planners.LABEL_REACH
 
 
 def test_a_planner_acting_by_label_executes_its_state_based_label(simple_env):

@@ -6,5 +6,7 @@
 # 1 cm of where the hand will be backs away instead; the post-grasp carry turns to the arm's rest
 # orientation and goes around the hand. 4: where no grasp is reachable for the planned pose, the planner
 # tries the ready-pose IK seed, the object's pose now and a quarter of the joint-limit margin (as the
-# state-based label does); the carry to the goal moves 5 cm a step, not 3.
-EXPERT_VERSION = 4
+# state-based label does); the carry to the goal moves 5 cm a step, not 3. 5: the experts execute their
+# own state-based labels, a straight step toward the chosen grasp's stand-off (``PlannerConfig.act_by_label``
+# and ``label_reach``; version 4's planning experts: ``act_by_label=False``, ``label_reach="path"``).
+EXPERT_VERSION = 5

@@ -93,21 +93,26 @@ def card_kwargs(config: dict, report: dict) -> dict:
     acts = recorded_flag(config, "act_by_label")
     if replan:
         cmd += " --labels replan" + (f" --label-lead {lead}" if lead != 1 else "")
-    cmd += f" --label-reach {reach}" if reach != "path" else ""
-    cmd += " --act-by-label" if acts else ""
-    step = (
-        "stepping straight toward the grasp's stand-off (`--label-reach straight`)"
-        if reach == "straight"
-        else f"stepping to the fresh path's waypoint {lead} (`--label-lead`)"
-    )
+    if replan or acts:  # a label is computed: its reach, always named (the default changed in version 5)
+        cmd += f" --label-reach {reach}"
+    if config.get("planner") != "scripted":
+        cmd += " --act-by-label" if acts else " --no-act-by-label"
+    step = {
+        "straight": "stepping straight toward the grasp's stand-off (`--label-reach straight`)",
+        "clear": "stepping straight toward the grasp's stand-off, deflected smoothly around the person's "
+        "hand (`--label-reach clear`)",
+    }.get(reach, f"stepping to the fresh path's waypoint {lead} (`--label-lead`)")
     labels = (
         "the expert's state-based label (`--labels replan`): the action it takes when it plans afresh "
         f"from the frame's state, with no memory of an earlier plan, {step}; what was executed is "
         "`executed_action`, the DAgger round `dagger_round`"
         if replan
+        else f"the action the expert executed: its state-based label, planned afresh from the frame's state, "
+        f"{step} (DART noise, where applied, is not in it)"
+        if acts
         else "the action the expert executed from its current plan (DART noise, where applied, is not in it)"
     )
-    if acts:
+    if acts and replan:
         labels += (
             "; the expert executes its state-based label each step (`--act-by-label`: memoryless, it "
             "plans afresh from every state)"

@@ -88,12 +88,16 @@ class GenerateConfig:
     # with labels "replan": the waypoint of the fresh path the reach label steps to (PlannerConfig.label_lead;
     # 2 is about the step the planning expert executes, 1 the first waypoint of a fresh plan)
     label_lead: int = 1
-    # with labels "replan": how the reach label steps toward the grasp's stand-off (PlannerConfig.label_reach:
-    # "path", along the optimised joint path; "straight", a bounded straight step from the TCP)
-    label_reach: str = "path"
+    # how the state-based label steps toward the grasp's stand-off (PlannerConfig.label_reach: "straight",
+    # a bounded straight step from the TCP; "clear", that step turned around the hand; "path", along the
+    # optimised joint path). None: "straight" wherever a label is computed (--act-by-label or --labels
+    # replan), else "path" (no label: nothing to shape)
+    label_reach: str | None = None
     # the planner executes its own state-based label each step instead of its plan
-    # (PlannerConfig.act_by_label: a memoryless, reactive expert; its demonstrations are its labels)
-    act_by_label: bool = False
+    # (PlannerConfig.act_by_label: the memoryless, reactive experts of version 5; their demonstrations are
+    # their labels). None: True for the planners, False for the scripted reference (which has no label);
+    # False: version 4's planning experts
+    act_by_label: bool | None = None
     # a folder of the user's own meshes (OBJ/GLB/GLTF/STL/PLY) instead of the procedural objects, as the
     # env's object_source; unusable files are skipped with their reason logged and recorded in the card
     object_source: str | None = None
@@ -101,6 +105,15 @@ class GenerateConfig:
     # ``make(env)``, see ``EpisodeDriver``), and the round number recorded in ``dagger_round``
     driver: object | None = None
     dagger_round: int = 0
+
+    def __post_init__(self):
+        """The defaults that depend on the planner and the labels, resolved, so that what is recorded (the
+        generation state, the card) is what ran."""
+        if self.act_by_label is None:
+            object.__setattr__(self, "act_by_label", self.planner != "scripted")
+        if self.label_reach is None:
+            labelled = self.act_by_label or self.labels == "replan"
+            object.__setattr__(self, "label_reach", "straight" if labelled else "path")
 
     def validate(self) -> None:
         """Every option is checked before any work starts."""
@@ -245,8 +258,8 @@ def run_episode(
     dagger_round: int = 0,
     label_lead: int = 1,
     object_source: str | None = None,
-    label_reach: str = "path",
-    act_by_label: bool = False,
+    label_reach: str = "straight",
+    act_by_label: bool = True,
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
     (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back). With
@@ -415,6 +428,10 @@ class ExpertVersionError(ValueError):
     """A dataset started by experts of another version (``genh2r_plugin.demos.EXPERT_VERSION``)."""
 
 
+# What a run recorded before a recipe field existed did, where that is not the field's default now
+RECORDED_BEFORE_FIELD = {"label_reach": "path", "act_by_label": False}
+
+
 class RecipeMismatchError(ValueError):
     """A resumed run whose options would change what the dataset's episodes hold (``RECIPE_FIELDS``)."""
 
@@ -424,9 +441,11 @@ def _record_config(root: Path, state: dict, cfg: GenerateConfig) -> None:
     current = {f.name: str(getattr(cfg, f.name)) for f in fields(cfg)}
     recorded = state.get("config")
     if recorded is not None:
+        # a field added since: the old runs had its default then
         defaults = {f.name: str(f.default) for f in fields(cfg)}
+        defaults |= {name: str(value) for name, value in RECORDED_BEFORE_FIELD.items()}
         for name in RECIPE_FIELDS:
-            was = recorded.get(name, defaults[name])  # a field added since: the old runs had its default
+            was = recorded.get(name, defaults[name])
             if was != current[name]:
                 raise RecipeMismatchError(
                     f"{sidecar(root) / STATE_FILE}: config.{name} is {was!r} for the episodes already in "
@@ -720,15 +739,17 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument(
         "--label-reach",
-        default="path",
-        help="with --labels replan: path (the reach label steps along the optimised joint path) | straight "
-        "(a bounded straight step toward the grasp's stand-off, which the wrist cloud shows)",
+        default=None,
+        help="the state-based label's reach: straight (default: a bounded straight step toward the grasp's "
+        "stand-off, which the wrist cloud shows) | clear (that step turned smoothly around the hand) | path "
+        "(along the optimised joint path, version 4's)",
     )
     p.add_argument(
         "--act-by-label",
-        action="store_true",
-        help="the planner executes its state-based label each step (a memoryless, reactive expert) "
-        "instead of its plan",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the planner executes its state-based label each step (the default since experts version 5: a "
+        "memoryless, reactive expert); --no-act-by-label: it follows its optimised plan (version 4)",
     )
     p.add_argument(
         "--object-source",

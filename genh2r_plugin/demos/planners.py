@@ -18,8 +18,11 @@ Every reach step is checked against where the hand will be one step later: if th
 configuration would come within ``step_clearance`` of it, the TCP backs away and the expert replans.
 
 ``label()`` is the state-based label: the action planned afresh from the current state, with no memory of
-an earlier plan (DAgger's and DART's labels). With ``act_by_label`` an expert executes it every step
-instead of its plan: a memoryless, reactive expert (docs/experts.md).
+an earlier plan (DAgger's and DART's labels). With ``act_by_label`` (the default since experts version 5)
+an expert executes it every step instead of its plan: a memoryless, reactive expert, which with the
+straight reach label (``label_reach``) steps toward the grasp it chooses afresh from each state, with the
+same grasp rule, target pose, fallbacks and hand guard (docs/experts.md). ``act_by_label=False`` is the
+planning expert described above (version 4).
 """
 
 from __future__ import annotations
@@ -47,8 +50,9 @@ LABEL_VERSION = 2
 ENDPOINTS = ("forecast", "true", "none")
 # how the state-based label reaches for the grasp's stand-off: a step along the optimised joint path
 # (``label_lead``), or a straight, bounded step in the TCP's space (a function of where the grasp lies from
-# the gripper, which the wrist cloud shows; the path also depends on the arm's joints, which it does not)
-LABEL_REACH = ("path", "straight")
+# the gripper, which the wrist cloud shows; the path also depends on the arm's joints, which it does not),
+# or that straight step deflected smoothly around the hand ("clear": ``HandoverPlanner._around_hand``)
+LABEL_REACH = ("path", "straight", "clear")
 
 
 @dataclass(frozen=True)
@@ -74,8 +78,12 @@ class PlannerConfig:
     # just after a replan); 2 is about the step the planning expert executes, whose plan runs ahead of the
     # arm (its commands are twice a fresh first step: docs/results_dagger.md, section 5)
     label_lead: int = 1
-    label_reach: str = "path"  # LABEL_REACH
+    label_reach: str = "straight"  # LABEL_REACH; "path": version 4's labels
     straight_step: float = 0.03  # metres a straight reach label commands (the lead-2 labels' median)
+    # label_reach "clear": within ``clear_radius`` of the hand the straight step loses its component
+    # toward the hand and gains up to ``clear_push`` away from it, both growing smoothly as (1 - d / r)^2
+    clear_radius: float = 0.06
+    clear_push: float = 0.03
     # landmark foresight is capped at the next endpoint: from the forecaster (the paper's), the scene's
     # true segment ends, or none (the "w/o endpoints" ablation)
     endpoints: str = "forecast"
@@ -87,8 +95,9 @@ class PlannerConfig:
     # 0-23: S 12 -> 18 of 24, hand contact 8 -> 2; scripts/expert_variants.py)
     plan_fallbacks: bool = True
     # execute the state-based label (``label``) each step instead of following a plan: a memoryless,
-    # reactive expert whose demonstrations are its own labels (the close, then the same post-grasp script)
-    act_by_label: bool = False
+    # reactive expert whose demonstrations are its own labels (the close, then the same post-grasp script).
+    # The experts of version 5; False: version 4's planning experts, which follow their optimised plans
+    act_by_label: bool = True
 
     def __post_init__(self):
         if self.kind not in PLANNERS:
@@ -393,10 +402,12 @@ class HandoverPlanner:
         (grasp, q_pre), obj_pose = found
         grasp_in_object = np.linalg.inv(obj_pose) @ grasp
         pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
-        if self.cfg.label_reach == "straight":
+        if self.cfg.label_reach in ("straight", "clear"):
             guard = self._guard_action(tcp, None)
             if guard is not None:
                 return ExpertLabel(guard, "back_away", grasp_in_object)
+            if self.cfg.label_reach == "clear":
+                pre = self._around_hand(tcp, pre, q_now)
             action = bounded_action(tcp, pre, 1.0, max_pos=self.cfg.straight_step)
             return ExpertLabel(action, "reach", grasp_in_object)
         waypoints = self._path(q_now, q_pre, obj_pose)
@@ -406,6 +417,29 @@ class HandoverPlanner:
         lead = min(self.cfg.label_lead, len(waypoints)) - 1
         target = self.ik.fk(waypoints[lead]) if waypoints else pre
         return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object)
+
+    def _around_hand(self, tcp: np.ndarray, pre: np.ndarray, q_now: np.ndarray) -> np.ndarray:
+        """The target of a "clear" reach label: the straight step toward ``pre`` deflected around where the
+        hand will be one step later, continuously in the state (no threshold where the step turns, as the
+        guard's back-away has): a label an imitator can fit from the frame that shows the hand.
+
+        Each arm point within ``clear_radius`` of the hand weighs in with w = (1 - d / r)^2 along the
+        hand's outward normal there; with s the largest weight, the step loses s times its component into
+        the hand and gains s * ``clear_push`` away from it."""
+        step = pre[:3, 3] - tcp[:3, 3]
+        length = np.linalg.norm(step)
+        if length > self.cfg.straight_step:
+            step *= self.cfg.straight_step / length
+        d, g = clearance([self._hand_next_step()], self.points.world(q_now[:7]), self.cfg.clear_radius)
+        w = np.clip(1.0 - d / self.cfg.clear_radius, 0.0, 1.0) ** 2
+        if w.max() <= 0:
+            return make_pose(pre[:3, :3], tcp[:3, 3] + step)
+        normals = g / np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-9)
+        away = (w[:, None] * normals).sum(0)
+        away /= max(np.linalg.norm(away), 1e-9)
+        s = float(w.max())
+        step = step - s * min(float(step @ away), 0.0) * away + s * self.cfg.clear_push * away
+        return make_pose(pre[:3, :3], tcp[:3, 3] + step)
 
     def _toward_ready(self, tcp: np.ndarray) -> np.ndarray:
         """A step of at most ``ready_step`` toward the TCP pose of the ready configuration (gripper open);

@@ -92,6 +92,7 @@ def closing_region(cfg: GenH2RConfig) -> dict:
 def add_region_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--closing-region-z", type=float, nargs=2, metavar=("LO", "HI"), help="metres, TCP frame")
     ap.add_argument("--closing-region-half-y", type=float)
+    ap.add_argument("--grasp-min-points", type=int, help="object points in the region that close the gripper")
 
 
 def region_config(a: argparse.Namespace, num_points: int = 1024) -> GenH2RConfig:
@@ -102,6 +103,10 @@ def region_config(a: argparse.Namespace, num_points: int = 1024) -> GenH2RConfig
         region["closing_region_z"] = tuple(a.closing_region_z)
     if a.closing_region_half_y is not None:
         region["closing_region_half_y"] = a.closing_region_half_y
+    if getattr(a, "grasp_min_points", None) is not None:
+        if a.grasp_min_points < 1:
+            raise ValueError(f"--grasp-min-points must be >= 1, got {a.grasp_min_points}")
+        region["grasp_min_points"] = a.grasp_min_points
     return handover_config(num_points, **region)
 
 

@@ -48,7 +48,10 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         "--label-lead", type=int, default=1, help="the waypoint of the fresh path a reach label steps to"
     )
     ap.add_argument(
-        "--label-reach", default="path", choices=LABEL_REACH, help="a reach label along the path or straight"
+        "--label-reach",
+        default="straight",
+        choices=LABEL_REACH,
+        help="the reach label: straight (the version-5 experts'), clear, or along the path",
     )
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/memoryless.json"))
 
