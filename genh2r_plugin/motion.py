@@ -12,7 +12,11 @@ Plain torch, batched over the batch and the past frames, on CPU or CUDA.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import numpy as np
 import torch
+from scipy.spatial import cKDTree
 from torch import Tensor
 
 
@@ -112,6 +116,16 @@ def _kabsch(src: Tensor, dst: Tensor, w: Tensor) -> Tensor:
     return make_pose(r, cd - (r @ cs[..., None])[..., 0])
 
 
+class IcpSettings(NamedTuple):
+    """``icp``'s options, as its two paths take them."""
+
+    iterations: int
+    num_points: int
+    max_correspondence: float
+    min_points: int
+    tolerance: float
+
+
 @torch.no_grad()
 def icp(
     src: Tensor,
@@ -131,7 +145,25 @@ def icp(
     Starts from ``init`` or the centroid offset; ``num_points`` source points are matched against
     ``2 num_points`` destination points; stops early once no transform changes by more than
     ``tolerance``. No gradient flows through it (the motion is an input feature, not a prediction).
+
+    It computes in float64 whatever the clouds' dtype: in float32 the rounding decided which points
+    matched and when it stopped, and the result moved by up to 1.5 cm between the float32 and float64
+    runs of one pair (and would between any two float32 implementations). In float64 the torch and the
+    NumPy paths agree to 1e-15 (``tests/test_policy.py``).
     """
+    settings = IcpSettings(iterations, num_points, max_correspondence, min_points, tolerance)
+    dtype, src, dst = src.dtype, src.double(), dst.double()
+    init = None if init is None else init.double()
+    if src.device.type == "cpu" and src.shape[:-2].numel() == 1:  # one cloud pair: the policy's step
+        return _icp_one_numpy(src, src_mask, dst, dst_mask, init, settings).to(dtype)
+    return _icp_torch(src, src_mask, dst, dst_mask, init, settings).to(dtype)
+
+
+def _icp_torch(
+    src: Tensor, src_mask: Tensor, dst: Tensor, dst_mask: Tensor, init: Tensor | None, settings: IcpSettings
+) -> Tensor:
+    """``icp`` batched in torch (any leading shape, CPU or CUDA)."""
+    iterations, num_points, max_correspondence, min_points, tolerance = settings
     s, sm = _subsample(src, src_mask, num_points)
     d, dm = _subsample(dst, dst_mask, 2 * num_points)  # twice as many targets as sources
     ok = (sm.sum(-1) >= min_points) & (dm.sum(-1) >= min_points)
@@ -163,6 +195,67 @@ def icp(
             break
     eye = torch.eye(4, dtype=src.dtype, device=src.device).expand_as(pose)
     return torch.where(ok[..., None, None], pose, eye)
+
+
+def _icp_one_numpy(
+    src: Tensor, src_mask: Tensor, dst: Tensor, dst_mask: Tensor, init: Tensor | None, settings: IcpSettings
+) -> Tensor:
+    """``icp`` on one cloud pair in NumPy, step for step: the same subsample, start, correspondences (the
+    nearest target, from a k-d tree instead of the all-pairs distances), weights and stop. The policy runs
+    one ICP a control step, where torch's per-op overhead and its index reductions (``min(-1)`` with
+    indices: ~0.4 ms on one 256 x 512 block) made ICP 14 ms of a 34 ms step (``scripts/bench_policy.py``)."""
+    iterations, num_points, max_correspondence, min_points, tolerance = settings
+    lead = src.shape[:-2]
+    p_src, m_src = src.reshape(-1, 3).numpy(), src_mask.reshape(-1).numpy()
+    p_dst, m_dst = dst.reshape(-1, 3).numpy(), dst_mask.reshape(-1).numpy()
+    eye = np.eye(4, dtype=p_src.dtype)
+    order_s = np.argsort(~m_src, kind="stable")[:num_points]  # the first masked points, as _subsample
+    order_d = np.argsort(~m_dst, kind="stable")[: 2 * num_points]
+    s, sm, d, dm = p_src[order_s], m_src[order_s], p_dst[order_d], m_dst[order_d]
+    if sm.sum() < min_points or dm.sum() < min_points:
+        return torch.from_numpy(eye).expand(*lead, 4, 4).clone()
+    smf, dmf = sm.astype(s.dtype), dm.astype(s.dtype)
+    if init is None:
+        pose = eye.copy()
+        pose[:3, 3] = (d * dmf[:, None]).sum(0) / max(dmf.sum(), 1) - (s * smf[:, None]).sum(0) / max(
+            smf.sum(), 1
+        )
+    else:
+        pose = init.reshape(4, 4).numpy().astype(s.dtype)
+    targets = d[dm]  # icp's masked-out targets lie 1 km away: never the nearest
+    tree = cKDTree(targets)
+    for _ in range(iterations):
+        moved = s @ pose[:3, :3].T + pose[:3, 3]
+        nn_dist, nn = tree.query(moved)
+        matched = targets[nn]
+        w = smf * (nn_dist < max_correspondence).astype(s.dtype)
+        if w.sum() < 3:  # nothing close yet: use every point
+            w = smf
+        new = _kabsch_numpy(s, matched, w)
+        change = np.abs(new - pose).max()
+        pose = new
+        if change < tolerance:
+            break
+    return torch.from_numpy(pose).expand(*lead, 4, 4).clone()
+
+
+def _kabsch_numpy(src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``_kabsch`` for one (M, 3) pair in NumPy."""
+    wsum = max(w.sum(), 1e-9)
+    cs, cd = (w @ src) / wsum, (w @ dst) / wsum
+    h = ((src - cs) * w[:, None]).T @ (dst - cd)
+    u, _, vt = np.linalg.svd(h)
+    fix = np.array([1, 1, np.sign(_det3_numpy(vt) * _det3_numpy(u))], dtype=src.dtype)
+    r = (vt.T * fix) @ u.T
+    pose = np.eye(4, dtype=src.dtype)
+    pose[:3, :3], pose[:3, 3] = r, cd - r @ cs
+    return pose
+
+
+def _det3_numpy(m: np.ndarray) -> float:
+    """det of a 3x3 matrix as the triple product of its rows (np.cross and np.linalg.det cost ~50 us)."""
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
 
 
 def one_env_at_a_time(fn, *args, **kwargs) -> Tensor:

@@ -1,6 +1,7 @@
 """Benchmark the genh2r policy: inference latency per control step, training samples/s, peak memory.
 
-    .venv/bin/python scripts/bench_policy.py [--steps 100] [--batch-size 64] [--out outputs/bench_policy.json]
+    .venv/bin/python scripts/bench_policy.py [--train-steps 10] [--batch-size 64] \\
+        [--only inference|training|loading] [--out outputs/bench_policy.json]
 
 Inference runs on 1 CPU thread over real wrist clouds (one simulated episode of the scripted reference
 on simple_test scene 4), through the policy's own pre-processor, with the ICP flow included; the split
@@ -17,6 +18,7 @@ Prints a table and writes JSON. Compare ratios measured in one run: these shared
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform
 import resource
@@ -61,7 +63,31 @@ def make_policy(device: str, **flags):
     return policy, pre
 
 
-def bench_inference(frames: list[dict], device: str, repeats: int, padded: bool = False, **flags) -> dict:
+TORCH_STEPS = "torch steps"  # the one-cloud ICP and farthest-point sampling in torch, as before NumPy
+
+
+@contextlib.contextmanager
+def torch_steps():
+    """Run the policy's one-cloud ICP and farthest-point sampling through the batched torch code (the
+    previous code; its ICP now in float64, as the NumPy path's): the NumPy paths' gain alone."""
+    from genh2r_plugin import motion as flow
+    from genh2r_plugin.policies.genh2r import pointnet2
+
+    saved = flow._icp_one_numpy, pointnet2._farthest_point_sample_one_numpy
+    flow._icp_one_numpy = flow._icp_torch
+    pointnet2._farthest_point_sample_one_numpy = pointnet2._farthest_point_sample_torch
+    try:
+        yield
+    finally:
+        flow._icp_one_numpy, pointnet2._farthest_point_sample_one_numpy = saved
+
+
+def bench_inference(
+    frames: list[dict], device: str, repeats: int, padded: bool = False, torch_only: bool = False, **flags
+) -> dict:
+    if torch_only:
+        with torch_steps():
+            return bench_inference(frames, device, repeats, padded, **flags)
     from genh2r_plugin import motion as flow
 
     policy, pre = make_policy(device, **flags)
@@ -288,7 +314,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=3, help="passes over the recorded episode")
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_policy.json"))
+    ap.add_argument("--only", choices=("inference", "training", "loading"), default=None)
     args = ap.parse_args(argv)
+    parts = {args.only} if args.only else {"inference", "training", "loading"}
 
     torch.set_num_threads(1)
     frames = record_episode("simple_test", 4)
@@ -300,12 +328,14 @@ def main(argv: list[str] | None = None) -> None:
         "frames": len(frames),
     }
     rows = []
-    for name, flags in [
+    inference = [
         ("full", {}),
+        (f"full, {TORCH_STEPS}", {"torch_only": True}),
         (f"full, {PADDED}", {"padded": True}),
         ("w/o flow", {"use_flow": False}),
         ("frame stacking", {"use_flow": False, "frame_stacking": True}),
-    ]:
+    ]
+    for name, flags in inference if "inference" in parts else []:
         r = bench_inference(frames, "cpu", args.repeats, **flags)
         results[f"inference_cpu_1thread_{name}"] = r
         rows.append(
@@ -328,7 +358,7 @@ def main(argv: list[str] | None = None) -> None:
         runs += [("stored motions, first epoch", bs, True)]
     runs.sort(key=lambda r: r[1] != args.batch_size)  # batch 256 last: its peak memory is its own
     runs[3:3] = [(mode, args.batch_size, False) for mode in TRAINING_MODES if mode.startswith("past")]
-    for mode, bs, padded in runs:
+    for mode, bs, padded in runs if "training" in parts else []:
         if bs != args.batch_size and "max_rss_mib_batch_size" not in results:
             results["max_rss_mib_batch_size"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         r = bench_training(frames, "cpu", bs, args.train_steps, mode, padded)
@@ -339,7 +369,7 @@ def main(argv: list[str] | None = None) -> None:
             f"{r['gflop_per_s']:.0f} GFLOP/s ({r['gflop_per_sample']:.2f} GFLOP a sample)"
         )
         rows.append(("training", label, "cpu x2", rate))
-    for past in (False, True):
+    for past in (False, True) if "loading" in parts else ():
         for stock in (True, False):
             r = bench_loading(frames, past, stock)
             label = ("past frames" if past else "stored motions") + (", LeRobot's" if stock else ", Arrow")
@@ -371,9 +401,10 @@ def main(argv: list[str] | None = None) -> None:
         peaks = results[f"matmul_gflop_per_s_{threads}thread{'s' if threads > 1 else ''}"]
         shown = ", ".join(f"{k} {v:.0f} GFLOP/s" for k, v in peaks.items())
         print(f"matmul peak, {threads} thread(s): {shown}")
+    before_256 = results.get("max_rss_mib_batch_size")
     print(
-        f"peak resident memory: {results['max_rss_mib']:.0f} MiB "
-        f"({results['max_rss_mib_batch_size']:.0f} MiB before the batch-256 rows)"
+        f"peak resident memory: {results['max_rss_mib']:.0f} MiB"
+        + (f" ({before_256:.0f} MiB before the batch-256 rows)" if before_256 else "")
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2))

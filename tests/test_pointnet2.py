@@ -10,7 +10,12 @@ import pytest
 import torch
 
 from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
-from genh2r_plugin.policies.genh2r.pointnet2 import PointNet2Encoder, ball_groups, ball_query
+from genh2r_plugin.policies.genh2r.pointnet2 import (
+    PointNet2Encoder,
+    ball_groups,
+    ball_query,
+    farthest_point_sample,
+)
 from genh2r_plugin.scenes.objects.library import object_mesh
 
 CFG = GenH2RConfig()
@@ -148,3 +153,15 @@ def test_training_keeps_each_frames_centres_and_gives_the_same_loss():
         kept = policy.forward({**batch, "index": torch.arange(10, 14)})[0]
     assert sorted(policy._centre_cache) == [10, 11, 12, 13]
     assert torch.equal(first, afresh) and abs(kept.item() - afresh.item()) < 1e-6
+
+
+def test_one_clouds_numpy_farthest_point_sample_is_the_batched_one():
+    """The policy's step samples one cloud in NumPy: the same picks as the batched torch loop, on clouds
+    with ties too (the stored clouds are in whole millimetres)."""
+    g = torch.Generator().manual_seed(0)
+    for k in range(40):
+        xyz = torch.rand(1, 1024, 3, generator=g) * 0.2 - 0.1
+        if k % 2:
+            xyz = torch.round(xyz * 1000) / 1000
+        one = farthest_point_sample(xyz, 32)
+        assert torch.equal(one, farthest_point_sample(xyz.expand(2, -1, -1), 32)[:1])

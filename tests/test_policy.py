@@ -355,7 +355,7 @@ def test_the_policy_and_the_experts_carry_to_the_task_goal():
     assert np.allclose(PostGrasp().goal, GOAL_CENTER)
 
 
-@pytest.mark.parametrize("scene", [0, 2])
+@pytest.mark.parametrize("scene", [1, 2])  # where the landmark expert (version 5) succeeds
 def test_grasp_rule_fires_where_the_landmark_expert_closes(scene):
     """On a real expert episode's clouds (TCP frame) the rule first fires at the frame the expert closes
     at, or at most 2 frames (a few cm of approach) before it: not while the object is still ahead."""
@@ -381,17 +381,18 @@ def test_grasp_rule_fires_where_the_landmark_expert_closes(scene):
 @pytest.mark.slow
 def test_the_policy_grasp_rule_takes_the_object_on_the_expert_approach(tmp_path):
     """genh2r-diagnose grasp-rule: the policy's own select_action, driven by the expert's motion, closes by
-    its rule and hands the object over (scene 0 of simple_test, where the expert succeeds)."""
+    its rule and hands the object over (scene 1 of simple_test, where the expert succeeds; on scene 0 the
+    version-5 expert drops the object)."""
     import subprocess
     import sys
 
     out = tmp_path / "rule.json"
     diagnose = [sys.executable, "-m", "genh2r_plugin.diagnostics.cli", "grasp-rule"]
-    proc = subprocess.run([*diagnose, "--scenes", "1", "--out", str(out)], capture_output=True, text=True)
+    proc = subprocess.run([*diagnose, "--scenes", "2", "--out", str(out)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = json.loads(out.read_text())
     episodes = report["episodes"]
-    expert, ruled = episodes["expert alone"][0], episodes["expert + policy's grasp rule"][0]
+    expert, ruled = episodes["expert alone"][1], episodes["expert + policy's grasp rule"][1]
     assert expert["outcome"] == "success" and expert["rule_fired_at"] is None
     assert ruled["outcome"] == "success" and ruled["rule_fired_at"] is not None
 
@@ -488,3 +489,77 @@ def test_the_translation_gain_scales_only_the_networks_translation_within_its_bo
     torch.testing.assert_close(b[:, 3:], a[:, 3:])
     with pytest.raises(ValueError, match=r"translation_gain must be in \(0, 4\]"):
         _config(translation_gain=0.0)
+
+
+def _moved_pair(seed: int, n: int = 1024) -> tuple[torch.Tensor, ...]:
+    """Two partial views (masks) of one object, the second moved rigidly: a tracker step's input."""
+    g = torch.Generator().manual_seed(seed)
+    src = _object_cloud(n, seed=seed) + torch.tensor([0.5, 0.0, 1.0])
+    motion = _rigid(
+        (0.05 * torch.randn(3, generator=g)).tolist(), (0.02 * torch.randn(3, generator=g)).tolist()
+    )
+    dst = flow.transform(motion, _object_cloud(n, seed=seed + 100) + torch.tensor([0.5, 0.0, 1.0]))
+    src_mask, dst_mask = torch.rand(n, generator=g) < 0.3, torch.rand(n, generator=g) < 0.3
+    return src[None], src_mask[None], dst[None], dst_mask[None]
+
+
+def test_icp_on_one_pair_in_numpy_is_the_batched_torch_icp():
+    """The policy's step runs one cloud pair through NumPy (a k-d tree for the nearest targets); batches
+    and CUDA run torch. Both compute in float64, so they agree to rounding, and float32 clouds give the
+    float64 result (in float32 the rounding moved the result by up to 1.5 cm on real wrist clouds)."""
+    settings = flow.IcpSettings(**flow.ICP_SETTINGS, tolerance=1e-6)
+    for seed in range(8):
+        src, sm, dst, dm = _moved_pair(seed)
+        one = flow.icp(src, sm, dst, dm)
+        batched = flow.icp(
+            torch.cat([src, src]), torch.cat([sm, sm]), torch.cat([dst, dst]), torch.cat([dm, dm])
+        )
+        reference = flow._icp_torch(src.double(), sm, dst.double(), dm, None, settings)
+        assert one.dtype == torch.float32
+        assert torch.allclose(one.double(), reference, atol=1e-6)
+        assert torch.equal(batched[:1], batched[1:]) and torch.allclose(batched[:1], one, atol=1e-6)
+        assert torch.allclose(flow.icp(src.double(), sm, dst.double(), dm), reference, atol=1e-12)
+        init = reference[0].float()
+        assert torch.allclose(
+            flow.icp(src, sm, dst, dm, init=init).double(),
+            flow._icp_torch(src.double(), sm, dst.double(), dm, init.double(), settings),
+            atol=1e-6,
+        )
+
+
+def test_the_policys_numpy_steps_give_the_torch_actions(monkeypatch):
+    """select_action with its one-cloud NumPy paths (ICP, farthest-point sampling) against the same
+    steps forced through torch: the same actions to 1e-5 over a moving episode. BatchNorm holds these
+    frames' statistics, so the actions depend on both (the wrong centres move them by ~0.1)."""
+    from genh2r_plugin.policies.genh2r import pointnet2
+
+    torch.manual_seed(0)
+    policy = GenH2RPolicy(_config())
+    frames = []
+    for k in range(6):
+        pc = torch.zeros(1, N, 5)  # the network's layout: metres, one-hot (object, hand)
+        pc[0, :, :3] = flow.transform(_rigid([0, 0.05 * k, 0], [0.01 * k, 0, -0.01 * k]), _object_cloud())
+        pc[0, :, 3] = 1
+        state = torch.zeros(1, 16)
+        state[0, 9:12] = torch.tensor([0.5, 0.0, 1.0])
+        state[0, 12] = 1
+        frames.append({"observation.pointcloud": pc, "observation.state": state})
+    norms = [m for m in policy.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    for m in norms:
+        m.momentum = 1.0
+    policy.train()
+    clouds = torch.cat([f["observation.pointcloud"] for f in frames])
+    tcp = flow.pose_to_matrix(torch.cat([f["observation.state"] for f in frames])[:, -7:])
+    with torch.no_grad():
+        policy._network(clouds, tcp, None, None, torch.eye(4).expand(len(frames), 3, 4, 4))
+
+    def actions() -> torch.Tensor:
+        policy.reset()
+        return torch.cat([policy.select_action(f) for f in frames])
+
+    fast = actions()
+    assert fast[:, :6].abs().max() > 0.05  # the network's own actions, not the grasp rule's
+
+    monkeypatch.setattr(flow, "_icp_one_numpy", flow._icp_torch)
+    monkeypatch.setattr(pointnet2, "_farthest_point_sample_one_numpy", pointnet2._farthest_point_sample_torch)
+    assert torch.allclose(fast, actions(), atol=1e-5)

@@ -205,7 +205,8 @@ class GenH2RPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """One 7D action per env from the current frame; the past frames live in the policy."""
-        self.eval()
+        if self.training:  # Module.eval walks every submodule: ~0.5 ms a step
+            self.eval()
         cfg = self.config
         pc = batch[OBS_POINTCLOUD]
         tcp = pose_to_matrix(batch[OBS_STATE][..., -7:].float())

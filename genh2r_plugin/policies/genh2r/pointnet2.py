@@ -19,13 +19,22 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 
 def farthest_point_sample(xyz: Tensor, num: int) -> Tensor:
-    """(B, N, 3) -> (B, num) indices, starting from point 0 (deterministic)."""
+    """(B, N, 3) -> (B, num) indices, starting from point 0 (deterministic). One cloud on the CPU (the
+    policy's step) goes through NumPy: the same arithmetic, without torch's ~7 op dispatches a pick."""
+    if xyz.device.type == "cpu" and len(xyz) == 1 and not xyz.requires_grad:
+        return _farthest_point_sample_one_numpy(xyz, num)
+    return _farthest_point_sample_torch(xyz, num)
+
+
+def _farthest_point_sample_torch(xyz: Tensor, num: int) -> Tensor:
+    """``farthest_point_sample`` batched in torch (CPU or CUDA)."""
     b, n, _ = xyz.shape
     idx = torch.zeros(b, num, dtype=torch.long, device=xyz.device)
     dist = torch.full((b, n), float("inf"), dtype=xyz.dtype, device=xyz.device)
@@ -37,6 +46,20 @@ def farthest_point_sample(xyz: Tensor, num: int) -> Tensor:
         dist = torch.minimum(dist, d)
         last = dist.argmax(-1)
     return idx
+
+
+def _farthest_point_sample_one_numpy(xyz: Tensor, num: int) -> Tensor:
+    """``farthest_point_sample`` of one (1, N, 3) cloud in NumPy: (1, num) indices, the same picks."""
+    x, y, z = np.ascontiguousarray(xyz[0].numpy().T)  # rows: a reduction over a 3-long last axis costs ~20 us
+    idx = np.zeros(num, dtype=np.int64)
+    dist = np.full(xyz.shape[1], np.inf, dtype=x.dtype)
+    last = 0
+    for i in range(num):
+        idx[i] = last
+        dx, dy, dz = x - x[last], y - y[last], z - z[last]
+        np.minimum(dist, dx * dx + dy * dy + dz * dz, out=dist)
+        last = int(dist.argmax())
+    return torch.from_numpy(idx)[None]
 
 
 def ball_query(xyz: Tensor, centres: Tensor, radius: float, samples: int) -> Tensor:
