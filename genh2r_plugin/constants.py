@@ -15,6 +15,8 @@ T_MAX = 13.0  # seconds: an episode that has not succeeded by then times out
 GOAL_CENTER = (0.61, -0.20, 1.25)  # metres, world frame: the centre of the goal region
 GOAL_RADIUS = 0.15  # metres: the object's centre within this of GOAL_CENTER succeeds
 
+METRICS_FILE = "genh2r_metrics.json"  # what lerobot-eval --env.type=genh2r writes beside eval_info.json
+
 TASK = "take the object from the person's hand and bring it to the goal"  # the datasets' task string
 
 OBS_POINTCLOUD = "observation.pointcloud"  # (N, 4) wrist cloud: xyz (mm, TCP frame) + label

@@ -11,10 +11,12 @@ executed action goes in ``executed_action``), appends the episodes to the same d
 round the checkpoint is evaluated with ``lerobot-eval`` on held-out scenes, and ``curve.json`` /
 ``curve.png`` give S against wall time and round.
 
-Deterministic: the scenes, DART and the beta draws flow from the recipe's seed, and training is
-``lerobot-train --seed``. Resumable after a kill at any point: generation resumes as ``genh2r-generate``
-does (crash-safe checkpoints), a training or evaluation without its final file is run again from its
-start, and ``dagger_state.json`` refuses a changed recipe.
+Deterministic: the scenes and their DART noise are functions of (split, index), the same for every seed;
+the recipe's seed gives the beta draws and ``lerobot-train --seed`` (the initialisation and the batch
+order), so two seeds of one recipe differ in training, on the same expert episodes. Resumable after a
+kill at any point: generation resumes as ``genh2r-generate`` does (crash-safe checkpoints), a training or
+evaluation without its final file is run again from its start, and ``dagger_state.json`` refuses a
+changed recipe.
 """
 
 from __future__ import annotations
@@ -31,10 +33,15 @@ from pathlib import Path
 
 import numpy as np
 
+from .constants import METRICS_FILE
+
 log = logging.getLogger("genh2r.dagger")
 
 STATE_FILE = "dagger_state.json"
+STATE_ONLY_DATASET = "dataset_state"  # ACT's copy of the dataset without the point cloud, remade each round
 CURVE_FILE = "curve.json"
+# the rates of a genh2r_metrics.json that each curve point keeps
+CURVE_RATES = ("success_rate", "average_success", "hand_contact_rate", "drop_rate", "timeout_rate")
 
 
 @dataclass(frozen=True)
@@ -75,7 +82,14 @@ class DaggerRecipe:
     expert_scenes: int = 160  # round 0
     dart_fraction: float = 0.5  # round 0's share of DART episodes
     label_lead: int = 1  # the waypoint of a fresh path the state-based label steps to (genh2r-generate)
-    label_reach: str = "path"  # the reach label: along the path, or straight (genh2r-generate --label-reach)
+    label_reach: str = "straight"  # the reach label: straight, clear or path (genh2r-generate --label-reach)
+    # round 0's expert executes its own labels (genh2r-generate --act-by-label, experts version 5): its
+    # demonstrations are the labels the rounds give the learner's states, from one labeller; False: it
+    # follows its plan (version 4)
+    act_by_label: bool = True
+    # the learner: the genh2r policy (point clouds), or LeRobot's ACT from privileged state (the robot
+    # state and the object and hand poses) with policies/act/train_genh2r_small.json, on the same rounds
+    policy: str = "genh2r"
     rounds: tuple[DaggerRound, ...] = ()
     train: TrainSettings = field(default_factory=TrainSettings)
     eval_split: str = "simple_test"
@@ -87,8 +101,9 @@ class DaggerRecipe:
     workers: int = 2
 
     @classmethod
-    def load(cls, path: Path) -> DaggerRecipe:
-        """Read and check a recipe file; an error names the file, the field and what is allowed."""
+    def load(cls, path: Path, seed: int | None = None) -> DaggerRecipe:
+        """Read and check a recipe file; an error names the file, the field and what is allowed. ``seed``
+        replaces the file's (one recipe, several seeds)."""
         try:
             raw = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:
@@ -102,6 +117,8 @@ class DaggerRecipe:
             train = TrainSettings(**raw.pop("train", {}))
         except TypeError as exc:
             raise ValueError(f"{path}: rounds / train: {exc}") from exc
+        if seed is not None:
+            raw["seed"] = seed
         recipe = cls(**raw, rounds=rounds, train=train)
         recipe.validate(path)
         return recipe
@@ -129,17 +146,24 @@ class DaggerRecipe:
             )
         if self.eval_scenes < 1 or self.workers < 1 or self.train.first_steps < 1:
             raise ValueError(f"{path}: eval_scenes, workers and train.first_steps must be >= 1")
+        from lerobot.policies.act.configuration_act import ACTConfig
+
         from .demos.planners import LABEL_REACH
         from .policies.genh2r.configuration_genh2r import GenH2RConfig
 
+        if not isinstance(self.act_by_label, bool):
+            raise ValueError(f"{path}: act_by_label must be true or false, got {self.act_by_label!r}")
         if self.label_reach not in LABEL_REACH:
             raise ValueError(
                 f"{path}: label_reach must be one of {list(LABEL_REACH)}, got {self.label_reach!r}"
             )
-        allowed = {f.name for f in fields(GenH2RConfig)}
+        learners = {"genh2r": GenH2RConfig, "act": ACTConfig}  # what the rounds train and roll out
+        if self.policy not in learners:
+            raise ValueError(f"{path}: policy must be one of {list(learners)}, got {self.policy!r}")
+        allowed = {f.name for f in fields(learners[self.policy])}
         unknown = sorted(set(self.train.policy) - allowed)
         if unknown:
-            raise ValueError(f"{path}: train.policy: unknown genh2r policy field(s) {unknown}")
+            raise ValueError(f"{path}: train.policy: unknown {self.policy} policy field(s) {unknown}")
         if self.eval_start < 0:
             raise ValueError(f"{path}: eval_start must be >= 0, got {self.eval_start}")
         trained_end = sum(self.scene_range(len(self.rounds)))
@@ -175,40 +199,90 @@ class PolicyDriverSpec:
         return PolicyDriver(self, env)
 
 
-_POLICIES: dict[str, object] = {}  # per worker process: checkpoint -> loaded policy
+@dataclass(frozen=True)
+class LoadedPolicy:
+    """A checkpoint as a driver runs it. ``preprocess`` is None for genh2r, whose network batch is built
+    from the raw cloud and state (its processors pass them through); LeRobot's own policies normalise."""
+
+    policy: object
+    preprocess: object | None = None
+    postprocess: object | None = None
+
+
+def load_policy(checkpoint: str) -> LoadedPolicy:
+    """The policy of a ``lerobot-train`` pretrained folder, in eval mode on the CPU, with its processors."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    from .policies.genh2r.modeling_genh2r import GenH2RPolicy
+
+    cfg = PreTrainedConfig.from_pretrained(checkpoint)
+    cfg.device = "cpu"
+    if cfg.type == "genh2r":
+        return LoadedPolicy(GenH2RPolicy.from_pretrained(checkpoint, config=cfg).eval())
+    policy = get_policy_class(cfg.type).from_pretrained(checkpoint, config=cfg).eval()
+    pre, post = make_pre_post_processors(
+        cfg, pretrained_path=checkpoint, preprocessor_overrides={"device_processor": {"device": "cpu"}}
+    )
+    return LoadedPolicy(policy, pre, post)
+
+
+_POLICIES: dict[str, LoadedPolicy] = {}  # per worker process: checkpoint -> loaded policy
 
 
 class PolicyDriver:
     """The policy's action each step (through ``select_action``, as ``lerobot-eval`` runs it), or the
-    expert's label with probability ``beta``; the close is always left to the policy's grasp rule."""
+    expert's label with probability ``beta``. The close is always the policy's: genh2r's grasp rule, or
+    the first gripper command below half open of a policy that outputs the gripper (ACT), the env's own
+    close time; after it the expert labels no more."""
 
     def __init__(self, spec: PolicyDriverSpec, env):
-        from .policies.genh2r.modeling_genh2r import GenH2RPolicy
-
         if spec.checkpoint not in _POLICIES:
             _POLICIES.clear()
-            _POLICIES[spec.checkpoint] = GenH2RPolicy.from_pretrained(spec.checkpoint).eval()
-        self.spec, self.env, self.policy = spec, env, _POLICIES[spec.checkpoint]
+            _POLICIES[spec.checkpoint] = load_policy(spec.checkpoint)
+        self.spec, self.env, self.loaded = spec, env, _POLICIES[spec.checkpoint]
+        self.policy = self.loaded.policy
         self.rng: np.random.Generator | None = None  # per episode, from the seed and the scene (start)
+        self._commanded_close = False
 
     def start(self, scene_index: int) -> None:
         self.policy.reset()
         self.rng = np.random.default_rng([self.spec.seed, scene_index])
+        self._commanded_close = False
 
-    def act(self, obs: dict, label: np.ndarray | None, phase: str) -> np.ndarray:
+    def policy_action(self, obs: dict) -> np.ndarray:
+        """The policy's own 7D action from the env's observation."""
+        import torch
+        from lerobot.utils.constants import OBS_ENV_STATE, OBS_STATE
+
         from .observation import policy_observation
         from .policies.genh2r.processor_genh2r import network_batch
 
         seen = policy_observation(self.env, obs)
-        action = self.policy.select_action(network_batch(seen["pointcloud"], seen["agent_pos"]))[0].numpy()
+        if self.loaded.preprocess is None:
+            return self.policy.select_action(network_batch(seen["pointcloud"], seen["agent_pos"]))[0].numpy()
+        batch = {
+            OBS_STATE: torch.from_numpy(seen["agent_pos"])[None],
+            OBS_ENV_STATE: torch.from_numpy(seen["environment_state"])[None],
+            "task": [""],
+        }
+        with torch.inference_mode():
+            action = self.policy.select_action(self.loaded.preprocess(batch))
+        return self.loaded.postprocess(action)[0].cpu().numpy().astype(np.float32)
+
+    def act(self, obs: dict, label: np.ndarray | None, phase: str) -> np.ndarray:
+        action = self.policy_action(obs)
         take_expert = self.rng.random() < self.spec.beta  # drawn every step: the draws do not shift
         if label is None or self.closed or phase == "close" or not take_expert:
+            self._commanded_close = self._commanded_close or bool(action[6] < 0)
             return action
         return np.asarray(label, np.float32)
 
     @property
     def closed(self) -> bool:
-        return self.policy.grasp_started(0)
+        if self.loaded.preprocess is None:
+            return self.policy.grasp_started(0)
+        return self._commanded_close
 
 
 # ----------------------------------------------------------------------------------------- the run
@@ -228,7 +302,9 @@ class DaggerRun:
         if path.exists():
             state = json.loads(path.read_text())
             # a field added since the run started reads as its default there
-            defaults = DaggerRecipe().to_dict()
+            from .demos.generate import RECORDED_BEFORE_FIELD
+
+            defaults = DaggerRecipe().to_dict() | RECORDED_BEFORE_FIELD
             added = {k: defaults[k] for k in defaults.keys() - state["recipe"].keys()}
             recorded = {**added, **state["recipe"]}
             recorded["train"] = {**defaults["train"], **recorded["train"]}
@@ -280,6 +356,7 @@ class DaggerRun:
             labels="replan",
             label_lead=r.label_lead,
             label_reach=r.label_reach,
+            act_by_label=r.act_by_label,  # one dataset, one recipe (a driven round's expert only labels)
             driver=driver,
             dagger_round=k,
         )
@@ -293,20 +370,38 @@ class DaggerRun:
         self._stage(f"data_round_{k}", marker, work)
 
     def train(self, k: int) -> None:
-        from .reproduce.commands import lerobot_train_args
+        from .reproduce.commands import baseline_args, lerobot_train_args, state_only_args
 
         r, t = self.recipe, self.recipe.train
+        if not (self.dataset / "meta" / "info.json").exists():  # round 0 keeps the expert's successes only
+            start, count = r.scene_range(0)
+            raise RuntimeError(
+                f"{self.dataset}: no episode to train on: the expert succeeded on none of {r.split} scenes "
+                f"{start}-{start + count - 1} (round 0 keeps its successes only; "
+                f"{self.out / 'data' / 'round_0.json'} has the outcomes); raise expert_scenes in the recipe"
+            )
         out = self.out / "train" / f"round_{k}"
         steps = t.first_steps if k == 0 else r.rounds[k - 1].steps
         peak = t.peak_lr if k == 0 else t.round_lr
-        policy = ["--policy.type=genh2r"] if k == 0 else [f"--policy.path={self.checkpoint(k - 1)}"]
+        if k > 0:
+            policy = [f"--policy.path={self.checkpoint(k - 1)}"]
+        elif r.policy == "genh2r":
+            policy = ["--policy.type=genh2r"]
+        else:  # the settings the baselines train with (the recipe's schedule below replaces their lr)
+            policy = baseline_args(r.policy, steps)
         policy += t.policy_args()
+        # LeRobot's own policies read no point cloud: they train on a copy without it (as genh2r-reproduce's)
+        data = self.dataset if r.policy == "genh2r" else self.out / STATE_ONLY_DATASET
         args = lerobot_train_args(
-            self.bin, self.dataset, policy, self.device, steps, t.batch_size, out, r.seed + k, t.num_workers
+            self.bin, data, policy, self.device, steps, t.batch_size, out, r.seed + k, t.num_workers
         )
         args += cosine_schedule_args(steps, peak, t.decay_lr)
 
         def work():
+            if data != self.dataset:  # the whole dataset as it stands after this round's episodes
+                if data.exists():
+                    shutil.rmtree(data)
+                _run(state_only_args(self.bin, self.dataset, data), self.out / "logs" / f"state_only_{k}.log")
             if out.exists():
                 shutil.rmtree(out)  # an interrupted training starts again (lerobot-train refuses a full dir)
             _run(args, self.out / "logs" / f"train_round_{k}.log")
@@ -329,7 +424,7 @@ class DaggerRun:
                 shutil.rmtree(out)
             _run(args, self.out / "logs" / f"eval_round_{k}.log")
 
-        self._stage(f"eval_round_{k}", out / "genh2r_metrics.json", work)
+        self._stage(f"eval_round_{k}", out / METRICS_FILE, work)
 
     def run(self) -> list[dict]:
         points: list[dict] = []
@@ -346,7 +441,7 @@ class DaggerRun:
         for k in range(len(self.recipe.rounds) + 1):
             for stage in (f"data_round_{k}", f"train_round_{k}", f"eval_round_{k}"):
                 wall += self.state["stages"].get(stage, {}).get("wall_s", 0.0)
-            metrics = self.out / "eval" / f"round_{k}" / "genh2r_metrics.json"
+            metrics = self.out / "eval" / f"round_{k}" / METRICS_FILE
             if not metrics.exists():
                 break
             m = json.loads(metrics.read_text())
@@ -376,8 +471,7 @@ def cosine_schedule_args(steps: int, peak_lr: float, decay_lr: float) -> list[st
 
 
 def _metric_summary(m: dict) -> dict:
-    keys = ("success_rate", "average_success", "hand_contact_rate", "drop_rate", "timeout_rate")
-    return {k: m.get(k) for k in keys}
+    return {k: m.get(k) for k in CURVE_RATES}
 
 
 def _run(args: list[str], log_path: Path) -> None:
@@ -418,6 +512,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--device", default="cpu")
     p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="replaces the recipe's seed (the beta draws and lerobot-train's seed; the scenes and their DART "
+        "noise are the split's, the same for every seed): one recipe, several seeds; the run records it",
+    )
+    p.add_argument(
         "--ship",
         type=Path,
         default=None,
@@ -425,7 +526,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     a = p.parse_args(argv)
     try:
-        recipe = DaggerRecipe.load(a.recipe)
+        recipe = DaggerRecipe.load(a.recipe, a.seed)
         run = DaggerRun(recipe, a.out, a.device)
     except ValueError as exc:
         p.error(str(exc))
@@ -480,6 +581,8 @@ def ship(run_dir: Path, dest: Path, recipe_path: str) -> Path:
     run_dir, dest = Path(run_dir), Path(dest)
     state = json.loads((run_dir / STATE_FILE).read_text())
     recipe = state["recipe"]
+    if recipe.get("policy", "genh2r") != "genh2r":
+        raise ValueError(f"{run_dir / STATE_FILE}: policy {recipe['policy']!r}; --ship is for genh2r runs")
     last = len(recipe["rounds"])
     source = run_dir / "train" / f"round_{last}" / "checkpoints" / "last" / "pretrained_model"
     if not (source / "model.safetensors").exists():

@@ -31,13 +31,12 @@ from lerobot.envs.utils import NEW_ROLLOUT_OPTION, freeze_after_episode_end
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
 
 from . import lerobot_compat
-from .constants import CONTROL_DT, ENV_ID, OBS_POINTCLOUD, TASK
+from .constants import CONTROL_DT, ENV_ID, METRICS_FILE, OBS_POINTCLOUD, TASK
 from .geometry import ACTION_DIM, MAX_DELTA_POS, MAX_DELTA_ROT
 from .observation import ENV_STATE_DIM, STATE_DIM, policy_observation
 
 log = logging.getLogger("genh2r.lerobot_env")
 
-METRICS_FILE = "genh2r_metrics.json"
 CURVE_FILE = "genh2r_success_curve.png"
 ACTION_LOW = np.array([-MAX_DELTA_POS] * 3 + [-MAX_DELTA_ROT] * 3 + [-1.0], np.float32)
 

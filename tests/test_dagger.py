@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -47,11 +50,20 @@ def test_a_bad_recipe_names_the_file_and_the_field(tmp_path):
         DaggerRecipe.load(_write(tmp_path, train={"policy": {"near_weight": 4.0}}))
     weighted = DaggerRecipe.load(_write(tmp_path, train={"policy": {"near_object_weight": 4.0}}))
     assert weighted.train.policy_args() == ["--policy.near_object_weight=4.0"]
+    with pytest.raises(ValueError, match=r"recipe\.json: act_by_label must be true or false, got 'yes'"):
+        DaggerRecipe.load(_write(tmp_path, act_by_label="yes"))
+    assert DaggerRecipe.load(_write(tmp_path, act_by_label=True, label_reach="clear")).act_by_label
+    with pytest.raises(
+        ValueError, match=r"recipe\.json: policy must be one of \['genh2r', 'act'\], got 'pi0'"
+    ):
+        DaggerRecipe.load(_write(tmp_path, policy="pi0"))
+    with pytest.raises(ValueError, match=r"train\.policy: unknown act policy field\(s\) \['use_flow'\]"):
+        DaggerRecipe.load(_write(tmp_path, policy="act", train={"policy": {"use_flow": True}}))
+    act = DaggerRecipe.load(_write(tmp_path, policy="act", train={"policy": {"kl_weight": 5.0}}))
+    assert act.train.policy_args() == ["--policy.kl_weight=5.0"]
 
 
 def test_the_shipped_recipes_load():
-    from pathlib import Path
-
     recipes = sorted((Path(__file__).parents[1] / "datasets").glob("dagger_*.json"))
     assert recipes
     for path in recipes:
@@ -67,6 +79,74 @@ def _random_checkpoint(path) -> str:
     torch.manual_seed(0)
     GenH2RPolicy(handover_config()).save_pretrained(path)
     return str(path)
+
+
+def _act_checkpoint(path, gripper_mean: float) -> str:
+    """An untrained small ACT with its processors, saved as lerobot-train saves a pretrained folder; its
+    gripper output unnormalises to about ``gripper_mean``."""
+    import torch
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+
+    from genh2r_plugin.geometry import ACTION_DIM
+    from genh2r_plugin.observation import ENV_STATE_DIM, STATE_DIM
+
+    torch.manual_seed(0)
+    dims = {OBS_STATE: STATE_DIM, OBS_ENV_STATE: ENV_STATE_DIM, ACTION: ACTION_DIM}
+    cfg = ACTConfig(
+        input_features={
+            OBS_STATE: PolicyFeature(FeatureType.STATE, (STATE_DIM,)),
+            OBS_ENV_STATE: PolicyFeature(FeatureType.ENV, (ENV_STATE_DIM,)),
+        },
+        output_features={ACTION: PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))},
+        chunk_size=4,
+        n_action_steps=1,
+        dim_model=32,
+        dim_feedforward=64,
+        n_heads=2,
+        n_encoder_layers=1,
+        n_decoder_layers=1,
+        use_vae=False,
+        device="cpu",
+    )
+    stats = {k: {"mean": torch.zeros(d), "std": torch.ones(d)} for k, d in dims.items()}
+    stats[ACTION]["mean"][6], stats[ACTION]["std"][6] = gripper_mean, 1e-3
+    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
+    for part in (ACTPolicy(cfg), pre, post):
+        part.save_pretrained(path)
+    return str(path)
+
+
+def test_an_act_checkpoint_drives_from_privileged_state(tmp_path):
+    """LeRobot's ACT drives a round as genh2r does, from the robot state and the object and hand poses
+    through its own processors; beta mixes in the expert's label; its first close command it executes
+    is the close (the env's rule), after which a round labels no more."""
+    import gymnasium as gym
+
+    from genh2r_plugin.constants import ENV_ID
+
+    env = gym.make(ENV_ID, split="simple_train", camera="raycast")
+    obs, _ = env.reset(options={"scene_index": 0})
+    label = np.array([0.01, 0, 0, 0, 0, 0, 1], np.float32)
+    open_act = PolicyDriverSpec(_act_checkpoint(tmp_path / "open", 1.0), beta=0.0, seed=0).make(env)
+    open_act.start(0)
+    action = open_act.act(obs, label, "reach")
+    assert action.shape == (7,) and np.isfinite(action).all() and not np.allclose(action, label)
+    assert abs(action[6] - 1.0) < 0.05 and not open_act.closed
+    closing = _act_checkpoint(tmp_path / "closing", -1.0)
+    expert = PolicyDriverSpec(closing, beta=1.0, seed=0).make(env)
+    expert.start(0)
+    np.testing.assert_array_equal(expert.act(obs, label, "reach"), label)
+    assert not expert.closed  # its close command was not executed: the expert's label was
+    own = PolicyDriverSpec(closing, beta=0.0, seed=0).make(env)
+    own.start(0)
+    assert own.act(obs, label, "reach")[6] < 0 and own.closed
+    own.start(1)
+    assert not own.closed  # a new episode
+    env.close()
 
 
 @pytest.mark.slow  # a minute or more: the full suite runs it (README), the inner loop not
@@ -114,8 +194,13 @@ def test_a_driven_round_labels_every_frame_with_the_expert_and_is_deterministic(
 def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     """Round 0 (expert), one driven round, each trained with lerobot-train and evaluated with lerobot-eval
     (real processes); run again, nothing is redone; a changed recipe is refused."""
+    too_few = DaggerRecipe(expert_scenes=2, train=TrainSettings(batch_size=4, first_steps=2, num_workers=0))
+    with pytest.raises(
+        RuntimeError, match=r"no episode to train on: .* simple_train scenes 0-1 .* expert_scenes"
+    ):
+        DaggerRun(too_few, tmp_path / "few").run()  # the version-5 expert fails on scenes 0 and 1
     recipe = DaggerRecipe(
-        expert_scenes=2,
+        expert_scenes=3,
         rounds=(DaggerRound(scenes=1, beta=0.5, steps=2),),
         train=TrainSettings(batch_size=4, first_steps=2, num_workers=0),
         eval_scenes=1,
@@ -130,8 +215,63 @@ def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     again = DaggerRun(recipe, tmp_path / "run")
     again.run()
     assert again.state["stages"] == stages  # every stage was found done
+    # the comparison table reads the finished run: its frames, the driven round's share, the steps
+    table = tmp_path / "table"
+    script = Path(__file__).parents[1] / "scripts" / "dagger_table.py"
+    subprocess.run(
+        [sys.executable, str(script), "--run", f"DAgger={tmp_path / 'run'}", "--out", str(table)], check=True
+    )
+    (row,) = json.loads(table.with_suffix(".json").read_text())
+    frames = json.loads((tmp_path / "run" / "dataset" / "meta" / "info.json").read_text())["total_frames"]
+    assert (row["labelled_frames"], row["train_steps"]) == (frames, 4)
+    assert 0 < row["driven_frames"] < frames and row["tuning"]["success_rate"] == curve[-1]["success_rate"]
+    assert table.with_suffix(".png").exists() and "| DAgger | 1000 |" in table.with_suffix(".md").read_text()
     with pytest.raises(ValueError, match="recipe differs"):
         DaggerRun(replace(recipe, seed=1), tmp_path / "run")
+
+
+@pytest.mark.slow
+def test_an_act_dagger_run_trains_on_the_state_only_copy_and_drives_its_round(tmp_path):
+    """LeRobot's ACT as the learner of the same loop (real lerobot-edit-dataset and lerobot-train
+    processes): each round trains on the whole dataset without its point cloud, and the
+    driven round's episodes are ACT's, labelled by the expert."""
+    recipe = DaggerRecipe(
+        expert_scenes=3,
+        policy="act",
+        rounds=(DaggerRound(scenes=1, beta=0.0, steps=1),),
+        train=TrainSettings(
+            batch_size=4, first_steps=1, num_workers=0, policy={"dim_model": 32, "dim_feedforward": 64}
+        ),
+        eval_scenes=1,
+        workers=1,
+    )
+    run = DaggerRun(recipe, tmp_path / "run")
+    for k in (0, 1):  # lerobot-eval of an ACT checkpoint: tests/test_lerobot_e2e.py
+        run.generate(k)
+        run.train(k)
+    full = json.loads((tmp_path / "run" / "dataset" / "meta" / "info.json").read_text())
+    state_only = json.loads((tmp_path / "run" / "dataset_state" / "meta" / "info.json").read_text())
+    assert state_only["total_frames"] == full["total_frames"]  # remade after round 1's episodes
+    assert (
+        "observation.pointcloud" in full["features"]
+        and "observation.pointcloud" not in state_only["features"]
+    )
+    config = json.loads((run.checkpoint(1) / "config.json").read_text())
+    assert (config["type"], config["dim_model"]) == ("act", 32)
+    meta = json.loads((tmp_path / "run" / "dataset" / "meta" / "genh2r_episodes.json").read_text())
+    assert [e["dagger_round"] for e in meta][-1] == 1
+
+
+def test_a_seed_replaces_the_recipes_and_the_run_records_it(tmp_path):
+    path = tmp_path / "recipe.json"
+    path.write_text(json.dumps({"expert_scenes": 2, "seed": 7}))
+    assert DaggerRecipe.load(path).seed == 7
+    seeded = DaggerRecipe.load(path, seed=1001)
+    assert seeded == replace(DaggerRecipe.load(path), seed=1001)
+    DaggerRun(seeded, tmp_path / "run")._save()
+    assert json.loads((tmp_path / "run" / "dagger_state.json").read_text())["recipe"]["seed"] == 1001
+    with pytest.raises(ValueError, match="recipe differs"):
+        DaggerRun(DaggerRecipe.load(path), tmp_path / "run")  # resuming needs the same seed
 
 
 def test_a_recorded_recipe_is_recognised_and_a_changed_one_refused(tmp_path):

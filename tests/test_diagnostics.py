@@ -163,8 +163,11 @@ def test_rollout_grasp_rule_and_memoryless_probes(replan_dataset, tmp_path):
     (rollout,) = json.loads((tmp_path / "r.json").read_text())["rollouts"]
     assert np.isfinite(rollout["open_loop"]["action_error"]) and rollout["closed_loop"]["tcp_gap"]
     assert (tmp_path / "r_tcp_gap.png").exists()
-    main(["grasp-rule", "--split", "simple_train", "--scenes", "1", "--out", str(tmp_path / "g.json")])
+    rule = ["--start", "2", "--grasp-min-points", "40"]
+    main(["grasp-rule", "--split", "simple_train", "--scenes", "1", *rule, "--out", str(tmp_path / "g.json")])
     grasp = json.loads((tmp_path / "g.json").read_text())
     assert set(grasp["summary"]) == {"expert alone", "expert + policy's grasp rule"}
+    assert grasp["closing_region"]["min_points"] == 40
+    assert [e["scene_index"] for e in grasp["episodes"]["expert alone"]] == [2]
     main(["memoryless", "--split", "simple_train", "--scenes", "0", "1", "--out", str(tmp_path / "m.json")])
     assert json.loads((tmp_path / "m.json").read_text())["metrics"]["num_episodes"] == 1

@@ -16,7 +16,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from genh2r_plugin.reproduce.stages import POINT_CLOUD_FEATURES, Pipeline, state_only_demos
+from genh2r_plugin.reproduce.commands import POINT_CLOUD_FEATURES
+from genh2r_plugin.reproduce.stages import Pipeline, state_only_demos
 
 BIN = Path(sys.executable).parent  # the console scripts of the environment running the tests
 

@@ -65,15 +65,16 @@ def run_episode(env, scene: int, planner: str, policy: ExpertDrivenPolicy | None
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--split", default="simple_test")
-    ap.add_argument("--scenes", type=int, default=24, help="scenes 0..N-1 of the split")
+    ap.add_argument("--scenes", type=int, default=24, help="N scenes of the split, from --start")
+    ap.add_argument("--start", type=int, default=0, help="the first scene (tune on a training split's)")
     ap.add_argument("--planner", default="landmark", choices=PLANNERS)
     add_region_arguments(ap)
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/grasp_rule.json"))
 
 
 def run(a: argparse.Namespace) -> dict:
-    if a.scenes < 1:
-        raise ValueError(f"--scenes must be >= 1, got {a.scenes}")
+    if a.scenes < 1 or a.start < 0:
+        raise ValueError(f"--scenes must be >= 1 and --start >= 0, got {a.scenes} and {a.start}")
     import gymnasium as gym
     from tqdm import tqdm
 
@@ -83,11 +84,12 @@ def run(a: argparse.Namespace) -> dict:
     policy = ExpertDrivenPolicy(cfg).eval()
     rows = {}
     for name, driven in (("expert alone", None), ("expert + policy's grasp rule", policy)):
-        scenes = tqdm(range(a.scenes), desc=name, unit="scene")
+        scenes = tqdm(range(a.start, a.start + a.scenes), desc=name, unit="scene")
         rows[name] = [run_episode(env, s, a.planner, driven) for s in scenes]
     env.close()
     print(
-        f"\n{a.planner} on {a.scenes} {a.split} scenes; closing region z {cfg.closing_region_z}, "
+        f"\n{a.planner} on {a.split} scenes {a.start}-{a.start + a.scenes - 1}; "
+        f"closing region z {cfg.closing_region_z}, "
         f"|y| < {cfg.closing_region_half_y}, |x| < {cfg.closing_region_half_x}, {cfg.grasp_min_points} points"
     )
     print(f"{'':>30}" + "".join(f"{o:>14}" for o in OUTCOMES))
@@ -100,6 +102,7 @@ def run(a: argparse.Namespace) -> dict:
         "split": a.split,
         "planner": a.planner,
         "scenes": a.scenes,
+        "start": a.start,
         "closing_region": closing_region(cfg),
         "summary": summary,
         "episodes": rows,

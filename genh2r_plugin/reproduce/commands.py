@@ -8,6 +8,8 @@ import json
 import subprocess
 from pathlib import Path
 
+from ..constants import FUTURE_OBJECT_POSES, OBS_POINTCLOUD, PAST_OBJECT_MOTION
+
 
 def lerobot_train_args(
     bin_dir: Path,
@@ -64,6 +66,24 @@ def lerobot_eval_args(
         f"--eval.n_episodes={episodes}",
         f"--eval.batch_size={min(workers, episodes)}",
         f"--output_dir={out}",
+    ]
+
+
+# what only genh2r reads: LeRobot's ACT and diffusion read observation.state and environment_state
+POINT_CLOUD_FEATURES = (OBS_POINTCLOUD, FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION)
+
+
+def state_only_args(bin_dir: Path, data: Path, out: Path) -> list[str]:
+    """``lerobot-edit-dataset`` copying ``data`` to ``out`` without the point-cloud columns, for LeRobot's
+    own policies (their reader would convert the 1024 x 4 cloud of every frame a sample queries)."""
+    return [
+        str(bin_dir / "lerobot-edit-dataset"),
+        f"--repo_id=local/{data.name}",
+        f"--root={data}",
+        f"--new_repo_id=local/{out.name}",
+        f"--new_root={out}",
+        "--operation.type=remove_feature",
+        f"--operation.feature_names={json.dumps(list(POINT_CLOUD_FEATURES))}",
     ]
 
 

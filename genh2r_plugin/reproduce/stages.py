@@ -12,9 +12,14 @@ import sys
 import time
 from pathlib import Path
 
-from ..constants import FUTURE_OBJECT_POSES, OBS_POINTCLOUD, PAST_OBJECT_MOTION
 from ..demos import EXPERT_VERSION
-from .commands import current_commit, lerobot_eval_args, lerobot_train_args, stage_settings
+from .commands import (
+    current_commit,
+    lerobot_eval_args,
+    lerobot_train_args,
+    stage_settings,
+    state_only_args,
+)
 from .plan import (
     SCALES,
     Scale,
@@ -291,10 +296,6 @@ def demo_root(p: Pipeline, scale: Scale, key: str, split: str | None = None) -> 
     return p.out / "data" / f"{split or scale.demo_split}_{key}"
 
 
-# what only genh2r reads: LeRobot's ACT and diffusion read observation.state and environment_state
-POINT_CLOUD_FEATURES = (OBS_POINTCLOUD, FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION)
-
-
 def state_only_demos(p: Pipeline, data: Path) -> Path:
     """A copy of ``data`` without the point cloud, written by ``lerobot-edit-dataset``, for the baselines.
 
@@ -310,16 +311,8 @@ def state_only_demos(p: Pipeline, data: Path) -> Path:
     if marker.exists() and json.loads(marker.read_text()).get("source") != source:
         log.info("stage %-32s made from other demonstrations: running it again", name)
         p.forget(name)
-    args = [
-        str(p.bin / "lerobot-edit-dataset"),
-        f"--repo_id=local/{data.name}",
-        f"--root={data}",
-        f"--new_repo_id=local/{out.name}",
-        f"--new_root={out}",
-        "--operation.type=remove_feature",
-        f"--operation.feature_names={json.dumps(list(POINT_CLOUD_FEATURES))}",
-    ]
-    p.stage(name, args, out / "meta" / "info.json", {"source": source}, clean=out)
+    done = out / "meta" / "info.json"
+    p.stage(name, state_only_args(p.bin, data, out), done, {"source": source}, clean=out)
     return out
 
 
