@@ -8,6 +8,8 @@ import re
 import shutil
 from pathlib import Path
 
+from ..constants import METRICS_FILE
+
 RECORD_DIR = "results_record"  # under --publish: what a run on another machine resumes from
 EXPERT_STAGES = ("demos_", "expert_")  # the stage markers of what the experts made (demonstrations, rows)
 
@@ -27,7 +29,7 @@ def _record_files(root: Path) -> list[Path]:
     episodes (small JSON files; no datasets, checkpoints or videos)."""
     patterns = (
         "stages/*.json",
-        "eval/*/genh2r_metrics.json",
+        f"eval/*/{METRICS_FILE}",
         "expert_eval/*/meta/genh2r_episodes.json",
         "imitation/*.json",
     )

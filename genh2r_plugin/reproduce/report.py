@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..constants import METRICS_FILE
 from .commands import current_commit
 from .plan import Scale, episodes_to_evaluate, evaluations, has_endpoints, no_endpoints_experts, plan_runs
 from .record import RECORD_DIR, copy_record, expert_versions
@@ -68,7 +69,7 @@ def imitation_errors(out: Path, name: str) -> dict | None:
 
 
 def eval_metrics(out: Path, name: str) -> dict | None:
-    path = out / "eval" / name / "genh2r_metrics.json"
+    path = out / "eval" / name / METRICS_FILE
     return json.loads(path.read_text()) if path.exists() else None
 
 

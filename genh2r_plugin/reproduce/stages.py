@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..constants import METRICS_FILE
 from ..demos import EXPERT_VERSION
 from .commands import (
     current_commit,
@@ -159,7 +160,7 @@ class Pipeline:
             lerobot_eval_args(
                 self.bin, model, self.device, split, episodes, self.workers, video_size, out, extra
             ),
-            out / "genh2r_metrics.json",
+            out / METRICS_FILE,
         )
         return out
 
@@ -232,7 +233,7 @@ def run(
             log.info("run %-34s recorded with other settings: training and evaluating again", r.name)
             for _, name in evals:
                 p.forget(f"eval_{name}")
-                (out / "eval" / name / "genh2r_metrics.json").unlink(missing_ok=True)
+                (out / "eval" / name / METRICS_FILE).unlink(missing_ok=True)
             p.forget(f"imitation_{r.name}")
             scored.unlink(missing_ok=True)
         elif all(eval_metrics(out, name) is not None for _, name in evals) and (
