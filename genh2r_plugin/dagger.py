@@ -546,11 +546,17 @@ library_name: lerobot
 tags: [genh2r, handover, point-cloud, maniskill, dagger]
 license: apache-2.0
 ---
-# {name}: the genh2r policy after {rounds} DAgger rounds on `{split}`
+# {name}: the genh2r policy, {made} on `{split}`
 
 The forecast-aided 4D point-cloud policy of GenH2R (`--policy.type=genh2r`, genh2r-lerobot), trained on a
 2-core CPU from nothing by `genh2r-dagger` with the recipe below: the landmark expert's demonstrations with
-state-based labels, then rounds of the policy driving and the expert labelling.
+state-based labels{then}.
+
+## Evaluated (scenes no training or tuning used)
+
+| evaluation | split | scenes | S | T (s) | AS | hand contact | drop | timeout |
+|---|---|---|---|---|---|---|---|---|
+{report_rows}
 
 ```bash
 lerobot-eval --policy.path=policies/genh2r/{name} --env.type=genh2r --env.split=simple_test \\
@@ -565,15 +571,30 @@ lerobot-eval --policy.path=policies/genh2r/{name} --env.type=genh2r --env.split=
 {recipe}
 ```
 
-## After each round (held out: `{eval_split}` scenes {first_eval}-{last_eval})
+## After each round (tuning: `{eval_split}` scenes {first_eval}-{last_eval})
 
 | round | wall time (min) | S | AS | hand contact | drop | timeout |
 |---|---|---|---|---|---|---|
 {curve_rows}
 
-The reported results on 100 scenes of each test split are in the project's `docs/results.md`
-("DAgger on the CPU recipe").
+How it compares with the project's other checkpoints: `docs/results_dagger.md`.
 """
+
+
+def report_rows(run_dir: Path) -> str:
+    """The card's table: each ``lerobot-eval --output_dir=RUN/eval_NAME`` of the run's last checkpoint."""
+    rows = []
+    for path in sorted(Path(run_dir).glob(f"eval_*/{METRICS_FILE}")):
+        m = json.loads(path.read_text())
+        env, n = m["env"], m["num_episodes"]
+        first = int(env.get("scene_start", 0))
+        time_s = "" if m["mean_success_time"] is None else f"{m['mean_success_time']:.2f}"
+        rows.append(
+            f"| {path.parent.name} | {env['split']} | {first}-{first + n - 1} | {m['success_rate']:.1f} | "
+            f"{time_s} | {m['average_success']:.1f} | {m['hand_contact_rate']:.1f} | {m['drop_rate']:.1f} | "
+            f"{m['timeout_rate']:.1f} |"
+        )
+    return "\n".join(rows) or "| not evaluated yet | | | | | | | | |"
 
 
 def ship(run_dir: Path, dest: Path, recipe_path: str) -> Path:
@@ -603,7 +624,9 @@ def ship(run_dir: Path, dest: Path, recipe_path: str) -> Path:
     (dest / "README.md").write_text(
         MODEL_CARD.format(
             name=dest.name,
-            rounds=last,
+            made=f"after {last} DAgger rounds" if last else "trained on the expert's demonstrations",
+            then=", then rounds of the policy driving and the expert labelling" if last else "",
+            report_rows=report_rows(run_dir),
             split=recipe["split"],
             recipe_path=recipe_path,
             commit=commit or "unknown",

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from genh2r_plugin.dagger import DaggerRecipe, DaggerRound, DaggerRun, PolicyDriverSpec, TrainSettings
+from genh2r_plugin.dagger import DaggerRecipe, DaggerRound, DaggerRun, PolicyDriverSpec, TrainSettings, ship
 from genh2r_plugin.demos.generate import GenerateConfig, generate
+from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
 
 
 def _write(tmp_path, **fields) -> object:
@@ -228,6 +229,15 @@ def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     assert table.with_suffix(".png").exists() and "| DAgger | 1000 |" in table.with_suffix(".md").read_text()
     with pytest.raises(ValueError, match="recipe differs"):
         DaggerRun(replace(recipe, seed=1), tmp_path / "run")
+    # shipped: LeRobot's pretrained folder of the last round, with a card holding the run's evaluations
+    shutil.copytree(tmp_path / "run" / "eval" / "round_1", tmp_path / "run" / "eval_simple_test")
+    shipped = ship(tmp_path / "run", tmp_path / "policies" / "tiny", "a_recipe.json")
+    assert {"config.json", "model.safetensors", "README.md"} <= {f.name for f in shipped.iterdir()}
+    assert not (shipped / "train_config.json").exists()
+    card = (shipped / "README.md").read_text()
+    assert "after 1 DAgger rounds" in card and "`genh2r-dagger --recipe a_recipe.json" in card
+    assert f"| eval_simple_test | simple_test | 0-0 | {curve[-1]['success_rate']:.1f} |" in card
+    GenH2RPolicy.from_pretrained(shipped)
 
 
 @pytest.mark.slow

@@ -179,6 +179,32 @@ def test_grasp_rule_closes_then_retreats_and_carries():
     assert policy.select_action(_single_frame(_batch(b=2)))[1, 6] == 1  # reset forgets the grasp
 
 
+@pytest.mark.parametrize("still", [True, False])
+def test_the_stillness_gated_region_closes_only_a_policy_that_has_stopped(still):
+    """Object points 2 mm ahead of the fingertips: outside a deep closing region (z < -5 mm), inside the
+    stillness-gated one. The rule closes there only when the commanded step is under still_translation."""
+    cfg = _config(closing_region_z=(-0.045, -0.005), still_region_z=(-0.045, 0.01), still_translation=0.005)
+    policy = GenH2RPolicy(cfg)
+    step = torch.tensor([[0.0, 0.0, 0.002 if still else 0.02, 0.0, 0.0, 0.0]])
+    policy.network_action = lambda *args: step
+    frame = _single_frame(_batch(b=1))
+    frame["observation.pointcloud"][0, :60, :3] = torch.tensor([0.0, 0.0, 0.002])
+    first = policy.select_action(frame)
+    assert first[0, 6] == (-1 if still else 1)
+    if not still:
+        torch.testing.assert_close(first[0, :6], step[0])  # it keeps moving in with an open gripper
+    unset = GenH2RPolicy(_config(closing_region_z=(-0.045, -0.005)))
+    unset.network_action = lambda *args: torch.zeros(1, 6)
+    assert unset.select_action(frame)[0, 6] == 1  # without the gated region: stopped or not, no close
+
+
+def test_the_closing_regions_are_checked():
+    with pytest.raises(ValueError, match="still_region_z must be"):
+        _config(still_region_z=(0.01, -0.045))
+    with pytest.raises(ValueError, match="still_translation must be in"):
+        _config(still_translation=0.0)
+
+
 def test_the_carry_goes_around_the_hand_the_policy_last_saw():
     cfg = _config()
     policy = GenH2RPolicy(cfg)

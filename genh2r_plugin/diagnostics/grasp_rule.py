@@ -69,6 +69,11 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--start", type=int, default=0, help="the first scene (tune on a training split's)")
     ap.add_argument("--planner", default="landmark", choices=PLANNERS)
     add_region_arguments(ap)
+    ap.add_argument(
+        "--no-expert-alone",
+        action="store_true",
+        help="only the rule's episodes (the expert's own on the same scenes are in an earlier report)",
+    )
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/grasp_rule.json"))
 
 
@@ -83,7 +88,8 @@ def run(a: argparse.Namespace) -> dict:
     env = gym.make(ENV_ID, split=a.split, camera="raycast", num_points=NUM_POINTS)
     policy = ExpertDrivenPolicy(cfg).eval()
     rows = {}
-    for name, driven in (("expert alone", None), ("expert + policy's grasp rule", policy)):
+    arms = (("expert alone", None), ("expert + policy's grasp rule", policy))
+    for name, driven in arms[1:] if a.no_expert_alone else arms:
         scenes = tqdm(range(a.start, a.start + a.scenes), desc=name, unit="scene")
         rows[name] = [run_episode(env, s, a.planner, driven) for s in scenes]
     env.close()
@@ -91,6 +97,11 @@ def run(a: argparse.Namespace) -> dict:
         f"\n{a.planner} on {a.split} scenes {a.start}-{a.start + a.scenes - 1}; "
         f"closing region z {cfg.closing_region_z}, "
         f"|y| < {cfg.closing_region_half_y}, |x| < {cfg.closing_region_half_x}, {cfg.grasp_min_points} points"
+        + (
+            f"; or z {cfg.still_region_z} once a step moves under {cfg.still_translation} m"
+            if cfg.still_region_z is not None
+            else ""
+        )
     )
     print(f"{'':>30}" + "".join(f"{o:>14}" for o in OUTCOMES))
     summary = {}

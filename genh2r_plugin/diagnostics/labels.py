@@ -86,6 +86,8 @@ def closing_region(cfg: GenH2RConfig) -> dict:
         "half_y": cfg.closing_region_half_y,
         "half_x": cfg.closing_region_half_x,
         "min_points": cfg.grasp_min_points,
+        "still_z": None if cfg.still_region_z is None else list(cfg.still_region_z),
+        "still_translation": cfg.still_translation,
     }
 
 
@@ -93,6 +95,14 @@ def add_region_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--closing-region-z", type=float, nargs=2, metavar=("LO", "HI"), help="metres, TCP frame")
     ap.add_argument("--closing-region-half-y", type=float)
     ap.add_argument("--grasp-min-points", type=int, help="object points in the region that close the gripper")
+    ap.add_argument(
+        "--still-region-z",
+        type=float,
+        nargs=2,
+        metavar=("LO", "HI"),
+        help="the stillness-gated region (policy.still_region_z): it also closes once the motion is still",
+    )
+    ap.add_argument("--still-translation", type=float, help="metres a step: below it the motion is still")
 
 
 def region_config(a: argparse.Namespace, num_points: int = 1024) -> GenH2RConfig:
@@ -107,6 +117,10 @@ def region_config(a: argparse.Namespace, num_points: int = 1024) -> GenH2RConfig
         if a.grasp_min_points < 1:
             raise ValueError(f"--grasp-min-points must be >= 1, got {a.grasp_min_points}")
         region["grasp_min_points"] = a.grasp_min_points
+    if getattr(a, "still_region_z", None) is not None:
+        region["still_region_z"] = tuple(a.still_region_z)
+    if getattr(a, "still_translation", None) is not None:
+        region["still_translation"] = a.still_translation
     return handover_config(num_points, **region)
 
 

@@ -79,6 +79,13 @@ class GenH2RConfig(PreTrainedConfig):
     closing_region_z: tuple[float, float] = (-0.045, 0.01)
     closing_region_half_y: float = 0.04
     closing_region_half_x: float = 0.02
+    # The stillness-gated region (None: off): the rule also closes once this region holds grasp_min_points
+    # object points while the commanded translation is under ``still_translation`` metres, i.e. the policy
+    # has stopped with the object between the pads. Beside a deep ``closing_region_z`` (which fires only
+    # where the grasp holds, and often never: the camera sees few points there) it closes a policy that has
+    # arrived without closing one that is still pushing in (docs/results_dagger.md, section 10).
+    still_region_z: tuple[float, float] | None = None
+    still_translation: float = 0.005
     close_steps: int = 4
     retreat_steps: int = 3
     carry_step: float = 0.03
@@ -116,6 +123,15 @@ class GenH2RConfig(PreTrainedConfig):
             raise ValueError(
                 "policy.near_object_weight and policy.near_object_distance must be > 0, got "
                 f"{self.near_object_weight} and {self.near_object_distance}"
+            )
+        for name in ("closing_region_z", "still_region_z"):
+            z = getattr(self, name)
+            if z is not None and not (len(z) == 2 and z[0] < z[1]):
+                raise ValueError(f"policy.{name} must be [lo, hi] with lo < hi (metres, TCP frame), got {z}")
+        if not 0 < self.still_translation <= self.max_delta_pos:
+            raise ValueError(
+                f"policy.still_translation must be in (0, {self.max_delta_pos}] m, "
+                f"got {self.still_translation}"
             )
         if self.prediction_weight < 0:
             raise ValueError(f"policy.prediction_weight must be >= 0, got {self.prediction_weight}")

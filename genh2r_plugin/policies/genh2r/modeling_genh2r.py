@@ -80,14 +80,18 @@ def point_matching_distance(a: Tensor, b: Tensor, points: Tensor | None = None) 
     return (moved_a - transform(b, pts.expand(*b.shape[:-2], -1, -1))).abs().sum(-1).mean(-1)
 
 
-def closing_region_count(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
-    """(..., N, 5) network-layout clouds in the TCP frame -> (...) object points between the finger pads:
-    the grasp rule closes the gripper once there are ``cfg.grasp_min_points`` of them."""
+def closing_region_count(
+    pc: Tensor, cfg: GenH2RConfig, region_z: tuple[float, float] | None = None
+) -> Tensor:
+    """(..., N, 5) network-layout clouds in the TCP frame -> (...) object points between the finger pads
+    (along z ``region_z``, default ``cfg.closing_region_z``): the grasp rule closes the gripper once there
+    are ``cfg.grasp_min_points`` of them."""
+    lo, hi = cfg.closing_region_z if region_z is None else region_z
     x, y, z = pc[..., 0], pc[..., 1], pc[..., 2]
     inside = (
         (pc[..., 3] > 0)
-        & (z > cfg.closing_region_z[0])
-        & (z < cfg.closing_region_z[1])
+        & (z > lo)
+        & (z < hi)
         & (y.abs() < cfg.closing_region_half_y)
         & (x.abs() < cfg.closing_region_half_x)
     )
@@ -216,7 +220,6 @@ class GenH2RPolicy(PreTrainedPolicy):
             self._hand_seen = [None] * b
         self._remember_hand(pc, tcp)
         in_region = closing_region_count(pc, cfg) >= cfg.grasp_min_points
-        self._grasp_step[(self._grasp_step < 0) & in_region.cpu().numpy()] = 0
 
         seen = self._tracker.see(pc, tcp)
         past = past_tcp = flow = None
@@ -233,6 +236,10 @@ class GenH2RPolicy(PreTrainedPolicy):
             bound = cfg.max_delta_pos
             delta = torch.cat([(delta[:, :3] * cfg.translation_gain).clamp(-bound, bound), delta[:, 3:]], -1)
 
+        if cfg.still_region_z is not None:  # stopped with the object between the pads: close there too
+            still = delta[:, :3].norm(dim=-1) < cfg.still_translation
+            in_region |= still & (closing_region_count(pc, cfg, cfg.still_region_z) >= cfg.grasp_min_points)
+        self._grasp_step[(self._grasp_step < 0) & in_region.cpu().numpy()] = 0
         action = torch.cat([delta, torch.full_like(delta[:, :1], GRIPPER_OPEN)], -1)
         tcp_np = tcp.cpu().numpy().astype(np.float64)
         for i in np.flatnonzero(self._grasp_step >= 0):  # the grasp rule: close, retreat, carry (open loop)
