@@ -524,6 +524,13 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="after the run, copy its last checkpoint here with a model card (e.g. policies/genh2r/NAME)",
     )
+    p.add_argument(
+        "--ship-policy",
+        type=json.loads,
+        default=None,
+        help='with --ship: run-time policy fields set in the shipped config, e.g. \'{"still_region_z": '
+        "[-0.045, 0.01]}' (the grasp rule's; the card names them)",
+    )
     a = p.parse_args(argv)
     try:
         recipe = DaggerRecipe.load(a.recipe, a.seed)
@@ -532,7 +539,7 @@ def main(argv: list[str] | None = None) -> None:
         p.error(str(exc))
     print(json.dumps(run.run(), indent=1))
     if a.ship is not None:
-        print(f"shipped {ship(a.out, a.ship, str(a.recipe))}")
+        print(f"shipped {ship(a.out, a.ship, str(a.recipe), a.ship_policy)}")
 
 
 if __name__ == "__main__":
@@ -577,7 +584,7 @@ lerobot-eval --policy.path=policies/genh2r/{name} --env.type=genh2r --env.split=
 |---|---|---|---|---|---|---|
 {curve_rows}
 
-How it compares with the project's other checkpoints: `docs/results_dagger.md`.
+{run_time}How it compares with the project's other checkpoints: `docs/results_dagger.md`.
 """
 
 
@@ -597,8 +604,10 @@ def report_rows(run_dir: Path) -> str:
     return "\n".join(rows) or "| not evaluated yet | | | | | | | | |"
 
 
-def ship(run_dir: Path, dest: Path, recipe_path: str) -> Path:
-    """Copy a finished run's last checkpoint to ``dest`` (LeRobot's pretrained folder) with a model card."""
+def ship(run_dir: Path, dest: Path, recipe_path: str, run_time: dict | None = None) -> Path:
+    """Copy a finished run's last checkpoint to ``dest`` (LeRobot's pretrained folder) with a model card.
+    ``run_time``: policy fields that act only at run time (the grasp rule's, e.g. ``still_region_z``) set in
+    the shipped ``config.json``, as ``lerobot-eval --policy.<name>=`` sets them; the card names them."""
     run_dir, dest = Path(run_dir), Path(dest)
     state = json.loads((run_dir / STATE_FILE).read_text())
     recipe = state["recipe"]
@@ -611,6 +620,16 @@ def ship(run_dir: Path, dest: Path, recipe_path: str) -> Path:
     if dest.exists():
         shutil.rmtree(dest)
     shutil.copytree(source, dest, ignore=shutil.ignore_patterns("train_config.json"))
+    run_time = dict(run_time or {})
+    if run_time:
+        from .policies.genh2r.configuration_genh2r import GenH2RConfig
+
+        unknown = sorted(set(run_time) - {f.name for f in fields(GenH2RConfig)})
+        if unknown:
+            raise ValueError(f"--ship-policy: unknown genh2r policy field(s) {unknown}")
+        config = json.loads((dest / "config.json").read_text())
+        (dest / "config.json").write_text(json.dumps(config | run_time, indent=4))
+        GenH2RConfig.from_pretrained(dest)  # the values are checked as lerobot-eval will read them
     curve = json.loads((run_dir / CURVE_FILE).read_text())
     rows = "\n".join(
         f"| {p['round']} | {p['wall_min']:.0f} | {p['success_rate']:.1f} | {p['average_success']:.1f} | "
@@ -636,6 +655,11 @@ def ship(run_dir: Path, dest: Path, recipe_path: str) -> Path:
             first_eval=first_eval,
             last_eval=first_eval + recipe["eval_scenes"] - 1,
             curve_rows=rows,
+            run_time=(
+                f"Set at shipping, for run time only (as trained): `{json.dumps(run_time)}`.\n\n"
+                if run_time
+                else ""
+            ),
         )
     )
     return dest

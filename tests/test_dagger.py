@@ -231,13 +231,17 @@ def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
         DaggerRun(replace(recipe, seed=1), tmp_path / "run")
     # shipped: LeRobot's pretrained folder of the last round, with a card holding the run's evaluations
     shutil.copytree(tmp_path / "run" / "eval" / "round_1", tmp_path / "run" / "eval_simple_test")
-    shipped = ship(tmp_path / "run", tmp_path / "policies" / "tiny", "a_recipe.json")
+    with pytest.raises(ValueError, match=r"unknown genh2r policy field\(s\) \['no_such_field'\]"):
+        ship(tmp_path / "run", tmp_path / "policies" / "tiny", "a_recipe.json", {"no_such_field": 1})
+    still = {"still_region_z": [-0.045, 0.01]}
+    shipped = ship(tmp_path / "run", tmp_path / "policies" / "tiny", "a_recipe.json", still)
     assert {"config.json", "model.safetensors", "README.md"} <= {f.name for f in shipped.iterdir()}
     assert not (shipped / "train_config.json").exists()
     card = (shipped / "README.md").read_text()
     assert "after 1 DAgger rounds" in card and "`genh2r-dagger --recipe a_recipe.json" in card
     assert f"| eval_simple_test | simple_test | 0-0 | {curve[-1]['success_rate']:.1f} |" in card
-    GenH2RPolicy.from_pretrained(shipped)
+    assert json.dumps(still) in card
+    assert GenH2RPolicy.from_pretrained(shipped).config.still_region_z == (-0.045, 0.01)
 
 
 @pytest.mark.slow
