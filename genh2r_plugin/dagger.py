@@ -208,6 +208,10 @@ class LoadedPolicy:
     preprocess: object | None = None
     postprocess: object | None = None
 
+    @property
+    def is_genh2r(self) -> bool:
+        return self.preprocess is None
+
 
 def load_policy(checkpoint: str) -> LoadedPolicy:
     """The policy of a ``lerobot-train`` pretrained folder, in eval mode on the CPU, with its processors."""
@@ -259,7 +263,7 @@ class PolicyDriver:
         from .policies.genh2r.processor_genh2r import network_batch
 
         seen = policy_observation(self.env, obs)
-        if self.loaded.preprocess is None:
+        if self.loaded.is_genh2r:
             return self.policy.select_action(network_batch(seen["pointcloud"], seen["agent_pos"]))[0].numpy()
         batch = {
             OBS_STATE: torch.from_numpy(seen["agent_pos"])[None],
@@ -280,7 +284,7 @@ class PolicyDriver:
 
     @property
     def closed(self) -> bool:
-        if self.loaded.preprocess is None:
+        if self.loaded.is_genh2r:
             return self.policy.grasp_started(0)
         return self._commanded_close
 
