@@ -1,0 +1,53 @@
+"""The checkpoint the repository ships (``policies/genh2r/dagger_simple_cpu``): LeRobot's pretrained folder,
+at most 15 MB, with a model card naming the recipe that made it, and ``lerobot-eval`` runs it."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from genh2r_plugin.constants import METRICS_FILE
+from genh2r_plugin.reproduce.report import SHIPPED_CHECKPOINT
+
+REPO = Path(__file__).resolve().parents[1]
+MAX_BYTES = 15 * 2**20  # the project's limit for a shipped pretrained folder
+
+
+def test_the_shipped_checkpoint_is_a_small_pretrained_folder_with_its_card():
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
+
+    files = {f.name: f for f in SHIPPED_CHECKPOINT.iterdir()}
+    assert {"config.json", "model.safetensors", "README.md", "policy_preprocessor.json"} <= set(files)
+    assert sum(f.stat().st_size for f in files.values()) <= MAX_BYTES
+    policy = GenH2RPolicy.from_pretrained(SHIPPED_CHECKPOINT)
+    assert policy.config.type == "genh2r"
+    card = files["README.md"].read_text()
+    recipe = card.split("genh2r-dagger --recipe ", 1)[1].split()[0]
+    assert (REPO / recipe).exists(), f"the card's recipe {recipe} is not in the repository"
+
+
+@pytest.mark.slow
+def test_lerobot_eval_runs_the_shipped_checkpoint(tmp_path):
+    """What the README's main job and the model card run, on one scene."""
+    out = tmp_path / "eval"
+    cmd = [
+        str(Path(sys.executable).parent / "lerobot-eval"),
+        f"--policy.path={SHIPPED_CHECKPOINT}",
+        "--policy.device=cpu",
+        "--env.type=genh2r",
+        "--env.split=simple_test",
+        "--env.num_scenes=1",
+        "--env.video_size=64",
+        "--eval.n_episodes=1",
+        "--eval.batch_size=1",
+        f"--output_dir={out}",
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=os.environ | {"HF_HUB_OFFLINE": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    metrics = json.loads((out / METRICS_FILE).read_text())
+    assert len(metrics["episodes"]) == 1 and metrics["env"]["split"] == "simple_test"
