@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from genh2r_plugin.constants import METRICS_FILE
+from genh2r_plugin.reproduce.commands import lerobot_eval_args
 from genh2r_plugin.reproduce.report import SHIPPED_CHECKPOINT
 
 REPO = Path(__file__).resolve().parents[1]
@@ -35,18 +36,8 @@ def test_the_shipped_checkpoint_is_a_small_pretrained_folder_with_its_card():
 def test_lerobot_eval_runs_the_shipped_checkpoint(tmp_path):
     """What the README's main job and the model card run, on one scene."""
     out = tmp_path / "eval"
-    cmd = [
-        str(Path(sys.executable).parent / "lerobot-eval"),
-        f"--policy.path={SHIPPED_CHECKPOINT}",
-        "--policy.device=cpu",
-        "--env.type=genh2r",
-        "--env.split=simple_test",
-        "--env.num_scenes=1",
-        "--env.video_size=64",
-        "--eval.n_episodes=1",
-        "--eval.batch_size=1",
-        f"--output_dir={out}",
-    ]
+    bin_dir = Path(sys.executable).parent
+    cmd = lerobot_eval_args(bin_dir, SHIPPED_CHECKPOINT, "cpu", "simple_test", 1, 1, 64, out)
     proc = subprocess.run(cmd, capture_output=True, text=True, env=os.environ | {"HF_HUB_OFFLINE": "1"})
     assert proc.returncode == 0, proc.stderr[-3000:]
     metrics = json.loads((out / METRICS_FILE).read_text())
