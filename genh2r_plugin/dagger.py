@@ -61,6 +61,9 @@ class TrainSettings:
     round_lr: float = 3e-4  # every later round's peak (fine-tuning the previous checkpoint)
     decay_lr: float = 1e-5
     num_workers: int = 2
+    # a checkpoint every this many steps of round 0's training as well as its last (0: the last only), so
+    # one long run gives closed-loop points along its schedule
+    save_every: int = 0
     # genh2r policy fields set in every round's training (``--policy.<name>=<value>``), e.g.
     # {"near_object_weight": 4.0}; a name GenH2RConfig lacks is refused
     policy: dict = field(default_factory=dict)
@@ -146,6 +149,11 @@ class DaggerRecipe:
             )
         if self.eval_scenes < 1 or self.workers < 1 or self.train.first_steps < 1:
             raise ValueError(f"{path}: eval_scenes, workers and train.first_steps must be >= 1")
+        if not 0 <= self.train.save_every <= self.train.first_steps:
+            raise ValueError(
+                f"{path}: train.save_every must be in [0, train.first_steps = {self.train.first_steps}] "
+                f"(0: the last checkpoint only), got {self.train.save_every}"
+            )
         from lerobot.policies.act.configuration_act import ACTConfig
 
         from .demos.planners import LABEL_REACH
@@ -397,7 +405,16 @@ class DaggerRun:
         # LeRobot's own policies read no point cloud: they train on a copy without it (as genh2r-reproduce's)
         data = self.dataset if r.policy == "genh2r" else self.out / STATE_ONLY_DATASET
         args = lerobot_train_args(
-            self.bin, data, policy, self.device, steps, t.batch_size, out, r.seed + k, t.num_workers
+            self.bin,
+            data,
+            policy,
+            self.device,
+            steps,
+            t.batch_size,
+            out,
+            r.seed + k,
+            t.num_workers,
+            save_freq=t.save_every if k == 0 and t.save_every else None,
         )
         args += cosine_schedule_args(steps, peak, t.decay_lr)
 

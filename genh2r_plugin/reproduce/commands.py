@@ -21,9 +21,11 @@ def lerobot_train_args(
     out: Path,
     seed: int,
     num_workers: int = 2,
+    save_freq: int | None = None,
 ) -> list[str]:
-    """``lerobot-train`` on a local genh2r dataset into ``out``, saving only at the end (what every stage
-    here and every ``genh2r-dagger`` round runs; a recorded stage compares this list)."""
+    """``lerobot-train`` on a local genh2r dataset into ``out``, saving at the end only unless
+    ``save_freq`` is given (what every stage here and every ``genh2r-dagger`` round runs; a recorded stage
+    compares this list)."""
     return [
         str(bin_dir / "lerobot-train"),
         f"--dataset.repo_id=local/{dataset.name}",
@@ -34,7 +36,7 @@ def lerobot_train_args(
         f"--steps={steps}",
         f"--batch_size={batch_size}",
         f"--output_dir={out}",
-        f"--save_freq={steps}",
+        f"--save_freq={save_freq or steps}",
         f"--log_freq={max(1, steps // 20)}",
         f"--num_workers={num_workers}",
         "--wandb.enable=false",
