@@ -62,6 +62,19 @@ def test_a_bad_recipe_names_the_file_and_the_field(tmp_path):
         DaggerRecipe.load(_write(tmp_path, policy="act", train={"policy": {"use_flow": True}}))
     act = DaggerRecipe.load(_write(tmp_path, policy="act", train={"policy": {"kl_weight": 5.0}}))
     assert act.train.policy_args() == ["--policy.kl_weight=5.0"]
+    with pytest.raises(ValueError, match=r"train\.save_every must be in \[0, train\.first_steps = 100\]"):
+        DaggerRecipe.load(_write(tmp_path, train={"first_steps": 100, "save_every": 200}))
+
+
+def test_save_every_keeps_checkpoints_along_the_schedule():
+    from genh2r_plugin.reproduce.commands import lerobot_train_args
+
+    def save_freq(**kw) -> list[str]:
+        args = lerobot_train_args(Path("bin"), Path("data"), [], "cpu", 600, 64, Path("out"), 0, **kw)
+        return [a for a in args if a.startswith("--save_freq")]
+
+    assert save_freq() == ["--save_freq=600"]  # the last checkpoint only, as every recorded stage has it
+    assert save_freq(save_freq=200) == ["--save_freq=200"]
 
 
 def test_the_shipped_recipes_load():
