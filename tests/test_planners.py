@@ -329,6 +329,34 @@ def test_a_clear_reach_label_turns_away_from_the_hand_smoothly(simple_env):
     assert "clear" in planners.LABEL_REACH
 
 
+def test_the_guard_with_guard_step_checks_where_the_step_takes_the_arm(simple_env):
+    """``guard_step``: a reach step that would carry the arm into the hand is caught before it is taken.
+    A flat hand 3 cm below the gripper is clear of the arm where it is (the default check) and not of the
+    arm 3 cm lower (its IK, which reaches the stepped TCP pose); the back-away points up, away from it."""
+    from genh2r_plugin.geometry import bounded_action
+
+    simple_env.reset(options={"scene_index": 0})
+    expert = HandoverPlanner(simple_env, PlannerConfig("landmark", guard_step=True, step_clearance=0.025))
+    u = simple_env.unwrapped
+    tcp, q = u.tcp_world_pose(0), u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+    gripper = expert.points.finger | (expert.points.link_idx == expert.ik.link_names.index("panda_hand"))
+    floor = expert.points.world(q[:7])[gripper, 2].min() - 0.03
+
+    class HandBelow:  # a flat surface under the gripper, its outward normal up; the rest of the arm far
+        def distance_and_gradient(self, pts, cutoff):
+            return np.where(gripper, pts[:, 2] - floor, 1.0), np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+
+    expert._hand_next_step = lambda: HandBelow()
+    down = bounded_action(tcp, make_pose(tcp[:3, :3], tcp[:3, 3] - [0.0, 0.0, 0.1]), 1.0, max_pos=0.03)
+    q_next = expert._stepped_joints(tcp, down, q)
+    assert q_next is not None
+    np.testing.assert_allclose(expert.ik.fk(q_next)[:3, 3], tcp[:3, 3] - [0.0, 0.0, 0.03], atol=2e-3)
+    assert expert._guard_action(tcp, None) is None  # where the arm is: 3 cm clear
+    back = expert._guard_action(tcp, q_next)
+    assert back is not None
+    assert (tcp[:3, :3] @ back[:3])[2] == pytest.approx(expert.cfg.back_away, abs=1e-3)
+
+
 def test_a_planner_acting_by_label_executes_its_state_based_label(simple_env):
     """``act_by_label``: each step before the close the action is the label of the state (computed by
     the planner, or handed in), and the planner's phase and grasp follow the label's."""

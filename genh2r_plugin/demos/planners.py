@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..constants import CONTROL_DT
-from ..geometry import bounded_action, make_pose
+from ..geometry import axis_angle_to_matrix, bounded_action, make_pose
 from ..post_grasp import PostGrasp
 from ..scenes.hand import hand_mesh, scene_grasps
 from ..scenes.objects.library import object_mesh
@@ -68,6 +68,9 @@ class PlannerConfig:
     # one step later, back the TCP away from the hand by ``back_away`` instead, and replan (0: off)
     step_clearance: float = 0.01
     back_away: float = 0.03
+    # a straight or clear reach label: the guard checks the arm where the step would take it (its IK from
+    # the joints now), not where it is
+    guard_step: bool = False
     resample_step: float = 0.08  # joint-space distance between executed waypoints (supp. eq. 2)
     # the state-based label's insertion corridor: (lateral metres, metres past the stand-off, radians) a
     # TCP may be off a grasp's approach axis and still insert, as ``act`` does from 2 cm of the stand-off
@@ -403,12 +406,13 @@ class HandoverPlanner:
         grasp_in_object = np.linalg.inv(obj_pose) @ grasp
         pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
         if self.cfg.label_reach in ("straight", "clear"):
-            guard = self._guard_action(tcp, None)
-            if guard is not None:
-                return ExpertLabel(guard, "back_away", grasp_in_object)
             if self.cfg.label_reach == "clear":
                 pre = self._around_hand(tcp, pre, q_now)
             action = bounded_action(tcp, pre, 1.0, max_pos=self.cfg.straight_step)
+            q_next = self._stepped_joints(tcp, action, q_now) if self.cfg.guard_step else None
+            guard = self._guard_action(tcp, q_next)
+            if guard is not None:
+                return ExpertLabel(guard, "back_away", grasp_in_object)
             return ExpertLabel(action, "reach", grasp_in_object)
         waypoints = self._path(q_now, q_pre, obj_pose)
         guard = self._guard_action(tcp, waypoints[0] if waypoints else None)
@@ -417,6 +421,11 @@ class HandoverPlanner:
         lead = min(self.cfg.label_lead, len(waypoints)) - 1
         target = self.ik.fk(waypoints[lead]) if waypoints else pre
         return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object)
+
+    def _stepped_joints(self, tcp: np.ndarray, action: np.ndarray, q_now: np.ndarray) -> np.ndarray | None:
+        """The arm's joints once ``action`` is taken from ``tcp`` (IK seeded here; None where it fails)."""
+        stepped = tcp @ make_pose(axis_angle_to_matrix(action[3:6].astype(np.float64)), action[:3])
+        return self.ik.solve(stepped, q_now)
 
     def _around_hand(self, tcp: np.ndarray, pre: np.ndarray, q_now: np.ndarray) -> np.ndarray:
         """The target of a "clear" reach label: the straight step toward ``pre`` deflected around where the

@@ -53,6 +53,18 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         choices=LABEL_REACH,
         help="the reach label: straight (the version-5 experts'), clear, or along the path",
     )
+    ap.add_argument(
+        "--guard-step",
+        action="store_true",
+        help="the hand guard checks the arm where a straight or clear reach step would take it, not where "
+        "it is (PlannerConfig.guard_step)",
+    )
+    ap.add_argument(
+        "--step-clearance",
+        type=float,
+        default=PlannerConfig.step_clearance,
+        help="metres from where the hand will be at which the guard backs the arm away",
+    )
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/memoryless.json"))
 
 
@@ -65,7 +77,13 @@ def run(a: argparse.Namespace) -> dict:
     if not 0 <= start < stop:
         raise ValueError(f"--scenes START STOP must satisfy 0 <= START < STOP, got {start} {stop}")
     # a bad value fails before the env starts
-    cfg = PlannerConfig(a.planner, label_lead=a.label_lead, label_reach=a.label_reach)
+    cfg = PlannerConfig(
+        a.planner,
+        label_lead=a.label_lead,
+        label_reach=a.label_reach,
+        guard_step=a.guard_step,
+        step_clearance=a.step_clearance,
+    )
     torch.set_num_threads(1)
     env = gym.make(ENV_ID, split=a.split, camera="raycast")
     scenes = tqdm(range(start, stop), desc=f"memoryless {a.planner} on {a.split}", unit="scene")
@@ -78,6 +96,8 @@ def run(a: argparse.Namespace) -> dict:
         "planner": a.planner,
         "label_lead": a.label_lead,
         "label_reach": a.label_reach,
+        "guard_step": a.guard_step,
+        "step_clearance": a.step_clearance,
         "metrics": metrics.to_dict(),
         "episodes": episodes,
     }
