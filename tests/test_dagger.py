@@ -216,13 +216,33 @@ def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     recipe = DaggerRecipe(
         expert_scenes=3,
         rounds=(DaggerRound(scenes=1, beta=0.5, steps=2),),
-        train=TrainSettings(batch_size=4, first_steps=2, num_workers=0),
+        train=TrainSettings(batch_size=4, first_steps=2, num_workers=0, save_every=1),
         eval_scenes=1,
         workers=1,
     )
     run = DaggerRun(recipe, tmp_path / "run")
     curve = run.run()
     assert [p["round"] for p in curve] == [0, 1]
+    # save_every: round 0 keeps a checkpoint at each step, the rounds after it their last only
+    assert {p.name for p in (tmp_path / "run" / "train" / "round_0" / "checkpoints").iterdir()} == {
+        "000001",
+        "000002",
+        "last",
+    }
+    assert "000001" not in {
+        p.name for p in (tmp_path / "run" / "train" / "round_1" / "checkpoints").iterdir()
+    }
+    # the steps curve reads the real lerobot-train log and lerobot-eval folder
+    steps = tmp_path / "steps"
+    script = Path(__file__).parents[1] / "scripts" / "steps_curve.py"
+    log = tmp_path / "run" / "logs" / "train_round_0.log"
+    subprocess.run(
+        [sys.executable, str(script), "--train-log", str(log), "--batch-size", "4"]
+        + ["--eval", f"2={tmp_path / 'run' / 'eval' / 'round_0'}", "--out", str(steps)],
+        check=True,
+    )
+    assert f"| 2 | 1 | {curve[0]['success_rate']:.1f} |" in steps.with_suffix(".md").read_text()
+    assert [p["step"] for p in json.loads(steps.with_suffix(".json").read_text())["losses"]] == [1, 2]
     assert (tmp_path / "run" / "curve.png").exists()
     stages = json.loads((tmp_path / "run" / "dagger_state.json").read_text())["stages"]
     assert set(stages) == {f"{s}_round_{k}" for s in ("data", "train", "eval") for k in (0, 1)}
