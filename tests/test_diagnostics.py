@@ -102,6 +102,11 @@ def test_the_fit_probe_scores_each_rate_and_repeats_itself(replan_dataset, tmp_p
         main(["fit", str(replan_dataset), "--episodes", "0"])
 
 
+def test_the_memoryless_probe_refuses_a_negative_guard_clearance():
+    with pytest.raises(SystemExit, match=r"--step-clearance must be >= 0 metres .* got -0\.01"):
+        main(["memoryless", "--scenes", "0", "1", "--step-clearance", "-0.01"])
+
+
 def test_the_label_twin_holds_the_plan_labels(replan_dataset, tmp_path):
     twin = tmp_path / "twin"
     main(["label-twin", str(replan_dataset), str(twin)])

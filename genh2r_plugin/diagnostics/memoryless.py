@@ -76,6 +76,8 @@ def run(a: argparse.Namespace) -> dict:
     start, stop = a.scenes
     if not 0 <= start < stop:
         raise ValueError(f"--scenes START STOP must satisfy 0 <= START < STOP, got {start} {stop}")
+    if a.step_clearance < 0:
+        raise ValueError(f"--step-clearance must be >= 0 metres (0: no guard), got {a.step_clearance}")
     # a bad value fails before the env starts
     cfg = PlannerConfig(
         a.planner,
