@@ -17,8 +17,8 @@ import re
 from pathlib import Path
 
 from genh2r_plugin.constants import METRICS_FILE
+from genh2r_plugin.dagger import CURVE_RATES as RATES  # the rates a genh2r-dagger curve point keeps
 
-RATES = ("success_rate", "average_success", "hand_contact_rate", "drop_rate", "timeout_rate")
 # one lerobot-train log line: "step:1K smpl:77K ... loss_action:0.030" (LeRobot rounds the step to "K")
 LOG_LINE = re.compile(r"smpl:(?P<samples>[0-9.]+)(?P<unit>[KM]?) .*?loss_action:(?P<loss>[0-9.]+)")
 
