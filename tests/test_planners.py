@@ -16,7 +16,7 @@ from genh2r_plugin.scenes.trajectories import object_pose_at
 from genh2r_plugin.sim.rules import Outcome
 
 # version 4's planning expert (it follows its optimised plan; its labels step along the path): the tests of
-# the plan, the replanning and the path labels name it; the default is version 5's reactive expert
+# the plan, the replanning and the path labels name it; the default is the reactive expert (versions 5 and 6)
 PLANNING = {"act_by_label": False, "label_reach": "path"}
 
 
@@ -331,7 +331,7 @@ def test_a_clear_reach_label_turns_away_from_the_hand_smoothly(simple_env):
 
 def test_the_guard_with_guard_step_checks_where_the_step_takes_the_arm(simple_env):
     """``guard_step``: a reach step that would carry the arm into the hand is caught before it is taken.
-    A flat hand 3 cm below the gripper is clear of the arm where it is (the default check) and not of the
+    A flat hand 3 cm below the gripper is clear of the arm where it is (version 5's check) and not of the
     arm 3 cm lower (its IK, which reaches the stepped TCP pose); the back-away points up, away from it."""
     from genh2r_plugin.geometry import bounded_action
 

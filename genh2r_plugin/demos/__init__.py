@@ -9,4 +9,6 @@
 # state-based label does); the carry to the goal moves 5 cm a step, not 3. 5: the experts execute their
 # own state-based labels, a straight step toward the chosen grasp's stand-off (``PlannerConfig.act_by_label``
 # and ``label_reach``; version 4's planning experts: ``act_by_label=False``, ``label_reach="path"``).
-EXPERT_VERSION = 5
+# 6: the hand guard of a straight reach label checks the arm where the step would take it, with a 2.5 cm
+# clearance (``guard_step``, ``step_clearance``; version 5: ``guard_step=False, step_clearance=0.01``).
+EXPERT_VERSION = 6

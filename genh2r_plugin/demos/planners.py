@@ -65,12 +65,13 @@ class PlannerConfig:
     # 0: not checked
     hand_clearance: float = 0.015
     # every reach step: if the arm's next configuration would come within this of where the hand will be
-    # one step later, back the TCP away from the hand by ``back_away`` instead, and replan (0: off)
-    step_clearance: float = 0.01
+    # one step later, back the TCP away from the hand by ``back_away`` instead, and replan (0: off).
+    # 2.5 cm since experts version 6 (1 cm before)
+    step_clearance: float = 0.025
     back_away: float = 0.03
     # a straight or clear reach label: the guard checks the arm where the step would take it (its IK from
-    # the joints now), not where it is
-    guard_step: bool = False
+    # the joints now), not where it is (since experts version 6; version 5: False with a 1 cm clearance)
+    guard_step: bool = True
     resample_step: float = 0.08  # joint-space distance between executed waypoints (supp. eq. 2)
     # the state-based label's insertion corridor: (lateral metres, metres past the stand-off, radians) a
     # TCP may be off a grasp's approach axis and still insert, as ``act`` does from 2 cm of the stand-off

@@ -55,9 +55,11 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     )
     ap.add_argument(
         "--guard-step",
-        action="store_true",
+        action=argparse.BooleanOptionalAction,
+        default=PlannerConfig.guard_step,
         help="the hand guard checks the arm where a straight or clear reach step would take it, not where "
-        "it is (PlannerConfig.guard_step)",
+        "it is (PlannerConfig.guard_step; the default since experts version 6). Version 5's experts: "
+        "--no-guard-step --step-clearance 0.01",
     )
     ap.add_argument(
         "--step-clearance",
