@@ -146,6 +146,38 @@ def test_an_expert_driven_policy_acts_through_the_policys_own_select_action():
     assert action[0, 6] == 1 and not policy.grasp_started(0)
 
 
+def test_error_map_bins_each_frame_by_the_nearest_object_and_hand_point(replan_dataset, tmp_path):
+    """The bins partition the frames, their weighted errors give the whole, and a frame's bin is the
+    distance from the TCP to its nearest point of that label (object 7 cm away, hand unseen)."""
+    from genh2r_plugin.diagnostics.error_map import HAND_CHANNEL, OBJECT_CHANNEL, bin_names, nearest_distance
+    from genh2r_plugin.diagnostics.rollout import expert_episodes, open_loop
+    from genh2r_plugin.policies.genh2r.configuration_genh2r import handover_config
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
+
+    cloud = torch.zeros(1, 3, 5)
+    cloud[0, :, :3] = torch.tensor([[0.0, 0.0, 0.07], [0.0, 0.0, 0.3], [0.02, 0.0, 0.0]])
+    cloud[0, :2, OBJECT_CHANNEL] = 1  # the third point is neither object nor hand: not counted
+    assert nearest_distance(cloud, OBJECT_CHANNEL)[0] == pytest.approx(0.07)
+    assert nearest_distance(cloud, HAND_CHANNEL)[0] == float("inf")
+
+    torch.manual_seed(0)
+    policy = GenH2RPolicy(handover_config())
+    policy.save_pretrained(tmp_path / "ckpt")
+    main(["error-map", str(tmp_path / "ckpt"), str(replan_dataset), "--out", str(tmp_path / "e.json")])
+    result = json.loads((tmp_path / "e.json").read_text())
+    for rows in (result["by_object_distance"], result["by_hand_distance"]):
+        assert [r["bin"] for r in rows] == bin_names()
+        assert sum(r["frames"] for r in rows) == result["frames"] > 0
+        assert sum(r["share"] for r in rows) == pytest.approx(1.0)
+        whole = sum(r["policy_mm"] * r["frames"] for r in rows if r["frames"]) / result["frames"]
+        assert whole == pytest.approx(result["overall"]["policy_mm"], rel=1e-5)
+    episodes = expert_episodes(replan_dataset, result["episodes"])
+    per_episode = [open_loop(policy.eval(), e) for e in episodes]
+    frames = sum(o["frames"] for o in per_episode)
+    mean_mm = 1000 * sum(o["action_error"] * o["frames"] for o in per_episode) / frames
+    assert frames == result["frames"] and mean_mm == pytest.approx(result["overall"]["policy_mm"], rel=1e-4)
+
+
 @pytest.mark.slow
 def test_rollout_grasp_rule_and_memoryless_probes(replan_dataset, tmp_path):
     """The closed-loop probes on real episodes: an untrained checkpoint against its expert, the grasp rule

@@ -7,6 +7,7 @@
     genh2r-diagnose memoryless [--split simple_test] [--scenes 0 24] [--planner landmark]
     genh2r-diagnose label-twin ROOT TWIN
     genh2r-diagnose fit ROOT [--episodes 20] [--steps 300] [--lr 1e-3 1e-4] [--cosine]
+    genh2r-diagnose error-map CHECKPOINT ROOT [--episodes 40]
 
 Each prints a table and writes its result as JSON (``--out``, under ``outputs/diagnose/`` by default).
 """
@@ -17,7 +18,7 @@ import argparse
 import json
 import sys
 
-from . import fit, grasp_rule, label_twin, labels, memoryless, predictability, rollout
+from . import error_map, fit, grasp_rule, label_twin, labels, memoryless, predictability, rollout
 
 PROBES = {
     "predictability": predictability,
@@ -27,6 +28,7 @@ PROBES = {
     "memoryless": memoryless,
     "label-twin": label_twin,
     "fit": fit,
+    "error-map": error_map,
 }
 
 

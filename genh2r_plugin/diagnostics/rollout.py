@@ -16,6 +16,7 @@ Writes ``rollouts.json`` and ``tcp_gap.png`` (the distance against time per scen
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -44,9 +45,21 @@ def expert_episodes(root: Path, limit: int) -> list[dict]:
     return out
 
 
+@dataclass(frozen=True)
+class OpenLoopFrames:
+    """The network on an expert episode's frames before its close: what it answers and what it is asked."""
+
+    frames: np.ndarray  # the episode's frame indices (gripper open)
+    cloud: torch.Tensor  # (F, N, 5) network-layout clouds in the TCP frame
+    delta: torch.Tensor  # (F, 6) the network's actions
+    expert: torch.Tensor  # (F, 6) the expert's labels
+    error: torch.Tensor  # (F,) point-matching distance between the two, metres (the training loss)
+
+
 @torch.no_grad()
-def open_loop(policy, episode: dict) -> dict | None:
-    """The network on the expert's frames before its close, with the stored flow it was trained on."""
+def open_loop_frames(policy, episode: dict) -> OpenLoopFrames | None:
+    """The network on the expert's frames before its close, with the stored flow it was trained on; None
+    for a policy that needs the past frames (frame stacking, or the flow computed at run time)."""
     cfg = policy.config
     if cfg.frame_stacking or (cfg.use_flow and not cfg.flow_from_dataset):
         return None  # needs the past frames; the stored flow is what the default policy trains on
@@ -58,8 +71,16 @@ def open_loop(policy, episode: dict) -> dict | None:
     delta = policy.network_action(batch[OBS_POINTCLOUD], tcp, motion=flow)
     expert = label[frames, :6]
     error = point_matching_distance(delta_to_matrix(delta), delta_to_matrix(expert), policy.gripper_points)
-    ratio = delta[:, :3].norm(dim=-1).sum() / expert[:, :3].norm(dim=-1).sum().clamp_min(1e-9)
-    return {"frames": len(frames), "action_error": float(error.mean()), "step_length_ratio": float(ratio)}
+    return OpenLoopFrames(frames, batch[OBS_POINTCLOUD], delta, expert, error)
+
+
+def open_loop(policy, episode: dict) -> dict | None:
+    """The open-loop action error and step length of an episode (``open_loop_frames``), averaged."""
+    o = open_loop_frames(policy, episode)
+    if o is None:
+        return None
+    ratio = o.delta[:, :3].norm(dim=-1).sum() / o.expert[:, :3].norm(dim=-1).sum().clamp_min(1e-9)
+    return {"frames": len(o.frames), "action_error": float(o.error.mean()), "step_length_ratio": float(ratio)}
 
 
 @torch.no_grad()

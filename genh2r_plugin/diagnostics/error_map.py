@@ -1,0 +1,135 @@
+"""Where a checkpoint's open-loop action error lies: by how near the object and the hand are to the gripper.
+
+``genh2r-imitation-error`` gives one number per dataset. This splits it. The checkpoint runs on each
+frame of the first ``--episodes`` successful episodes of a dataset before the expert's close, as
+``genh2r-diagnose rollout`` runs it open loop (the stored flow it was trained on). Each frame is binned by
+the distance from the TCP to the nearest seen object point, and again to the nearest hand point. For
+each bin the table gives:
+
+- its share of the frames;
+- the policy's error (the training loss, point matching, mm), and its translation (mm) and rotation
+  (degrees) parts;
+- the error of the mean expert action over all the frames (a policy that learnt nothing of the scene);
+- the error of the bin's own mean action (a policy that knows only how near things are).
+
+A bin where the policy is no better than its own mean action has learnt nothing there beyond the distance.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..motion import delta_to_matrix
+from ..policies.genh2r.modeling_genh2r import point_matching_distance
+from .rollout import expert_episodes, open_loop_frames
+
+BIN_EDGES_M = (0.05, 0.10, 0.20)  # nearest-point distance bins: < 5 cm, 5-10, 10-20, >= 20 cm or none seen
+OBJECT_CHANNEL, HAND_CHANNEL = 3, 4  # the network cloud's one-hot label channels
+
+
+def bin_names() -> list[str]:
+    cm = [f"{100 * e:g}" for e in BIN_EDGES_M]
+    return (
+        [f"< {cm[0]} cm"]
+        + [f"{a}-{b} cm" for a, b in zip(cm[:-1], cm[1:], strict=True)]
+        + [f">= {cm[-1]} cm or none"]
+    )
+
+
+def nearest_distance(cloud: torch.Tensor, channel: int) -> np.ndarray:
+    """(F, N, 5) network clouds in the TCP frame -> (F) the TCP's distance to the nearest point of the
+    label ``channel`` (inf where none is seen)."""
+    d = cloud[..., :3].norm(dim=-1).masked_fill(cloud[..., channel] <= 0, float("inf"))
+    return d.amin(-1).numpy()
+
+
+def rotation_angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """The angle between the rotations of (F, 4, 4) transforms, degrees."""
+    r = a[:, :3, :3].transpose(1, 2) @ b[:, :3, :3]
+    cos = ((r.diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2).clamp(-1, 1)
+    return torch.rad2deg(torch.arccos(cos))
+
+
+def binned_table(distance: np.ndarray, errors: dict[str, np.ndarray]) -> list[dict]:
+    """One row per distance bin: its frame share and the mean of each per-frame error there."""
+    which = np.digitize(distance, BIN_EDGES_M)
+    rows = []
+    for i, name in enumerate(bin_names()):
+        keep = which == i
+        row = {"bin": name, "frames": int(keep.sum()), "share": float(keep.mean()) if len(keep) else 0.0}
+        row.update({k: (float(v[keep].mean()) if keep.any() else None) for k, v in errors.items()})
+        rows.append(row)
+    return rows
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("checkpoint", type=Path, help="a pretrained_model folder")
+    ap.add_argument("root", type=Path, help="a dataset written by genh2r-generate (held-out or its own)")
+    ap.add_argument("--episodes", type=int, default=40, help="the first N successful episodes")
+    ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/error_map.json"))
+
+
+def run(a: argparse.Namespace) -> dict:
+    if a.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {a.episodes}")
+    from tqdm import tqdm
+
+    from ..policies.genh2r.modeling_genh2r import GenH2RPolicy
+
+    episodes = expert_episodes(a.root, a.episodes)
+    if not episodes:
+        raise ValueError(f"{a.root}: no successful episode to score")
+    policy = GenH2RPolicy.from_pretrained(a.checkpoint).eval()
+    parts = [open_loop_frames(policy, e) for e in tqdm(episodes, desc="open loop", unit="episode")]
+    if any(p is None for p in parts):
+        raise ValueError(f"{a.checkpoint}: the policy needs its past frames; this probe scores single frames")
+    cloud = torch.cat([p.cloud for p in parts])
+    delta, expert = torch.cat([p.delta for p in parts]), torch.cat([p.expert for p in parts])
+    pred_m, expert_m = delta_to_matrix(delta), delta_to_matrix(expert)
+    obj_d, hand_d = nearest_distance(cloud, OBJECT_CHANNEL), nearest_distance(cloud, HAND_CHANNEL)
+
+    def mean_action_error(groups: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(expert))
+        for g in np.unique(groups):
+            rows = groups == g
+            mean = delta_to_matrix(expert[rows].mean(0, keepdim=True).expand(int(rows.sum()), -1))
+            out[rows] = point_matching_distance(mean, expert_m[rows], policy.gripper_points).numpy()
+        return out
+
+    errors = {
+        "policy_mm": 1000 * torch.cat([p.error for p in parts]).numpy(),
+        "translation_mm": 1000 * (delta[:, :3] - expert[:, :3]).norm(dim=-1).numpy(),
+        "rotation_deg": rotation_angle_deg(pred_m, expert_m).numpy(),
+        "label_mm": 1000 * expert[:, :3].norm(dim=-1).numpy(),
+        "mean_action_mm": 1000 * mean_action_error(np.zeros(len(expert), int)),
+    }
+    tables = {}
+    for name, dist in (("object", obj_d), ("hand", hand_d)):
+        own = {**errors, "bin_mean_action_mm": 1000 * mean_action_error(np.digitize(dist, BIN_EDGES_M))}
+        tables[name] = binned_table(dist, own)
+    print(f"\n{a.checkpoint} on {len(episodes)} episodes of {a.root} ({len(expert)} frames before the close)")
+    overall = {k: float(v.mean()) for k, v in errors.items()}
+    print(f"all frames: policy {overall['policy_mm']:.1f} mm, mean action {overall['mean_action_mm']:.1f} mm")
+    head = ["share", "policy", "transl.", "rot.", "label len", "mean act.", "bin mean"]
+    keys = ["policy_mm", "translation_mm", "rotation_deg", "label_mm", "mean_action_mm", "bin_mean_action_mm"]
+    for name, rows in tables.items():
+        print(f"\nby the nearest {name} point (errors in mm, rotation in degrees)")
+        print(f"{'bin':>22} | " + " | ".join(f"{h:>9}" for h in head))
+        for r in rows:
+            cells = [f"{100 * r['share']:8.1f}%"] + [
+                f"{r[k]:9.1f}" if r[k] is not None else f"{'-':>9}" for k in keys
+            ]
+            print(f"{r['bin']:>22} | " + " | ".join(cells))
+    return {
+        "checkpoint": str(a.checkpoint),
+        "root": str(a.root),
+        "episodes": len(episodes),
+        "frames": len(expert),
+        "overall": overall,
+        "by_object_distance": tables["object"],
+        "by_hand_distance": tables["hand"],
+    }
