@@ -212,7 +212,7 @@ def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     with pytest.raises(
         RuntimeError, match=r"no episode to train on: .* simple_train scenes 0-1 .* expert_scenes"
     ):
-        DaggerRun(too_few, tmp_path / "few").run()  # the version-5 expert fails on scenes 0 and 1
+        DaggerRun(too_few, tmp_path / "few").run()  # the expert (versions 5 and 6) fails on scenes 0 and 1
     recipe = DaggerRecipe(
         expert_scenes=3,
         rounds=(DaggerRound(scenes=1, beta=0.5, steps=2),),

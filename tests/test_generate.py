@@ -283,7 +283,7 @@ def test_wrist_images_are_stored_as_the_eval_env_gives_them(tmp_path):
 
 
 def test_the_experts_execute_their_straight_labels_by_default_and_the_card_says_so():
-    """Experts version 5: a planner executes its state-based straight labels unless told
+    """Since experts version 5: a planner executes its state-based straight labels unless told
     ``--no-act-by-label`` (version 4's planning expert); the scripted reference has no label. The resolved
     options are what is recorded, and the card names them, so its command reproduces the dataset whatever
     the defaults become; a run recorded before the options existed read as version 4's."""

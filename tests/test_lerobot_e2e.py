@@ -119,7 +119,7 @@ def _evaluate(model: Path, out: Path, batch_size: int) -> dict:
 def test_genh2r_policy_trains_and_evaluates_with_lerobot_commands(tiny_dataset, tmp_path, monkeypatch):
     model = _train(tiny_dataset, tmp_path / "genh2r", ["--policy.type=genh2r"])
     assert json.loads((model / "config.json").read_text())["type"] == "genh2r"
-    _evaluate(model, tmp_path / "genh2r_eval", batch_size=1)
+    _evaluate(model, tmp_path / "genh2r_eval", batch_size=2)  # two async envs, one policy
     _compare_with_the_expert_on_its_own_scene(model, tiny_dataset, tmp_path / "compare")
     _push_model_up_to_the_network(model, monkeypatch)
 

@@ -381,7 +381,7 @@ def test_the_policy_and_the_experts_carry_to_the_task_goal():
     assert np.allclose(PostGrasp().goal, GOAL_CENTER)
 
 
-@pytest.mark.parametrize("scene", [1, 2])  # where the landmark expert (version 5) succeeds
+@pytest.mark.parametrize("scene", [1, 2])  # where the landmark expert (versions 5 and 6) succeeds
 def test_grasp_rule_fires_where_the_landmark_expert_closes(scene):
     """On a real expert episode's clouds (TCP frame) the rule first fires at the frame the expert closes
     at, or at most 2 frames (a few cm of approach) before it: not while the object is still ahead."""
@@ -408,7 +408,7 @@ def test_grasp_rule_fires_where_the_landmark_expert_closes(scene):
 def test_the_policy_grasp_rule_takes_the_object_on_the_expert_approach(tmp_path):
     """genh2r-diagnose grasp-rule: the policy's own select_action, driven by the expert's motion, closes by
     its rule and hands the object over (scene 1 of simple_test, where the expert succeeds; on scene 0 the
-    version-5 expert drops the object)."""
+    expert of versions 5 and 6 drops the object)."""
     import subprocess
     import sys
 
