@@ -18,14 +18,13 @@ A bin where the policy is no better than its own mean action has learnt nothing 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from ..motion import delta_to_matrix
 from ..policies.genh2r.modeling_genh2r import point_matching_distance
-from .rollout import expert_episodes, open_loop_frames
+from .rollout import add_checkpoint_arguments, expert_episodes, open_loop_frames
 
 BIN_EDGES_M = (0.05, 0.10, 0.20)  # nearest-point distance bins: < 5 cm, 5-10, 10-20, >= 20 cm or none seen
 OBJECT_CHANNEL, HAND_CHANNEL = 3, 4  # the network cloud's one-hot label channels
@@ -67,10 +66,9 @@ def binned_table(distance: np.ndarray, errors: dict[str, np.ndarray]) -> list[di
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("checkpoint", type=Path, help="a pretrained_model folder")
-    ap.add_argument("root", type=Path, help="a dataset written by genh2r-generate (held-out or its own)")
-    ap.add_argument("--episodes", type=int, default=40, help="the first N successful episodes")
-    ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/error_map.json"))
+    add_checkpoint_arguments(
+        ap, "a dataset written by genh2r-generate (held-out or its own)", 40, "error_map.json"
+    )
 
 
 def run(a: argparse.Namespace) -> dict:

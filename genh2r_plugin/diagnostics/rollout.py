@@ -134,11 +134,16 @@ def plot(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def add_arguments(ap: argparse.ArgumentParser) -> None:
+def add_checkpoint_arguments(ap: argparse.ArgumentParser, root_help: str, episodes: int, out: str) -> None:
+    """A checkpoint, a genh2r dataset and its first N successful episodes: what the open-loop probes read."""
     ap.add_argument("checkpoint", type=Path, help="a pretrained_model folder")
-    ap.add_argument("root", type=Path, help="the dataset it was trained on")
-    ap.add_argument("--episodes", type=int, default=6, help="the first N successful episodes")
-    ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/rollout.json"))
+    ap.add_argument("root", type=Path, help=root_help)
+    ap.add_argument("--episodes", type=int, default=episodes, help="the first N successful episodes")
+    ap.add_argument("--out", type=Path, default=Path(f"outputs/diagnose/{out}"))
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    add_checkpoint_arguments(ap, "the dataset it was trained on", 6, "rollout.json")
 
 
 def run(a: argparse.Namespace) -> dict:
