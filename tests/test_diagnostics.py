@@ -149,16 +149,21 @@ def test_an_expert_driven_policy_acts_through_the_policys_own_select_action():
 def test_error_map_bins_each_frame_by_the_nearest_object_and_hand_point(replan_dataset, tmp_path):
     """The bins partition the frames, their weighted errors give the whole, and a frame's bin is the
     distance from the TCP to its nearest point of that label (object 7 cm away, hand unseen)."""
-    from genh2r_plugin.diagnostics.error_map import HAND_CHANNEL, OBJECT_CHANNEL, bin_names, nearest_distance
+    from genh2r_plugin.diagnostics.error_map import bin_names
     from genh2r_plugin.diagnostics.rollout import expert_episodes, open_loop
     from genh2r_plugin.policies.genh2r.configuration_genh2r import handover_config
-    from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import (
+        HAND_CHANNEL,
+        OBJECT_CHANNEL,
+        GenH2RPolicy,
+        nearest_point_distance,
+    )
 
     cloud = torch.zeros(1, 3, 5)
     cloud[0, :, :3] = torch.tensor([[0.0, 0.0, 0.07], [0.0, 0.0, 0.3], [0.02, 0.0, 0.0]])
     cloud[0, :2, OBJECT_CHANNEL] = 1  # the third point is neither object nor hand: not counted
-    assert nearest_distance(cloud, OBJECT_CHANNEL)[0] == pytest.approx(0.07)
-    assert nearest_distance(cloud, HAND_CHANNEL)[0] == float("inf")
+    assert float(nearest_point_distance(cloud, OBJECT_CHANNEL)[0]) == pytest.approx(0.07)
+    assert float(nearest_point_distance(cloud, HAND_CHANNEL)[0]) == float("inf")
 
     torch.manual_seed(0)
     policy = GenH2RPolicy(handover_config())

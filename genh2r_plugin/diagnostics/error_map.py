@@ -23,11 +23,15 @@ import numpy as np
 import torch
 
 from ..motion import delta_to_matrix
-from ..policies.genh2r.modeling_genh2r import point_matching_distance
+from ..policies.genh2r.modeling_genh2r import (
+    HAND_CHANNEL,
+    OBJECT_CHANNEL,
+    nearest_point_distance,
+    point_matching_distance,
+)
 from .rollout import add_checkpoint_arguments, expert_episodes, open_loop_frames
 
 BIN_EDGES_M = (0.05, 0.10, 0.20)  # nearest-point distance bins: < 5 cm, 5-10, 10-20, >= 20 cm or none seen
-OBJECT_CHANNEL, HAND_CHANNEL = 3, 4  # the network cloud's one-hot label channels
 
 
 def bin_names() -> list[str]:
@@ -37,13 +41,6 @@ def bin_names() -> list[str]:
         + [f"{a}-{b} cm" for a, b in zip(cm[:-1], cm[1:], strict=True)]
         + [f">= {cm[-1]} cm or none"]
     )
-
-
-def nearest_distance(cloud: torch.Tensor, channel: int) -> np.ndarray:
-    """(F, N, 5) network clouds in the TCP frame -> (F) the TCP's distance to the nearest point of the
-    label ``channel`` (inf where none is seen)."""
-    d = cloud[..., :3].norm(dim=-1).masked_fill(cloud[..., channel] <= 0, float("inf"))
-    return d.amin(-1).numpy()
 
 
 def rotation_angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -88,7 +85,7 @@ def run(a: argparse.Namespace) -> dict:
     cloud = torch.cat([p.cloud for p in parts])
     delta, expert = torch.cat([p.delta for p in parts]), torch.cat([p.expert for p in parts])
     pred_m, expert_m = delta_to_matrix(delta), delta_to_matrix(expert)
-    obj_d, hand_d = nearest_distance(cloud, OBJECT_CHANNEL), nearest_distance(cloud, HAND_CHANNEL)
+    obj_d, hand_d = (nearest_point_distance(cloud, c).numpy() for c in (OBJECT_CHANNEL, HAND_CHANNEL))
 
     def mean_action_error(groups: np.ndarray) -> np.ndarray:
         out = np.zeros(len(expert))

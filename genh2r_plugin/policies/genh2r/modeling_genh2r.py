@@ -98,12 +98,20 @@ def closing_region_count(
     return inside.sum(-1)
 
 
+OBJECT_CHANNEL, HAND_CHANNEL = 3, 4  # the network-layout cloud's one-hot label channels
+
+
+def nearest_point_distance(pc: Tensor, channel: int = OBJECT_CHANNEL) -> Tensor:
+    """(..., N, 5) network-layout clouds in the TCP frame -> (...) the TCP's distance to the nearest point
+    labelled ``channel`` (inf where none is seen)."""
+    return pc[..., :3].norm(dim=-1).masked_fill(pc[..., channel] <= 0, float("inf")).amin(-1)
+
+
 def near_object_weights(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
     """(B, N, 5) network-layout clouds in the TCP frame -> (B) each frame's weight in the action loss:
     ``cfg.near_object_weight`` where a seen object point lies within ``cfg.near_object_distance`` of the
     TCP, else 1 (a frame that sees no object point is far)."""
-    dist = pc[..., :3].norm(dim=-1).masked_fill(pc[..., 3] <= 0, float("inf")).amin(-1)
-    near = dist < cfg.near_object_distance
+    near = nearest_point_distance(pc) < cfg.near_object_distance
     return torch.where(near, cfg.near_object_weight, 1.0).to(pc.dtype)
 
 
