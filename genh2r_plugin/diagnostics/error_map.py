@@ -23,11 +23,11 @@ import numpy as np
 import torch
 
 from ..motion import delta_to_matrix
+from ..policies.genh2r.imitation_error import mean_action_error
 from ..policies.genh2r.modeling_genh2r import (
     HAND_CHANNEL,
     OBJECT_CHANNEL,
     nearest_point_distance,
-    point_matching_distance,
 )
 from .rollout import add_checkpoint_arguments, expert_episodes, open_loop_frames
 
@@ -50,14 +50,21 @@ def rotation_angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.rad2deg(torch.arccos(cos))
 
 
-def binned_table(distance: np.ndarray, errors: dict[str, np.ndarray]) -> list[dict]:
-    """One row per distance bin: its frame share and the mean of each per-frame error there."""
+def binned_table(
+    distance: np.ndarray, errors: dict[str, np.ndarray], expert: torch.Tensor, policy
+) -> list[dict]:
+    """One row per distance bin: its frame share, the mean of each per-frame error there, and the error
+    there of the mean expert action of all the frames and of the bin's own frames."""
     which = np.digitize(distance, BIN_EDGES_M)
     rows = []
     for i, name in enumerate(bin_names()):
         keep = which == i
         row = {"bin": name, "frames": int(keep.sum()), "share": float(keep.mean()) if len(keep) else 0.0}
         row.update({k: (float(v[keep].mean()) if keep.any() else None) for k, v in errors.items()})
+        here = expert[torch.from_numpy(keep)]
+        for key, mean_of in (("mean_action_mm", expert), ("bin_mean_action_mm", here)):
+            error = mean_action_error(mean_of, here, policy)
+            row[key] = None if error is None else 1000 * error
         rows.append(row)
     return rows
 
@@ -87,27 +94,18 @@ def run(a: argparse.Namespace) -> dict:
     pred_m, expert_m = delta_to_matrix(delta), delta_to_matrix(expert)
     obj_d, hand_d = (nearest_point_distance(cloud, c).numpy() for c in (OBJECT_CHANNEL, HAND_CHANNEL))
 
-    def mean_action_error(groups: np.ndarray) -> np.ndarray:
-        out = np.zeros(len(expert))
-        for g in np.unique(groups):
-            rows = groups == g
-            mean = delta_to_matrix(expert[rows].mean(0, keepdim=True).expand(int(rows.sum()), -1))
-            out[rows] = point_matching_distance(mean, expert_m[rows], policy.gripper_points).numpy()
-        return out
-
     errors = {
         "policy_mm": 1000 * torch.cat([p.error for p in parts]).numpy(),
         "translation_mm": 1000 * (delta[:, :3] - expert[:, :3]).norm(dim=-1).numpy(),
         "rotation_deg": rotation_angle_deg(pred_m, expert_m).numpy(),
         "label_mm": 1000 * expert[:, :3].norm(dim=-1).numpy(),
-        "mean_action_mm": 1000 * mean_action_error(np.zeros(len(expert), int)),
     }
-    tables = {}
-    for name, dist in (("object", obj_d), ("hand", hand_d)):
-        own = {**errors, "bin_mean_action_mm": 1000 * mean_action_error(np.digitize(dist, BIN_EDGES_M))}
-        tables[name] = binned_table(dist, own)
+    tables = {
+        name: binned_table(d, errors, expert, policy) for name, d in (("object", obj_d), ("hand", hand_d))
+    }
     print(f"\n{a.checkpoint} on {len(episodes)} episodes of {a.root} ({len(expert)} frames before the close)")
     overall = {k: float(v.mean()) for k, v in errors.items()}
+    overall["mean_action_mm"] = 1000 * mean_action_error(expert, expert, policy)
     print(f"all frames: policy {overall['policy_mm']:.1f} mm, mean action {overall['mean_action_mm']:.1f} mm")
     head = ["share", "policy", "transl.", "rot.", "label len", "mean act.", "bin mean"]
     keys = ["policy_mm", "translation_mm", "rotation_deg", "label_mm", "mean_action_mm", "bin_mean_action_mm"]
