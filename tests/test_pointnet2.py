@@ -11,6 +11,7 @@ import torch
 
 from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
 from genh2r_plugin.policies.genh2r.pointnet2 import (
+    NearField,
     PointNet2Encoder,
     ball_groups,
     ball_query,
@@ -120,14 +121,16 @@ def test_the_packed_network_is_the_padded_one_on_cuda():
     assert abs(loss - reference) <= 1e-5 * max(1.0, abs(reference))
 
 
-def test_training_keeps_each_frames_centres_and_gives_the_same_loss():
+@pytest.mark.parametrize("near_centres", [0, 16])
+def test_training_keeps_each_frames_centres_and_gives_the_same_loss(near_centres):
     """SA1's farthest-point sample depends on a frame's points alone: training samples it once per
-    dataset frame (by LeRobot's ``index``) and the loss is the one it computes afresh."""
+    dataset frame (by LeRobot's ``index``) and the loss is the one it computes afresh (with the near
+    field's sampling too)."""
     from genh2r_plugin.policies.genh2r.configuration_genh2r import handover_config
     from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
 
     torch.manual_seed(0)
-    policy = GenH2RPolicy(handover_config()).train()
+    policy = GenH2RPolicy(handover_config(sa1_near_centres=near_centres)).train()
     xyz, _ = _clouds(4)
     pc = torch.cat([xyz, torch.ones(4, 1024, 1), torch.zeros(4, 1024, 1)], -1)
     state = torch.zeros(4, 16)
@@ -165,3 +168,41 @@ def test_one_clouds_numpy_farthest_point_sample_is_the_batched_one():
             xyz = torch.round(xyz * 1000) / 1000
         one = farthest_point_sample(xyz, 32)
         assert torch.equal(one, farthest_point_sample(xyz.expand(2, -1, -1), 32)[:1])
+
+
+def _near_and_far_cloud(near_points: int, seed: int = 0) -> torch.Tensor:
+    """(1, 1024, 3): ``near_points`` points within 8 cm of the TCP (the origin), the rest 15-40 cm away."""
+    g = torch.Generator().manual_seed(seed)
+    direction = torch.nn.functional.normalize(torch.randn(1024, 3, generator=g), dim=-1)
+    far = 0.15 + 0.25 * torch.rand(1024, 1, generator=g)
+    near = 0.08 * torch.rand(1024, 1, generator=g)
+    radius = torch.where(torch.arange(1024)[:, None] < near_points, near, far)
+    return (direction * radius)[torch.randperm(1024, generator=g)][None]
+
+
+@pytest.mark.parametrize("near_points", [0, 5, 300])
+def test_near_field_centres_come_first_from_the_points_near_the_tcp(near_points):
+    """SA1's near field: the first centres are the points within the radius (all of them where fewer lie
+    there), farthest-point sampled from the nearest; then the sampling goes on over the whole cloud, with
+    no centre twice. NumPy's one-cloud path picks the same."""
+    xyz = _near_and_far_cloud(near_points)
+    near = NearField(16, 0.1)
+    picks = farthest_point_sample(xyz.expand(2, -1, -1), 32, near)[0]
+    assert torch.equal(farthest_point_sample(xyz, 32, near)[0], picks)
+    assert len(set(picks.tolist())) == 32
+    inside = xyz[0].norm(dim=-1) <= 0.1
+    first = min(near_points, 16)
+    assert inside[picks[:first]].all() and not inside[picks[first:16]].any()
+    if near_points:
+        assert picks[0] == xyz[0].norm(dim=-1).argmin()  # from the point nearest the TCP
+    else:  # nothing near: the plain sampling, from point 0
+        assert torch.equal(picks, farthest_point_sample(xyz, 32)[0])
+    plain = farthest_point_sample(xyz, 32)[0]
+    assert inside[plain].sum() < inside[picks].sum() or near_points == 0
+
+
+def test_near_field_centres_are_checked():
+    with pytest.raises(ValueError, match=r"sa1_near_centres must be in \[0, 32\]"):
+        GenH2RConfig(sa1_near_centres=33)
+    with pytest.raises(ValueError, match="sa1_near_radius must be > 0"):
+        GenH2RConfig(sa1_near_radius=0.0)

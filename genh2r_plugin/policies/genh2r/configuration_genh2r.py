@@ -12,6 +12,7 @@ from ...constants import GOAL_CENTER, OBS_POINTCLOUD
 from ...geometry import ACTION_DIM
 from ...motion import ICP_SETTINGS, MOTION_HISTORY
 from ...observation import ENV_STATE_DIM, STATE_DIM
+from .pointnet2 import NearField
 
 
 @PreTrainedConfig.register_subclass("genh2r")
@@ -52,6 +53,12 @@ class GenH2RConfig(PreTrainedConfig):
     sa1: tuple[int, float, int, tuple[int, ...]] = (32, 0.02, 64, (64, 64, 128))
     sa2: tuple[int, float, int, tuple[int, ...]] = (32, 0.04, 128, (128, 128, 256))
     sa3_mlp: tuple[int, ...] = (256, 256, 512)
+    # Of SA1's centres, how many the farthest-point sampling draws first from the points within
+    # ``sa1_near_radius`` (m) of the TCP (0: the official network, every centre over the whole cloud). The
+    # open-loop error near the object is no better than a constant's (docs/results_dagger.md, section 12),
+    # and 32 centres over the whole cloud leave the object between the fingers a handful of them.
+    sa1_near_centres: int = 0
+    sa1_near_radius: float = 0.1
     fc_dims: tuple[int, ...] = (1024, 512)
     head_dim: int = 256
 
@@ -133,6 +140,13 @@ class GenH2RConfig(PreTrainedConfig):
                 f"policy.still_translation must be in (0, {self.max_delta_pos}] m, "
                 f"got {self.still_translation}"
             )
+        if not 0 <= self.sa1_near_centres <= self.sa1[0]:
+            raise ValueError(
+                f"policy.sa1_near_centres must be in [0, {self.sa1[0]}] (SA1's centres), "
+                f"got {self.sa1_near_centres}"
+            )
+        if self.sa1_near_radius <= 0:
+            raise ValueError(f"policy.sa1_near_radius must be > 0 (metres), got {self.sa1_near_radius}")
         if self.prediction_weight < 0:
             raise ValueError(f"policy.prediction_weight must be >= 0, got {self.prediction_weight}")
 
@@ -151,6 +165,11 @@ class GenH2RConfig(PreTrainedConfig):
         """Whether a training batch carries the past frames: for frame stacking, and for the flow
         unless it comes stored with the demonstrations."""
         return self.frame_stacking or (self.use_flow and not self.flow_from_dataset)
+
+    @property
+    def sa1_near_field(self) -> NearField:
+        """Where SA1 draws its first centres (``pointnet2.NearField``)."""
+        return NearField(self.sa1_near_centres, self.sa1_near_radius)
 
     @property
     def point_feature_dim(self) -> int:

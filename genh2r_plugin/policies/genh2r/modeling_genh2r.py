@@ -31,7 +31,7 @@ from ...motion import (
 )
 from ...post_grasp import GRIPPER_OPEN, PostGrasp
 from .configuration_genh2r import GenH2RConfig
-from .pointnet2 import PointNet2Encoder, farthest_point_sample
+from .pointnet2 import PointNet2Encoder
 from .processor_genh2r import training_targets_are_kept
 
 STILL_LABEL = 1e-6  # a label below this in every component is no motion (skip_still_labels)
@@ -123,7 +123,9 @@ class GenH2RPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         self.config = config
-        self.encoder = PointNet2Encoder(config.point_feature_dim, config.sa1, config.sa2, config.sa3_mlp)
+        self.encoder = PointNet2Encoder(
+            config.point_feature_dim, config.sa1, config.sa2, config.sa3_mlp, config.sa1_near_field
+        )
         self.fc = _mlp([self.encoder.out_dim, *config.fc_dims], batch_norm=True)
         width = config.fc_dims[-1]
         self.action_head = nn.Sequential(
@@ -339,8 +341,7 @@ class GenH2RPolicy(PreTrainedPolicy):
             return None
 
         def centres(rows: Tensor) -> Tensor:
-            with torch.no_grad():
-                return farthest_point_sample(xyz[rows], self.config.sa1[0])
+            return self.encoder.sa1.sample_centres(xyz[rows])
 
         return _kept_per_frame(self._centre_cache, keys, centres, xyz.device)
 

@@ -25,40 +25,74 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 
-def farthest_point_sample(xyz: Tensor, num: int) -> Tensor:
-    """(B, N, 3) -> (B, num) indices, starting from point 0 (deterministic). One cloud on the CPU (the
-    policy's step) goes through NumPy: the same arithmetic, without torch's ~7 op dispatches a pick."""
+class NearField(NamedTuple):
+    """Where SA1 draws its first centres: ``centres`` of them by farthest-point sampling among the points
+    within ``radius`` (m) of the TCP, the cloud frame's origin, before the rest over the whole cloud. With
+    32 centres of 2 cm balls over a cloud that spans half a metre, the object between the fingers otherwise
+    gets a handful of them (docs/results_dagger.md, section 13)."""
+
+    centres: int = 0
+    radius: float = 0.1
+
+
+NO_NEAR_FIELD = NearField()
+
+
+def farthest_point_sample(xyz: Tensor, num: int, near: NearField = NO_NEAR_FIELD) -> Tensor:
+    """(B, N, 3) -> (B, num) indices, starting from point 0 (deterministic). With ``near.centres`` the first
+    picks come from the points within ``near.radius`` of the origin, starting from the nearest one; where
+    fewer lie there, the sampling goes on over the whole cloud. One cloud on the CPU (the policy's step)
+    goes through NumPy: the same arithmetic, without torch's ~7 op dispatches a pick."""
     if xyz.device.type == "cpu" and len(xyz) == 1 and not xyz.requires_grad:
-        return _farthest_point_sample_one_numpy(xyz, num)
-    return _farthest_point_sample_torch(xyz, num)
+        return _farthest_point_sample_one_numpy(xyz, num, near)
+    return _farthest_point_sample_torch(xyz, num, near)
 
 
-def _farthest_point_sample_torch(xyz: Tensor, num: int) -> Tensor:
+def _farthest_point_sample_torch(xyz: Tensor, num: int, near: NearField = NO_NEAR_FIELD) -> Tensor:
     """``farthest_point_sample`` batched in torch (CPU or CUDA)."""
     b, n, _ = xyz.shape
     idx = torch.zeros(b, num, dtype=torch.long, device=xyz.device)
     dist = torch.full((b, n), float("inf"), dtype=xyz.dtype, device=xyz.device)
     last = torch.zeros(b, dtype=torch.long, device=xyz.device)
     rows = torch.arange(b, device=xyz.device)
+    if near.centres:
+        r2 = xyz.square().sum(-1)
+        inside = r2 <= near.radius * near.radius
+        last = torch.where(inside.any(-1), r2.argmin(-1), last)
     for i in range(num):
         idx[:, i] = last
         d = ((xyz - xyz[rows, last][:, None]) ** 2).sum(-1)
         dist = torch.minimum(dist, d)
-        last = dist.argmax(-1)
+        if i + 1 < near.centres:  # the next pick from the near field, while an unpicked point lies there
+            masked = dist.masked_fill(~inside, -1.0)
+            best = masked.argmax(-1)
+            last = torch.where(masked[rows, best] > 0, best, dist.argmax(-1))
+        else:
+            last = dist.argmax(-1)
     return idx
 
 
-def _farthest_point_sample_one_numpy(xyz: Tensor, num: int) -> Tensor:
+def _farthest_point_sample_one_numpy(xyz: Tensor, num: int, near: NearField = NO_NEAR_FIELD) -> Tensor:
     """``farthest_point_sample`` of one (1, N, 3) cloud in NumPy: (1, num) indices, the same picks."""
     x, y, z = np.ascontiguousarray(xyz[0].numpy().T)  # rows: a reduction over a 3-long last axis costs ~20 us
     idx = np.zeros(num, dtype=np.int64)
     dist = np.full(xyz.shape[1], np.inf, dtype=x.dtype)
     last = 0
+    if near.centres:
+        r2 = x * x + y * y + z * z
+        inside = r2 <= np.asarray(near.radius * near.radius, dtype=x.dtype)
+        if inside.any():
+            last = int(r2.argmin())
     for i in range(num):
         idx[i] = last
         dx, dy, dz = x - x[last], y - y[last], z - z[last]
         np.minimum(dist, dx * dx + dy * dy + dz * dz, out=dist)
-        last = int(dist.argmax())
+        if i + 1 < near.centres:
+            masked = np.where(inside, dist, -1.0)
+            best = int(masked.argmax())
+            last = best if masked[best] > 0 else int(dist.argmax())
+        else:
+            last = int(dist.argmax())
     return torch.from_numpy(idx)[None]
 
 
@@ -192,10 +226,25 @@ def _layers(mlp: nn.Sequential) -> list[tuple[nn.Linear, nn.BatchNorm1d]]:
 class SetAbstraction(nn.Module):
     """Sample ``centres`` points, group ``samples`` within ``radius``, shared MLP, max pool."""
 
-    def __init__(self, centres: int, radius: float, samples: int, in_dim: int, mlp: tuple[int, ...]):
+    def __init__(
+        self,
+        centres: int,
+        radius: float,
+        samples: int,
+        in_dim: int,
+        mlp: tuple[int, ...],
+        near: NearField = NO_NEAR_FIELD,
+    ):
         super().__init__()
-        self.centres, self.radius, self.samples = centres, radius, samples
+        if not 0 <= near.centres <= centres:
+            raise ValueError(f"near-field centres must be in [0, {centres}], got {near.centres}")
+        self.centres, self.radius, self.samples, self.near = centres, radius, samples, near
         self.mlp = shared_mlp([in_dim + 3, *mlp])
+
+    @torch.no_grad()
+    def sample_centres(self, xyz: Tensor) -> Tensor:
+        """(B, N, 3) -> (B, S) indices of the centres: a function of the points alone (callers keep it)."""
+        return farthest_point_sample(xyz, self.centres, self.near)
 
     def forward(self, xyz: Tensor, features: Tensor, chosen: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """xyz (B, N, 3), features (B, N, C) -> centres (B, S, 3), features (B, S, C'). ``chosen``: the
@@ -205,8 +254,7 @@ class SetAbstraction(nn.Module):
             centres = xyz  # groups, BatchNorm and SA3's global pool do not see
         else:
             if chosen is None:
-                with torch.no_grad():
-                    chosen = farthest_point_sample(xyz, self.centres)
+                chosen = self.sample_centres(xyz)
             centres = gather(xyz, chosen)
         groups = ball_groups(xyz, centres, self.radius, self.samples)
         layers = _layers(self.mlp)
@@ -225,7 +273,7 @@ class SetAbstraction(nn.Module):
     def forward_padded(self, xyz: Tensor, features: Tensor) -> tuple[Tensor, Tensor]:
         """``forward`` as the CUDA op's formulation computes it, on every padded slot: the reference the
         packed groups are tested and benchmarked against."""
-        centres = gather(xyz, farthest_point_sample(xyz, self.centres))
+        centres = gather(xyz, self.sample_centres(xyz))
         idx = ball_query(xyz, centres, self.radius, self.samples)
         local = gather(xyz, idx) - centres[:, :, None]  # (B, S, K, 3)
         x = torch.cat([local, gather(features, idx)], -1)  # (B, S, K, 3 + C)
@@ -256,9 +304,9 @@ def _squeeze_pointwise_conv_weights(state_dict: dict, prefix: str, *args) -> Non
 class PointNet2Encoder(nn.Module):
     """SA1 -> SA2 -> global SA3: (B, N, 3) xyz and (B, N, C) per-point features -> (B, out_dim)."""
 
-    def __init__(self, in_dim: int, sa1, sa2, sa3_mlp: tuple[int, ...]):
+    def __init__(self, in_dim: int, sa1, sa2, sa3_mlp: tuple[int, ...], sa1_near: NearField = NO_NEAR_FIELD):
         super().__init__()
-        self.sa1 = SetAbstraction(sa1[0], sa1[1], sa1[2], in_dim, tuple(sa1[3]))
+        self.sa1 = SetAbstraction(sa1[0], sa1[1], sa1[2], in_dim, tuple(sa1[3]), sa1_near)
         self.sa2 = SetAbstraction(sa2[0], sa2[1], sa2[2], sa1[3][-1], tuple(sa2[3]))
         self.sa3 = GlobalAbstraction(sa2[3][-1], tuple(sa3_mlp))
         self.out_dim = sa3_mlp[-1]
