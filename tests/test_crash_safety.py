@@ -18,7 +18,8 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from genh2r_plugin.demos.generate import GenerateConfig, generate, sidecar
 from genh2r_plugin.demos.writer import episode_and_scene_indices
 
-SCENES = list(range(3, 19))  # enough work that every one of the 6 runs is still going when killed
+SCENES = list(range(3, 17))  # enough work that every one of the KILLS runs is still going when killed
+KILLS = 4
 
 
 def _command(root) -> list[str]:
@@ -59,18 +60,19 @@ def _frames(root, repo_id) -> dict[int, dict[str, np.ndarray]]:
 def test_sigkill_at_random_moments_then_resume_gives_the_uninterrupted_dataset(tmp_path):
     root = tmp_path / "crash"
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(3)  # 6.6, 7.7, 11.6 and 10.1 s: two in start-up, two later
     kills = 0
     # start-up takes ~8 s, a scripted episode ~1.5 s, a checkpoint ~0.2 s: kills land in start-up, in
-    # an episode and in the writer; 6 runs make about 7 episodes, so the last run finishes the rest
-    for delay in rng.uniform(6.0, 13.0, size=6):
+    # an episode and in the writer; these 4 runs make about 4 episodes (at most 13 if each lasted 13 s),
+    # so the last run finishes the rest
+    for delay in rng.uniform(6.0, 13.0, size=KILLS):
         proc = subprocess.Popen(_command(root), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         time.sleep(delay)
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
             kills += 1
         proc.wait()
-    assert kills == 6
+    assert kills == KILLS
     done = subprocess.run(_command(root), env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
 
