@@ -16,7 +16,8 @@ the recipe's seed gives the beta draws and ``lerobot-train --seed`` (the initial
 order), so two seeds of one recipe differ in training, on the same expert episodes. Resumable after a
 kill at any point: generation resumes as ``genh2r-generate`` does (crash-safe checkpoints), a training or
 evaluation without its final file is run again from its start, and ``dagger_state.json`` refuses a
-changed recipe.
+changed recipe. ``--data-from RUN`` takes round 0's demonstrations from another run whose recipe makes
+the same ones, to compare training settings at equal data.
 """
 
 from __future__ import annotations
@@ -40,6 +41,18 @@ log = logging.getLogger("genh2r.dagger")
 STATE_FILE = "dagger_state.json"
 STATE_ONLY_DATASET = "dataset_state"  # ACT's copy of the dataset without the point cloud, remade each round
 CURVE_FILE = "curve.json"
+# the recipe fields that decide round 0's demonstrations (the seed does not: the scenes and their DART noise
+# are the split's); two recipes alike in these can share them (``--data-from``)
+ROUND0_FIELDS = (
+    "split",
+    "planner",
+    "endpoints",
+    "expert_scenes",
+    "dart_fraction",
+    "label_lead",
+    "label_reach",
+    "act_by_label",
+)
 # the rates of a genh2r_metrics.json that each curve point keeps
 CURVE_RATES = ("success_rate", "average_success", "hand_contact_rate", "drop_rate", "timeout_rate")
 
@@ -381,6 +394,59 @@ class DaggerRun:
 
         self._stage(f"data_round_{k}", marker, work)
 
+    def take_round0_data(self, other: Path) -> None:
+        """Round 0's demonstrations copied from another run (``other``, its ``--out``) whose recipe makes the
+        same ones (``ROUND0_FIELDS``) with this code's experts and labeller: training settings compared
+        at equal data without generating it twice. The stage keeps the other run's wall time."""
+        from .demos import EXPERT_VERSION
+        from .demos.generate import RECORDED_BEFORE_FIELD, sidecar
+        from .demos.generate import STATE_FILE as GENERATION_STATE
+        from .demos.planners import LABEL_VERSION
+
+        other = Path(other)
+        stage = self.state["stages"].get("data_round_0")
+        if stage is not None and stage.get("copied_from") == str(other.resolve()):
+            return  # resumed: taken already
+        if stage is not None or self.dataset.exists():
+            raise ValueError(
+                f"{self.out}: has round 0's demonstrations already; --data-from starts a new --out"
+            )
+        try:
+            theirs = json.loads((other / STATE_FILE).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(
+                f"--data-from {other}: no readable {STATE_FILE} (not a genh2r-dagger --out)"
+            ) from exc
+        if "data_round_0" not in theirs["stages"]:
+            raise ValueError(f"--data-from {other}: its round 0's demonstrations are not finished")
+        mine, recorded = self.recipe.to_dict(), {**DaggerRecipe().to_dict(), **RECORDED_BEFORE_FIELD}
+        recorded |= theirs["recipe"]
+        for name in ROUND0_FIELDS:
+            if recorded[name] != mine[name]:
+                raise ValueError(
+                    f"--data-from {other}: {STATE_FILE}: recipe.{name} is {recorded[name]!r}, this recipe's "
+                    f"is {mine[name]!r}: its round 0's demonstrations are not this recipe's"
+                )
+        source = other / "dataset"
+        generation = json.loads((sidecar(source) / GENERATION_STATE).read_text())
+        for key, current in (("expert_version", EXPERT_VERSION), ("label_version", LABEL_VERSION)):
+            if generation.get(key, 1) != current:
+                raise ValueError(
+                    f"--data-from {other}: {sidecar(source) / GENERATION_STATE}: {key} is "
+                    f"{generation.get(key, 1)}, this code's is {current}: generate round 0 afresh"
+                )
+        log.info("round 0's demonstrations from %s", source)
+        shutil.copytree(source, self.dataset)
+        shutil.copytree(sidecar(source), sidecar(self.dataset))
+        marker = self.out / "data" / "round_0.json"
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(other / "data" / "round_0.json", marker)
+        self.state["stages"]["data_round_0"] = {
+            **theirs["stages"]["data_round_0"],
+            "copied_from": str(other.resolve()),
+        }
+        self._save()
+
     def train(self, k: int) -> None:
         from .reproduce.commands import baseline_args, lerobot_train_args, state_only_args
 
@@ -552,10 +618,19 @@ def main(argv: list[str] | None = None) -> None:
         help='with --ship: run-time policy fields set in the shipped config, e.g. \'{"still_region_z": '
         "[-0.045, 0.01]}' (the grasp rule's; the card names them)",
     )
+    p.add_argument(
+        "--data-from",
+        type=Path,
+        default=None,
+        help="take round 0's demonstrations from another run's --out whose recipe makes the same ones "
+        "(it differs in train, eval or seed): an A/B of training settings at equal data",
+    )
     a = p.parse_args(argv)
     try:
         recipe = DaggerRecipe.load(a.recipe, a.seed)
         run = DaggerRun(recipe, a.out, a.device)
+        if a.data_from is not None:
+            run.take_round0_data(a.data_from)
     except ValueError as exc:
         p.error(str(exc))
     print(json.dumps(run.run(), indent=1))

@@ -328,3 +328,51 @@ def test_a_recorded_recipe_is_recognised_and_a_changed_one_refused(tmp_path):
     assert DaggerRun(recipe, tmp_path / "run").state["recipe"] == recipe.to_dict()
     with pytest.raises(ValueError, match="recipe differs"):
         DaggerRun(replace(recipe, rounds=(DaggerRound(scenes=2, beta=0.5, steps=2),)), tmp_path / "run")
+
+
+def _finished_round0(run_dir: Path, recipe: DaggerRecipe, expert_version: int | None = None) -> None:
+    """A run's folder as genh2r-dagger leaves it after round 0's demonstrations (its files, no episodes)."""
+    from genh2r_plugin.demos import EXPERT_VERSION
+    from genh2r_plugin.demos.planners import LABEL_VERSION
+
+    run = DaggerRun(recipe, run_dir)
+    (run.dataset / "meta").mkdir(parents=True)
+    (run.dataset / "meta" / "info.json").write_text("{}")
+    version = EXPERT_VERSION if expert_version is None else expert_version
+    generation = {"attempts": {"0": "success"}, "expert_version": version, "label_version": LABEL_VERSION}
+    (run_dir / "dataset.genh2r").mkdir()
+    (run_dir / "dataset.genh2r" / "generation_state.json").write_text(json.dumps(generation))
+    (run_dir / "data").mkdir()
+    (run_dir / "data" / "round_0.json").write_text('{"successes": 1}')
+    run.state["stages"]["data_round_0"] = {"wall_s": 1800.0, "finished": 0.0}
+    run._save()
+
+
+def test_data_from_takes_round_0_from_a_run_that_makes_the_same_and_refuses_one_that_does_not(tmp_path):
+    """An A/B of training settings at equal data: round 0's demonstrations, their generation state and
+    wall time are copied from a run whose recipe makes the same ones; a resumed run does not copy again; a
+    recipe that makes other demonstrations, unfinished data or older experts are refused by name."""
+    base = DaggerRecipe(expert_scenes=2)
+    _finished_round0(tmp_path / "base", base)
+    arm = replace(base, train=TrainSettings(policy={"sa1_near_centres": 16}), seed=7)
+    run = DaggerRun(arm, tmp_path / "arm")
+    run.take_round0_data(tmp_path / "base")
+    assert (tmp_path / "arm" / "dataset" / "meta" / "info.json").exists()
+    assert (tmp_path / "arm" / "dataset.genh2r" / "generation_state.json").exists()
+    assert json.loads((tmp_path / "arm" / "data" / "round_0.json").read_text()) == {"successes": 1}
+    stage = json.loads((tmp_path / "arm" / "dagger_state.json").read_text())["stages"]["data_round_0"]
+    assert stage["wall_s"] == 1800.0 and stage["copied_from"] == str((tmp_path / "base").resolve())
+    DaggerRun(arm, tmp_path / "arm").take_round0_data(tmp_path / "base")  # resumed: nothing to do
+    with pytest.raises(ValueError, match="has round 0's demonstrations already"):
+        DaggerRun(arm, tmp_path / "arm").take_round0_data(tmp_path / "elsewhere")
+
+    with pytest.raises(ValueError, match=r"recipe.dart_fraction is 0.5, this recipe's is 0.0"):
+        DaggerRun(replace(base, dart_fraction=0.0), tmp_path / "nodart").take_round0_data(tmp_path / "base")
+    DaggerRun(base, tmp_path / "half")._save()
+    with pytest.raises(ValueError, match="not finished"):
+        DaggerRun(base, tmp_path / "c").take_round0_data(tmp_path / "half")
+    _finished_round0(tmp_path / "old", base, expert_version=5)
+    with pytest.raises(ValueError, match="expert_version is 5, this code's is 6"):
+        DaggerRun(base, tmp_path / "d").take_round0_data(tmp_path / "old")
+    with pytest.raises(ValueError, match="not a genh2r-dagger --out"):
+        DaggerRun(base, tmp_path / "e").take_round0_data(tmp_path / "nowhere")
