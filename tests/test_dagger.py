@@ -371,8 +371,12 @@ def test_data_from_takes_round_0_from_a_run_that_makes_the_same_and_refuses_one_
     DaggerRun(base, tmp_path / "half")._save()
     with pytest.raises(ValueError, match="not finished"):
         DaggerRun(base, tmp_path / "c").take_round0_data(tmp_path / "half")
-    _finished_round0(tmp_path / "old", base, expert_version=5)
-    with pytest.raises(ValueError, match="expert_version is 5, this code's is 6"):
+    from genh2r_plugin.demos import EXPERT_VERSION
+
+    _finished_round0(tmp_path / "old", base, expert_version=EXPERT_VERSION - 1)
+    with pytest.raises(
+        ValueError, match=f"expert_version is {EXPERT_VERSION - 1}, this code's is {EXPERT_VERSION}"
+    ):
         DaggerRun(base, tmp_path / "d").take_round0_data(tmp_path / "old")
     with pytest.raises(ValueError, match="not a genh2r-dagger --out"):
         DaggerRun(base, tmp_path / "e").take_round0_data(tmp_path / "nowhere")
