@@ -183,6 +183,27 @@ def test_error_map_bins_each_frame_by_the_nearest_object_and_hand_point(replan_d
     assert frames == result["frames"] and mean_mm == pytest.approx(result["overall"]["policy_mm"], rel=1e-4)
 
 
+def test_near_centre_count_is_how_many_sa1_centres_lie_near_the_tcp():
+    """The error map's "near SA1" column: the checkpoint's own SA1 sampling, counted within its
+    sa1_near_radius of the TCP; the near field's 16 centres show there."""
+    from genh2r_plugin.diagnostics.error_map import near_centre_count
+    from genh2r_plugin.policies.genh2r.configuration_genh2r import handover_config
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import OBJECT_CHANNEL, GenH2RPolicy
+
+    g = torch.Generator().manual_seed(0)
+    direction = torch.nn.functional.normalize(torch.randn(3, 1024, 3, generator=g), dim=-1)
+    near_point = torch.arange(1024)[None, :, None] < 200  # 200 points within 8 cm, the rest 15-40 cm away
+    u = torch.rand(3, 1024, 1, generator=g)
+    cloud = torch.zeros(3, 1024, 5)
+    cloud[..., :3] = direction * torch.where(near_point, 0.08 * u, 0.15 + 0.25 * u)
+    cloud[..., OBJECT_CHANNEL] = 1
+    plain = near_centre_count(GenH2RPolicy(handover_config()), cloud)
+    near = near_centre_count(GenH2RPolicy(handover_config(sa1_near_centres=16)), cloud)
+    inside = cloud[..., :3].norm(dim=-1) <= 0.1
+    assert (plain < 16).all() and (near >= 16).all() and (near <= 32).all()
+    assert (plain <= inside.sum(-1)).all()
+
+
 @pytest.mark.slow
 def test_rollout_grasp_rule_and_memoryless_probes(replan_dataset, tmp_path):
     """The closed-loop probes on real episodes: an untrained checkpoint against its expert, the grasp rule

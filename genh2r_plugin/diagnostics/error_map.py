@@ -10,7 +10,9 @@ each bin the table gives:
 - the policy's error (the training loss, point matching, mm), and its translation (mm) and rotation
   (degrees) parts;
 - the error of the mean expert action over all the frames (a policy that learnt nothing of the scene);
-- the error of the bin's own mean action (a policy that knows only how near things are).
+- the error of the bin's own mean action (a policy that knows only how near things are);
+- how many of SA1's centres the checkpoint's sampling puts within ``sa1_near_radius`` (10 cm) of the TCP:
+  how much of what the network resolves finely is near the gripper (``policy.sa1_near_centres``).
 
 A bin where the policy is no better than its own mean action has learnt nothing there beyond the distance.
 """
@@ -69,6 +71,16 @@ def binned_table(
     return rows
 
 
+@torch.no_grad()
+def near_centre_count(policy, cloud: torch.Tensor) -> torch.Tensor:
+    """(F) how many of SA1's centres ``policy`` samples within its ``sa1_near_radius`` of the TCP, per
+    network-layout frame (F, N, 5)."""
+    xyz = cloud[..., :3]
+    chosen = torch.cat([policy.encoder.sa1.sample_centres(part) for part in xyz.split(256)])
+    centres = torch.gather(xyz, 1, chosen[..., None].expand(-1, -1, 3))
+    return (centres.norm(dim=-1) <= policy.config.sa1_near_radius).sum(-1)
+
+
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     add_checkpoint_arguments(
         ap, "a dataset written by genh2r-generate (held-out or its own)", 40, "error_map.json"
@@ -99,6 +111,7 @@ def run(a: argparse.Namespace) -> dict:
         "translation_mm": 1000 * (delta[:, :3] - expert[:, :3]).norm(dim=-1).numpy(),
         "rotation_deg": rotation_angle_deg(pred_m, expert_m).numpy(),
         "label_mm": 1000 * expert[:, :3].norm(dim=-1).numpy(),
+        "near_centres": near_centre_count(policy, cloud).numpy().astype(np.float64),
     }
     tables = {
         name: binned_table(d, errors, expert, policy) for name, d in (("object", obj_d), ("hand", hand_d))
@@ -107,8 +120,16 @@ def run(a: argparse.Namespace) -> dict:
     overall = {k: float(v.mean()) for k, v in errors.items()}
     overall["mean_action_mm"] = 1000 * mean_action_error(expert, expert, policy)
     print(f"all frames: policy {overall['policy_mm']:.1f} mm, mean action {overall['mean_action_mm']:.1f} mm")
-    head = ["share", "policy", "transl.", "rot.", "label len", "mean act.", "bin mean"]
-    keys = ["policy_mm", "translation_mm", "rotation_deg", "label_mm", "mean_action_mm", "bin_mean_action_mm"]
+    head = ["share", "policy", "transl.", "rot.", "label len", "mean act.", "bin mean", "near SA1"]
+    keys = [
+        "policy_mm",
+        "translation_mm",
+        "rotation_deg",
+        "label_mm",
+        "mean_action_mm",
+        "bin_mean_action_mm",
+        "near_centres",
+    ]
     for name, rows in tables.items():
         print(f"\nby the nearest {name} point (errors in mm, rotation in degrees)")
         print(f"{'bin':>22} | " + " | ".join(f"{h:>9}" for h in head))
