@@ -653,7 +653,7 @@ license: apache-2.0
 
 The forecast-aided 4D point-cloud policy of GenH2R (`--policy.type=genh2r`, genh2r-lerobot), trained on a
 2-core CPU from nothing by `genh2r-dagger` with the recipe below: the landmark expert's demonstrations with
-state-based labels{then}.
+state-based labels{experts}{then}.
 
 ## Evaluated (scenes no training or tuning used)
 
@@ -700,6 +700,16 @@ def report_rows(run_dir: Path) -> str:
     return "\n".join(rows) or "| not evaluated yet | | | | | | | | |"
 
 
+def _experts_version(dataset: Path) -> str:
+    """" (experts version N)" as the run's dataset records it, or "" where it records none."""
+    from .demos.generate import STATE_FILE as GENERATION_STATE
+    from .demos.generate import sidecar
+
+    path = sidecar(dataset) / GENERATION_STATE
+    version = json.loads(path.read_text()).get("expert_version") if path.exists() else None
+    return "" if version is None else f" (experts version {version})"
+
+
 def ship(run_dir: Path, dest: Path, recipe_path: str, run_time: dict | None = None) -> Path:
     """Copy a finished run's last checkpoint to ``dest`` (LeRobot's pretrained folder) with a model card.
     ``run_time``: policy fields that act only at run time (the grasp rule's, e.g. ``still_region_z``) set in
@@ -741,6 +751,7 @@ def ship(run_dir: Path, dest: Path, recipe_path: str, run_time: dict | None = No
             name=dest.name,
             made=f"after {last} DAgger rounds" if last else "trained on the expert's demonstrations",
             then=", then rounds of the policy driving and the expert labelling" if last else "",
+            experts=_experts_version(run_dir / "dataset"),
             report_rows=report_rows(run_dir),
             split=recipe["split"],
             recipe_path=recipe_path,

@@ -272,6 +272,9 @@ def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     assert not (shipped / "train_config.json").exists()
     card = (shipped / "README.md").read_text()
     assert "after 1 DAgger rounds" in card and "`genh2r-dagger --recipe a_recipe.json" in card
+    from genh2r_plugin.demos import EXPERT_VERSION
+
+    assert f"state-based labels (experts version {EXPERT_VERSION})" in card
     assert f"| eval_simple_test | simple_test | 0-0 | {curve[-1]['success_rate']:.1f} |" in card
     assert json.dumps(still) in card
     assert GenH2RPolicy.from_pretrained(shipped).config.still_region_z == (-0.045, 0.01)
