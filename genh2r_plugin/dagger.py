@@ -701,7 +701,7 @@ def report_rows(run_dir: Path) -> str:
 
 
 def _experts_version(dataset: Path) -> str:
-    """" (experts version N)" as the run's dataset records it, or "" where it records none."""
+    """ " (experts version N)" as the run's dataset records it, or "" where it records none."""
     from .demos.generate import STATE_FILE as GENERATION_STATE
     from .demos.generate import sidecar
 
