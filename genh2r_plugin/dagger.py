@@ -313,6 +313,17 @@ class PolicyDriver:
 # ----------------------------------------------------------------------------------------- the run
 
 
+def _recorded_recipe(state: dict) -> dict:
+    """A run's recorded recipe (its ``dagger_state.json``), with each field added since the run started
+    read as what the run did then: its default, or ``RECORDED_BEFORE_FIELD``'s value."""
+    from .demos.generate import RECORDED_BEFORE_FIELD
+
+    defaults = DaggerRecipe().to_dict() | RECORDED_BEFORE_FIELD
+    recorded = {**defaults, **state["recipe"]}
+    recorded["train"] = {**defaults["train"], **recorded["train"]}
+    return recorded
+
+
 class DaggerRun:
     def __init__(self, recipe: DaggerRecipe, out: Path, device: str = "cpu"):
         self.recipe, self.out, self.device = recipe, Path(out), device
@@ -326,14 +337,7 @@ class DaggerRun:
         path = self.out / STATE_FILE
         if path.exists():
             state = json.loads(path.read_text())
-            # a field added since the run started reads as its default there
-            from .demos.generate import RECORDED_BEFORE_FIELD
-
-            defaults = DaggerRecipe().to_dict() | RECORDED_BEFORE_FIELD
-            added = {k: defaults[k] for k in defaults.keys() - state["recipe"].keys()}
-            recorded = {**added, **state["recipe"]}
-            recorded["train"] = {**defaults["train"], **recorded["train"]}
-            if recorded != self.recipe.to_dict():
+            if _recorded_recipe(state) != self.recipe.to_dict():
                 raise ValueError(
                     f"{path}: recipe differs from the one this run was started with; use a new --out, "
                     "or the recipe it records"
@@ -399,8 +403,8 @@ class DaggerRun:
         same ones (``ROUND0_FIELDS``) with this code's experts and labeller: training settings compared
         at equal data without generating it twice. The stage keeps the other run's wall time."""
         from .demos import EXPERT_VERSION
-        from .demos.generate import RECORDED_BEFORE_FIELD, sidecar
         from .demos.generate import STATE_FILE as GENERATION_STATE
+        from .demos.generate import ExpertVersionError, _check_version, sidecar
         from .demos.planners import LABEL_VERSION
 
         other = Path(other)
@@ -419,8 +423,7 @@ class DaggerRun:
             ) from exc
         if "data_round_0" not in theirs["stages"]:
             raise ValueError(f"--data-from {other}: its round 0's demonstrations are not finished")
-        mine, recorded = self.recipe.to_dict(), {**DaggerRecipe().to_dict(), **RECORDED_BEFORE_FIELD}
-        recorded |= theirs["recipe"]
+        mine, recorded = self.recipe.to_dict(), _recorded_recipe(theirs)
         for name in ROUND0_FIELDS:
             if recorded[name] != mine[name]:
                 raise ValueError(
@@ -429,12 +432,11 @@ class DaggerRun:
                 )
         source = other / "dataset"
         generation = json.loads((sidecar(source) / GENERATION_STATE).read_text())
-        for key, current in (("expert_version", EXPERT_VERSION), ("label_version", LABEL_VERSION)):
-            if generation.get(key, 1) != current:
-                raise ValueError(
-                    f"--data-from {other}: {sidecar(source) / GENERATION_STATE}: {key} is "
-                    f"{generation.get(key, 1)}, this code's is {current}: generate round 0 afresh"
-                )
+        try:  # the check a resumed genh2r-generate makes: one dataset, one experts and labeller version
+            _check_version(source, generation, "expert_version", EXPERT_VERSION, "experts")
+            _check_version(source, generation, "label_version", LABEL_VERSION, "state-based labels")
+        except ExpertVersionError as exc:
+            raise ValueError(f"--data-from {other}: {exc}") from exc
         log.info("round 0's demonstrations from %s", source)
         shutil.copytree(source, self.dataset)
         shutil.copytree(sidecar(source), sidecar(self.dataset))

@@ -378,7 +378,8 @@ def test_data_from_takes_round_0_from_a_run_that_makes_the_same_and_refuses_one_
 
     _finished_round0(tmp_path / "old", base, expert_version=EXPERT_VERSION - 1)
     with pytest.raises(
-        ValueError, match=f"expert_version is {EXPERT_VERSION - 1}, this code's is {EXPERT_VERSION}"
+        ValueError,
+        match=f"expert_version is {EXPERT_VERSION - 1}, but this code's experts are version {EXPERT_VERSION}",
     ):
         DaggerRun(base, tmp_path / "d").take_round0_data(tmp_path / "old")
     with pytest.raises(ValueError, match="not a genh2r-dagger --out"):

@@ -31,6 +31,7 @@ from ..policies.genh2r.modeling_genh2r import (
     OBJECT_CHANNEL,
     nearest_point_distance,
 )
+from ..policies.genh2r.pointnet2 import gather
 from .rollout import add_checkpoint_arguments, expert_episodes, open_loop_frames
 
 BIN_EDGES_M = (0.05, 0.10, 0.20)  # nearest-point distance bins: < 5 cm, 5-10, 10-20, >= 20 cm or none seen
@@ -77,7 +78,7 @@ def near_centre_count(policy, cloud: torch.Tensor) -> torch.Tensor:
     network-layout frame (F, N, 5)."""
     xyz = cloud[..., :3]
     chosen = torch.cat([policy.encoder.sa1.sample_centres(part) for part in xyz.split(256)])
-    centres = torch.gather(xyz, 1, chosen[..., None].expand(-1, -1, 3))
+    centres = gather(xyz, chosen)
     return (centres.norm(dim=-1) <= policy.config.sa1_near_radius).sum(-1)
 
 
