@@ -148,11 +148,16 @@ def bench_inference(
     }
 
 
+GLIBC_ALLOCATOR = "glibc's default allocator"
+GLIBC_DEFAULT = f"stored motions, {GLIBC_ALLOCATOR}"
 TRAINING_MODES = {  # label: (policy flags, whether an earlier epoch saw every frame: kept per frame index)
     "stored motions": ({}, True),  # as from lerobot-train's second epoch: SA1's centres kept
     "stored motions, first epoch": ({}, False),
     "past frames, first epoch": ({"flow_from_dataset": False}, False),
     "past frames, flow cached": ({"flow_from_dataset": False}, True),
+    # every large tensor from a fresh mmap, as glibc does unless told otherwise (cpu_memory.py): in a fresh
+    # process, since the setting is process-wide and this process's first policy has set it
+    GLIBC_DEFAULT: ({"keep_freed_memory": False}, True),
 }
 PADDED = "padded groups"  # the encoder's reference formulation (every padded ball-query slot computed)
 
@@ -193,6 +198,19 @@ def matmul_peak(threads: int, shapes: dict[str, tuple[int, int, int]], repeats: 
 
 
 MATMUL_SHAPES = {"2048^3": (2048, 2048, 2048), "SA2 layer 2 (65536x128x128)": (65536, 128, 128)}
+
+
+def _set_threads(threads: int) -> None:
+    torch.set_num_threads(threads)
+
+
+def in_fresh_process(threads: int, fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` in a spawned Python process on ``threads`` threads: for the rows that
+    need the allocator as glibc leaves it, which this process's first policy changed for good."""
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(1, initializer=_set_threads, initargs=(threads,)) as pool:
+        return pool.apply(fn, args, kwargs)
 
 
 def bench_training(
@@ -332,11 +350,15 @@ def main(argv: list[str] | None = None) -> None:
         ("full", {}),
         (f"full, {TORCH_STEPS}", {"torch_only": True}),
         (f"full, {PADDED}", {"padded": True}),
+        (f"full, {GLIBC_ALLOCATOR}", {"keep_freed_memory": False}),
         ("w/o flow", {"use_flow": False}),
         ("frame stacking", {"use_flow": False, "frame_stacking": True}),
     ]
     for name, flags in inference if "inference" in parts else []:
-        r = bench_inference(frames, "cpu", args.repeats, **flags)
+        if flags.get("keep_freed_memory", True):
+            r = bench_inference(frames, "cpu", args.repeats, **flags)
+        else:
+            r = in_fresh_process(1, bench_inference, frames, "cpu", args.repeats, **flags)
         results[f"inference_cpu_1thread_{name}"] = r
         rows.append(
             (
@@ -355,13 +377,16 @@ def main(argv: list[str] | None = None) -> None:
     runs = []  # (mode, batch size, padded groups): each change beside what it replaced, at 64 and 256
     for bs in (args.batch_size, 256):
         runs += [("stored motions", bs, False), ("stored motions, first epoch", bs, False)]
-        runs += [("stored motions, first epoch", bs, True)]
+        runs += [("stored motions, first epoch", bs, True), (GLIBC_DEFAULT, bs, False)]
     runs.sort(key=lambda r: r[1] != args.batch_size)  # batch 256 last: its peak memory is its own
     runs[3:3] = [(mode, args.batch_size, False) for mode in TRAINING_MODES if mode.startswith("past")]
     for mode, bs, padded in runs if "training" in parts else []:
         if bs != args.batch_size and "max_rss_mib_batch_size" not in results:
             results["max_rss_mib_batch_size"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        r = bench_training(frames, "cpu", bs, args.train_steps, mode, padded)
+        if mode == GLIBC_DEFAULT:
+            r = in_fresh_process(2, bench_training, frames, "cpu", bs, args.train_steps, mode, padded)
+        else:
+            r = bench_training(frames, "cpu", bs, args.train_steps, mode, padded)
         label = f"{mode}, {PADDED}" if padded else mode
         results[f"training_cpu_2threads_{label.replace(', ', '_').replace(' ', '_')}_bs{bs}"] = r
         rate = (

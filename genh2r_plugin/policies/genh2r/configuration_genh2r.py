@@ -98,6 +98,11 @@ class GenH2RConfig(PreTrainedConfig):
     carry_step: float = 0.03
     goal_position: tuple[float, float, float] = GOAL_CENTER
 
+    # On CPU, keep freed memory in the process (glibc's mallopt, ``cpu_memory.py``) so that a training
+    # step's large tensors reuse the last step's pages instead of faulting fresh ones in: 1.4-1.8x a step
+    # at batch 64-256 on 2 cores (docs/benchmarks.md). Process-wide, for the life of the process.
+    keep_freed_memory: bool = True
+
     # Training preset (paper: Adam, lr 1e-3, weight decay 1e-4, batch 256)
     optimizer_lr: float = 1e-3
     optimizer_weight_decay: float = 1e-4

@@ -31,6 +31,7 @@ from ...motion import (
 )
 from ...post_grasp import GRIPPER_OPEN, PostGrasp
 from .configuration_genh2r import GenH2RConfig
+from .cpu_memory import keep_freed_memory
 from .pointnet2 import PointNet2Encoder
 from .processor_genh2r import training_targets_are_kept
 
@@ -123,6 +124,8 @@ class GenH2RPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         self.config = config
+        if config.keep_freed_memory and str(config.device).startswith("cpu"):
+            keep_freed_memory()
         self.encoder = PointNet2Encoder(
             config.point_feature_dim, config.sa1, config.sa2, config.sa3_mlp, config.sa1_near_field
         )
