@@ -354,6 +354,13 @@ def _run_episode_args(args: tuple) -> EpisodeRecord:
     return run_episode(*args)
 
 
+def _one_thread_per_worker() -> None:
+    """A worker process is one of ``--workers`` sharing the cores: OpenMP libraries it loads later
+    (CoACD's own libgomp, which decomposes each new object's mesh at scene load) take one thread, not
+    one per core. Two 2-thread decompositions on 2 cores spin in each other's barriers."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+
+
 def sidecar(root: Path) -> Path:
     """The folder beside the dataset with the generation state, report and log."""
     return root.with_name(root.name + ".genh2r")
@@ -530,7 +537,7 @@ def _episode_results(cfg: GenerateConfig, todo: list[int]):
         for a in args:
             yield run_episode(*a)
     else:
-        with mp.get_context("spawn").Pool(cfg.workers) as pool:
+        with mp.get_context("spawn").Pool(cfg.workers, initializer=_one_thread_per_worker) as pool:
             yield from pool.imap(_run_episode_args, args)
 
 
