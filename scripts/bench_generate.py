@@ -1,8 +1,16 @@
 """Benchmark demonstration generation: successful demos per core-hour per planner, the time split
-(physics, camera, IK, optimisation, dataset writing), bytes per frame on disk, and 1 -> 2 worker scaling.
+(physics, camera, IK, optimisation, collision shapes, dataset writing), bytes per frame on disk, and
+1 -> 2 worker scaling.
 
     .venv/bin/python scripts/bench_generate.py [--split simple_test] [--scenes 16] [--planners landmark]
         [--scaling-scenes 24] [--no-act-by-label --label-reach path]   # the last two: version 4's experts
+        [--collision-cache fresh]
+
+A scene's object gets its collision shapes (CoACD's convex parts) the first time a machine loads it and
+from the on-disk cache after (``scenes/objects/collision.py``). ``--collision-cache warm`` (the default)
+times scenes whose shapes are cached, as a rerun does; ``fresh`` starts from an empty cache
+(``GENH2R_CACHE`` in a temporary folder), as a first run over new scenes does: nearly every scene brings
+an object of its own, so that is a long run's steady state on scenes this machine has not generated.
 
 Prints a table and writes JSON. Numbers from one run on a shared machine: compare ratios.
 """
@@ -11,12 +19,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
-TIME_KEYS = ("reset", "physics", "camera", "ik", "optimisation", "writing", "rest")
+TIME_KEYS = ("reset", "collision shapes", "physics", "camera", "ik", "optimisation", "writing", "rest")
 
 
 class Timers:
@@ -51,12 +60,15 @@ def time_split(split: str, planner: str, scenes: list[int], options: dict | None
         frame_from_step,
     )
     from genh2r_plugin.lerobot_compat import skip_image_embedding_without_images
+    from genh2r_plugin.sim import assets
 
     torch.set_num_threads(1)
     skip_image_embedding_without_images()  # as genh2r-generate does
     timers = Timers()
     ik_mod.ArmIK.solve = timers.wrap("ik", ik_mod.ArmIK.solve)
     planners_mod.optimize_path = timers.wrap("optimisation", planners_mod.optimize_path)
+    assets.convex_parts = timers.wrap("collision shapes", assets.convex_parts)  # inside the reset
+    assets.mesh_files.cache_clear()  # this process's memo of the shapes: the on-disk cache decides
     env = gym.make("GenH2R-Handover-v0", split=split)
     u = env.unwrapped
     root = Path(tempfile.mkdtemp()) / "ds"
@@ -99,6 +111,7 @@ def time_split(split: str, planner: str, scenes: list[int], options: dict | None
     data_bytes = sum(f.stat().st_size for f in (root / "data").rglob("*.parquet")) if successes else 0
     shutil.rmtree(root.parent, ignore_errors=True)
     split_s = {k: v for k, v in timers.t.items()}
+    split_s["reset"] -= split_s.get("collision shapes", 0.0)  # counted on its own
     split_s["rest"] = wall - sum(split_s.values())
     return {
         "planner": planner,
@@ -172,13 +185,22 @@ def main() -> None:
         "planning experts (with --label-reach path)",
     )
     p.add_argument("--label-reach", default=None, help="straight (default) | clear | path")
+    p.add_argument(
+        "--collision-cache",
+        choices=("warm", "fresh"),
+        default="warm",
+        help="warm: the objects' collision shapes as this machine has cached them; fresh: an empty cache",
+    )
     p.add_argument("--out", type=Path, default=Path("outputs/bench_generate.json"))
     a = p.parse_args()
+    if a.collision_cache == "fresh":  # read at each lookup, here and in the scaling runs' processes
+        os.environ["GENH2R_CACHE"] = tempfile.mkdtemp(prefix="genh2r_cache_")
     options = {
         k: v for k, v in (("act_by_label", a.act_by_label), ("label_reach", a.label_reach)) if v is not None
     }
     results = {
         "split": a.split,
+        "collision_cache": a.collision_cache,
         "expert_options": options,
         "planners": [time_split(a.split, pl, list(range(a.scenes)), options) for pl in a.planners],
     }
@@ -186,13 +208,13 @@ def main() -> None:
         results["scaling_landmark"] = scaling(a.split, "landmark", a.scaling_scenes, options)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(results, indent=2))
-    print(f"\n{a.split}, {a.scenes} scenes per planner, 1 thread")
+    print(f"\n{a.split}, {a.scenes} scenes per planner, 1 thread, {a.collision_cache} collision cache")
     print(
         "| planner | successes | wall s | demos/core-hour | bytes/frame "
-        "| reset | physics | camera | IK | optimisation | "
+        "| reset | collision shapes | physics | camera | IK | optimisation | "
         "writing | rest |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results["planners"]:
         t = r["time_split_s"]
         print(
