@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -397,3 +399,41 @@ def test_a_recipe_file_gives_the_options_and_the_command_line_overrides_it(tmp_p
     with pytest.raises(SystemExit):
         main(["--split", "simple_test", "--num-scenes", "1", "--root", str(root), "--repo-id", "x"])
     assert "--planner is required" in capsys.readouterr().err
+
+
+def _threads_around_a_decomposition(cache: str) -> tuple[int, int]:
+    """(threads before, after) CoACD decomposes an L-shaped solid with an empty collision cache."""
+    import os
+
+    import trimesh
+
+    from genh2r_plugin.scenes.objects.collision import convex_parts
+
+    os.environ["GENH2R_CACHE"] = cache
+    before = len(os.listdir("/proc/self/task"))
+    solid = trimesh.util.concatenate(
+        [trimesh.creation.box([0.1, 0.02, 0.02]), trimesh.creation.box([0.02, 0.1, 0.02])]
+    )
+    convex_parts(solid, convex=False)
+    return before, len(os.listdir("/proc/self/task"))
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists() or os.cpu_count() < 2, reason="Linux, 2+ cores")
+def test_a_generation_worker_decomposes_meshes_on_one_thread(tmp_path):
+    """Each of --workers shares the cores with the others: CoACD's OpenMP must not start a thread per
+    core in each of them (the workers start with OMP_NUM_THREADS=1 unless the user set it)."""
+    import multiprocessing as mp
+
+    from genh2r_plugin.demos.generate import one_thread_per_worker
+
+    def threads(pool_env) -> int:
+        with pool_env:
+            pool = mp.get_context("spawn").Pool(1)
+        with pool:
+            before, after = pool.apply(_threads_around_a_decomposition, (str(tmp_path / str(id(pool))),))
+        return after - before
+
+    if "OMP_NUM_THREADS" in os.environ:
+        pytest.skip("OMP_NUM_THREADS is set here: the workers keep the user's value")
+    assert threads(one_thread_per_worker()) < threads(contextlib.nullcontext())
+    assert "OMP_NUM_THREADS" not in os.environ

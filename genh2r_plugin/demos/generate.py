@@ -14,6 +14,7 @@ every ``--checkpoint-every`` episodes, so an interruption loses at most the epis
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import multiprocessing as mp
@@ -354,11 +355,21 @@ def _run_episode_args(args: tuple) -> EpisodeRecord:
     return run_episode(*args)
 
 
-def _one_thread_per_worker() -> None:
-    """A worker process is one of ``--workers`` sharing the cores: OpenMP libraries it loads later
-    (CoACD's own libgomp, which decomposes each new object's mesh at scene load) take one thread, not
-    one per core. Two 2-thread decompositions on 2 cores spin in each other's barriers."""
+@contextlib.contextmanager
+def one_thread_per_worker():
+    """Processes started inside get ``OMP_NUM_THREADS=1`` unless the user set it. Each of ``--workers``
+    shares the cores with the others, and the libraries a worker loads at import (SAPIEN's CoACD and its
+    own libgomp, which decomposes each new object's mesh at scene load; NumPy's OpenBLAS) would otherwise
+    start a thread per core in each worker. It must be in the environment the process starts with: they
+    read it when they load, before a pool initializer runs."""
+    if "OMP_NUM_THREADS" in os.environ:
+        yield
+        return
     os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        yield
+    finally:
+        del os.environ["OMP_NUM_THREADS"]
 
 
 def sidecar(root: Path) -> Path:
@@ -537,7 +548,9 @@ def _episode_results(cfg: GenerateConfig, todo: list[int]):
         for a in args:
             yield run_episode(*a)
     else:
-        with mp.get_context("spawn").Pool(cfg.workers, initializer=_one_thread_per_worker) as pool:
+        with one_thread_per_worker():
+            pool = mp.get_context("spawn").Pool(cfg.workers)  # the workers start here
+        with pool:
             yield from pool.imap(_run_episode_args, args)
 
 
