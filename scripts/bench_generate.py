@@ -4,13 +4,15 @@
 
     .venv/bin/python scripts/bench_generate.py [--split simple_test] [--scenes 16] [--planners landmark]
         [--scaling-scenes 24] [--no-act-by-label --label-reach path]   # the last two: version 4's experts
-        [--collision-cache fresh]
+        [--object-cache fresh]
 
-A scene's object gets its collision shapes (CoACD's convex parts) the first time a machine loads it and
-from the on-disk cache after (``scenes/objects/collision.py``). ``--collision-cache warm`` (the default)
-times scenes whose shapes are cached, as a rerun does; ``fresh`` starts from an empty cache
-(``GENH2R_CACHE`` in a temporary folder), as a first run over new scenes does: nearly every scene brings
-an object of its own, so that is a long run's steady state on scenes this machine has not generated.
+A scene's object gets its collision shapes (CoACD's convex parts), its robot grasps and the hand's grasp
+the first time a machine loads it, and from the on-disk cache after (``$GENH2R_CACHE``).
+``--object-cache warm`` (the default) times scenes whose objects are cached, as a rerun does; ``fresh``
+starts with no per-object entry (``GENH2R_CACHE`` in a temporary folder: no collision shapes, grasps or
+exported meshes; the machine's once-only entries, the forecaster's fit and the robot files, linked in),
+as a run over new scenes does: nearly every scene brings an object of its own, so that is a long run's
+steady state on scenes this machine has not generated.
 
 Prints a table and writes JSON. Numbers from one run on a shared machine: compare ratios.
 """
@@ -171,6 +173,22 @@ def scaling(split: str, planner: str, scenes: int, options: dict | None = None) 
     }
 
 
+PER_OBJECT_CACHES = ("coacd", "grasps", "hand_grasps", "meshes")  # filled once per object a machine loads
+
+
+def fresh_object_cache() -> Path:
+    """A cache folder with none of the per-object entries (collision shapes, robot and hand grasps,
+    exported meshes) and this machine's once-per-machine ones (the forecaster's fit, the light robot
+    files) linked in: what a run over scenes this machine has never loaded starts from."""
+    from genh2r_plugin.scenes.objects.collision import cache_dir
+
+    real, fresh = cache_dir(), Path(tempfile.mkdtemp(prefix="genh2r_cache_"))
+    for entry in real.iterdir():
+        if entry.name not in PER_OBJECT_CACHES:
+            (fresh / entry.name).symlink_to(entry)
+    return fresh
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--split", default="simple_test")
@@ -186,21 +204,21 @@ def main() -> None:
     )
     p.add_argument("--label-reach", default=None, help="straight (default) | clear | path")
     p.add_argument(
-        "--collision-cache",
+        "--object-cache",
         choices=("warm", "fresh"),
         default="warm",
-        help="warm: the objects' collision shapes as this machine has cached them; fresh: an empty cache",
+        help="warm: the objects' collision shapes and grasps as this machine has cached them; fresh: none",
     )
     p.add_argument("--out", type=Path, default=Path("outputs/bench_generate.json"))
     a = p.parse_args()
-    if a.collision_cache == "fresh":  # read at each lookup, here and in the scaling runs' processes
-        os.environ["GENH2R_CACHE"] = tempfile.mkdtemp(prefix="genh2r_cache_")
+    if a.object_cache == "fresh":  # read at each lookup, here and in the scaling runs' processes
+        os.environ["GENH2R_CACHE"] = str(fresh_object_cache())
     options = {
         k: v for k, v in (("act_by_label", a.act_by_label), ("label_reach", a.label_reach)) if v is not None
     }
     results = {
         "split": a.split,
-        "collision_cache": a.collision_cache,
+        "object_cache": a.object_cache,
         "expert_options": options,
         "planners": [time_split(a.split, pl, list(range(a.scenes)), options) for pl in a.planners],
     }
@@ -208,7 +226,7 @@ def main() -> None:
         results["scaling_landmark"] = scaling(a.split, "landmark", a.scaling_scenes, options)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(results, indent=2))
-    print(f"\n{a.split}, {a.scenes} scenes per planner, 1 thread, {a.collision_cache} collision cache")
+    print(f"\n{a.split}, {a.scenes} scenes per planner, 1 thread, {a.object_cache} object cache")
     print(
         "| planner | successes | wall s | demos/core-hour | bytes/frame "
         "| reset | collision shapes | physics | camera | IK | optimisation | "
