@@ -418,6 +418,7 @@ def _threads_around_a_decomposition(cache: str) -> tuple[int, int]:
     return before, len(os.listdir("/proc/self/task"))
 
 
+@pytest.mark.slow  # two spawned workers, each importing SAPIEN and ManiSkill
 @pytest.mark.skipif(not Path("/proc/self/task").exists() or os.cpu_count() < 2, reason="Linux, 2+ cores")
 def test_a_generation_worker_decomposes_meshes_on_one_thread(tmp_path):
     """Each of --workers shares the cores with the others: CoACD's OpenMP must not start a thread per
