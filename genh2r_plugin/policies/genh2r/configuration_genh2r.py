@@ -99,8 +99,8 @@ class GenH2RConfig(PreTrainedConfig):
     goal_position: tuple[float, float, float] = GOAL_CENTER
 
     # On CPU, keep freed memory in the process (glibc's mallopt, ``cpu_memory.py``) so that a training
-    # step's large tensors reuse the last step's pages instead of faulting fresh ones in: 1.4-1.8x a step
-    # at batch 64-256 on 2 cores (docs/benchmarks.md). Process-wide, for the life of the process.
+    # step's large tensors reuse the last step's pages instead of faulting fresh ones in: 1.07-1.10x a step
+    # at batch 64, 1.7-2.3x at 256 on 2 cores (docs/benchmarks.md). Process-wide, for the life of the process.
     keep_freed_memory: bool = True
 
     # Training preset (paper: Adam, lr 1e-3, weight decay 1e-4, batch 256)
