@@ -204,6 +204,12 @@ def _set_threads(threads: int) -> None:
     torch.set_num_threads(threads)
 
 
+def needs_fresh_process(flags: dict) -> bool:
+    """Whether a row's policy flags ask for glibc's allocator as it is, which only a process whose first
+    policy has not yet changed it can give."""
+    return not flags.get("keep_freed_memory", True)
+
+
 def in_fresh_process(threads: int, fn, *args, **kwargs):
     """``fn(*args, **kwargs)`` in a spawned Python process on ``threads`` threads: for the rows that
     need the allocator as glibc leaves it, which this process's first policy changed for good."""
@@ -355,10 +361,10 @@ def main(argv: list[str] | None = None) -> None:
         ("frame stacking", {"use_flow": False, "frame_stacking": True}),
     ]
     for name, flags in inference if "inference" in parts else []:
-        if flags.get("keep_freed_memory", True):
-            r = bench_inference(frames, "cpu", args.repeats, **flags)
-        else:
+        if needs_fresh_process(flags):
             r = in_fresh_process(1, bench_inference, frames, "cpu", args.repeats, **flags)
+        else:
+            r = bench_inference(frames, "cpu", args.repeats, **flags)
         results[f"inference_cpu_1thread_{name}"] = r
         rows.append(
             (
@@ -383,7 +389,7 @@ def main(argv: list[str] | None = None) -> None:
     for mode, bs, padded in runs if "training" in parts else []:
         if bs != args.batch_size and "max_rss_mib_batch_size" not in results:
             results["max_rss_mib_batch_size"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        if mode == GLIBC_DEFAULT:
+        if needs_fresh_process(TRAINING_MODES[mode][0]):
             r = in_fresh_process(2, bench_training, frames, "cpu", bs, args.train_steps, mode, padded)
         else:
             r = bench_training(frames, "cpu", bs, args.train_steps, mode, padded)

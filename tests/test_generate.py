@@ -403,8 +403,6 @@ def test_a_recipe_file_gives_the_options_and_the_command_line_overrides_it(tmp_p
 
 def _threads_around_a_decomposition(cache: str) -> tuple[int, int]:
     """(threads before, after) CoACD decomposes an L-shaped solid with an empty collision cache."""
-    import os
-
     import trimesh
 
     from genh2r_plugin.scenes.objects.collision import convex_parts
