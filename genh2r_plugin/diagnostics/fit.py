@@ -12,6 +12,8 @@ fitting (docs/results_dagger.md, "The learning rate").
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import time
 from pathlib import Path
 
@@ -22,7 +24,7 @@ from tqdm import tqdm
 from ..constants import FUTURE_OBJECT_POSES, OBS_POINTCLOUD, PAST_OBJECT_MOTION
 from ..policies.genh2r.configuration_genh2r import handover_config
 from ..policies.genh2r.modeling_genh2r import GenH2RPolicy
-from .dataset import gripper_open, read_frames
+from .dataset import episode_metadata, gripper_open, read_frames
 from .predictability import mean_action_error
 
 COLUMNS = [
@@ -34,11 +36,23 @@ COLUMNS = [
     PAST_OBJECT_MOTION,
 ]
 EVAL_BATCH = 256
+EPISODE_KINDS = ("all", "clean", "dart")  # --kind: every episode, those without DART noise, those with it
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("root", type=Path, help="a LeRobotDataset root written by genh2r-generate")
-    ap.add_argument("--episodes", type=int, default=20, help="train on the first N episodes")
+    ap.add_argument("--episodes", type=int, default=20, help="train on the first N episodes (of --kind)")
+    ap.add_argument(
+        "--kind", choices=EPISODE_KINDS, default="all", help="episodes with DART noise, without, or both"
+    )
+    ap.add_argument(
+        "--set",
+        dest="overrides",
+        metavar="FIELD=JSON",
+        nargs="*",
+        default=[],
+        help="policy config fields, e.g. sa1=[64,0.02,64,[64,64,128]] prediction_weight=0 (JSON values)",
+    )
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--lr", type=float, nargs="+", default=[1e-3, 1e-4], help="Adam's (weight decay 1e-4)")
@@ -48,9 +62,40 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/fit.json"))
 
 
-def _tensors(root: Path, episodes: int) -> dict[str, torch.Tensor]:
+def policy_overrides(pairs: list[str]) -> dict:
+    """``FIELD=JSON`` pairs -> GenH2RConfig fields (lists become tuples, as the config's fields are), or
+    an error that names the pair and the fields there are."""
+    names = {f.name for f in dataclasses.fields(handover_config())}
+
+    def tuples(v):
+        return tuple(tuples(x) for x in v) if isinstance(v, list) else v
+
+    out = {}
+    for pair in pairs:
+        field, sep, value = pair.partition("=")
+        if not sep or field not in names:
+            raise ValueError(f"--set {pair!r}: expected FIELD=JSON with FIELD a genh2r config field")
+        try:
+            out[field] = tuples(json.loads(value))
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"--set {pair!r}: the value is not JSON ({exc})") from exc
+    return out
+
+
+def chosen_episodes(root: Path, episodes: int, kind: str) -> np.ndarray:
+    """The dataset episode numbers of the first ``episodes`` episodes of ``kind`` (``EPISODE_KINDS``)."""
+    if kind == "all":
+        return np.arange(episodes)
+    dart = np.array([bool(m.get("dart")) for m in episode_metadata(root)])
+    chosen = np.flatnonzero(dart if kind == "dart" else ~dart)[:episodes]
+    if len(chosen) < episodes:
+        raise ValueError(f"{root}: only {len(chosen)} episodes of kind {kind!r}, asked for {episodes}")
+    return chosen
+
+
+def _tensors(root: Path, episodes: int, kind: str = "all") -> dict[str, torch.Tensor]:
     frames = read_frames(root, COLUMNS)
-    keep = np.flatnonzero(frames["episode"] < episodes)
+    keep = np.flatnonzero(np.isin(frames["episode"], chosen_episodes(root, episodes, kind)))
     if len(keep) == 0:
         raise ValueError(f"{root}: no frames in its first {episodes} episodes")
     data = {k: torch.from_numpy(np.ascontiguousarray(frames[k][keep])).float() for k in COLUMNS}
@@ -63,7 +108,7 @@ def fit_curve(data: dict[str, torch.Tensor], lr: float, a: argparse.Namespace) -
     from lerobot.policies.factory import make_pre_post_processors
 
     torch.manual_seed(a.seed)
-    cfg = handover_config(device="cpu")
+    cfg = handover_config(device="cpu", **policy_overrides(a.overrides))
     policy = GenH2RPolicy(cfg)
     pre, _ = make_pre_post_processors(cfg, dataset_stats=None)
     opt = torch.optim.Adam(policy.parameters(), lr=lr, weight_decay=1e-4)
@@ -112,13 +157,17 @@ def fit_curve(data: dict[str, torch.Tensor], lr: float, a: argparse.Namespace) -
 def run(a: argparse.Namespace) -> dict:
     if a.episodes < 1 or a.steps < 1 or a.batch_size < 1 or a.every < 1:
         raise ValueError("--episodes, --steps, --batch-size and --every must be >= 1")
-    data = _tensors(a.root, a.episodes)
+    overrides = policy_overrides(a.overrides)  # a bad --set fails before the data are read
+    data = _tensors(a.root, a.episodes, a.kind)
     labels = data["action"]
     open_ = torch.from_numpy(gripper_open(labels.numpy()))
     mean_error = mean_action_error(labels[open_, :6].double())
     curves = {f"{lr:g}": fit_curve(data, lr, a) for lr in a.lr}
     schedule = "cosine" if a.cosine else "constant"
-    print(f"\n{a.root}: the first {a.episodes} episodes ({int(open_.sum())} frames before the close)")
+    print(
+        f"\n{a.root}: the first {a.episodes} episodes of kind {a.kind} ({int(open_.sum())} frames before "
+        f"the close); config overrides {overrides or 'none'}"
+    )
     print(f"batch {a.batch_size}, {schedule} rate; the action loss on those frames (mm), eval mode")
     print(f"the mean action's: {1000 * mean_error:.1f} mm")
     print(f"{'step':>6} | " + " | ".join(f"lr {lr:>8}" for lr in curves))
@@ -128,6 +177,8 @@ def run(a: argparse.Namespace) -> dict:
     return {
         "root": str(a.root),
         "episodes": a.episodes,
+        "kind": a.kind,
+        "overrides": list(a.overrides),
         "frames": int(open_.sum()),
         "batch_size": a.batch_size,
         "schedule": schedule,
