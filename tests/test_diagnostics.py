@@ -102,6 +102,46 @@ def test_the_fit_probe_scores_each_rate_and_repeats_itself(replan_dataset, tmp_p
         main(["fit", str(replan_dataset), "--episodes", "0"])
 
 
+def test_the_fit_probe_takes_one_kind_of_episode_and_config_overrides(replan_dataset, tmp_path):
+    from genh2r_plugin.diagnostics.dataset import episode_metadata
+    from genh2r_plugin.diagnostics.fit import chosen_episodes, policy_overrides
+
+    dart = [bool(m["dart"]) for m in episode_metadata(replan_dataset)]
+    kind = "dart" if sum(dart) >= 1 else "clean"
+    assert all(dart[e] == (kind == "dart") for e in chosen_episodes(replan_dataset, 1, kind))
+    assert policy_overrides(["sa1=[16,0.02,32,[8,8,16]]", "prediction_weight=0"]) == {
+        "sa1": (16, 0.02, 32, (8, 8, 16)),
+        "prediction_weight": 0,
+    }
+    out = tmp_path / "fit.json"
+    main(
+        [
+            "fit",
+            str(replan_dataset),
+            "--episodes",
+            "1",
+            "--kind",
+            kind,
+            "--steps",
+            "1",
+            "--batch-size",
+            "4",
+            "--lr",
+            "1e-4",
+        ]
+        + ["--set", "sa1=[16,0.02,32,[8,8,16]]", "--out", str(out)]
+    )
+    result = json.loads(out.read_text())
+    assert result["kind"] == kind and result["overrides"] == ["sa1=[16,0.02,32,[8,8,16]]"]
+    assert np.isfinite(result["curves"]["0.0001"][-1]["fit"])
+    with pytest.raises(SystemExit, match="only .* episodes of kind"):
+        main(["fit", str(replan_dataset), "--episodes", "4", "--kind", kind])
+    with pytest.raises(SystemExit, match="FIELD a genh2r config field"):
+        main(["fit", str(replan_dataset), "--set", "no_such_field=1"])
+    with pytest.raises(SystemExit, match="not JSON"):
+        main(["fit", str(replan_dataset), "--set", "sa1=(1,2)"])
+
+
 def test_the_memoryless_probe_refuses_a_negative_guard_clearance():
     with pytest.raises(SystemExit, match=r"--step-clearance must be >= 0 metres .* got -0\.01"):
         main(["memoryless", "--scenes", "0", "1", "--step-clearance", "-0.01"])
