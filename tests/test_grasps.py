@@ -127,3 +127,42 @@ def test_hand_grasps_are_cached_on_disk_and_a_damaged_file_is_solved_again(tmp_p
     object_hand_grasp.cache_clear()
     assert object_hand_grasp(3, 0) == first  # solved again, the same
     object_hand_grasp.cache_clear()
+
+
+def test_the_box_bound_skips_only_queries_whose_answer_it_knows():
+    """``SignedDistance.within``: the signed distance wherever it can be at most ``reach``, elsewhere a
+    value above ``reach``, so every threshold at or below ``reach`` reads as with every point queried."""
+    sdf = SignedDistance(object_mesh(6))
+    rng = np.random.default_rng(0)
+    lo, hi = sdf.bounds
+    points = rng.uniform(lo - 0.05, hi + 0.05, (4000, 3))
+    exact, bounded = sdf(points), sdf.within(points, 0.004)
+    queried = bounded <= 0.004 + 1e-4
+    np.testing.assert_array_equal(bounded[queried], exact[queried])
+    assert np.all(bounded[~queried] > 0.004) and np.all(exact[~queried] >= bounded[~queried] - 1e-6)
+    assert 0 < queried.mean() < 1  # some points were far from the box, some near it
+
+
+@pytest.mark.parametrize("oid", [0, 6, 11003])  # a box, a tool, a late family
+def test_grasps_and_the_hand_are_those_of_every_point_queried(oid, monkeypatch):
+    """The gripper's collision check and the hand's solver query only the points near the object's box;
+    their grasps are exactly those of querying every point (what GRASP_VERSION 2 and HAND_GRASP_VERSION 4
+    cached before the bound), so the caches stay valid."""
+    from genh2r_plugin.scenes.grasps import NUM_FINGER_POINTS, NUM_SAMPLED, sample_antipodal_grasps
+    from genh2r_plugin.scenes.hand import solve_grasp
+    from genh2r_plugin.scenes.objects.library import object_rng
+
+    assert np.all(gripper_points()[:NUM_FINGER_POINTS, 2] >= -0.045)  # the fingers come first
+    assert np.all(gripper_points()[NUM_FINGER_POINTS:, 2] <= -0.065)
+    mesh = object_mesh(oid)
+
+    def solve():
+        grasps = sample_antipodal_grasps(mesh, object_rng(oid, "gripper-grasps"), num=NUM_SAMPLED)
+        free = lambda hand: len(filter_against_hand(grasps, hand))  # noqa: E731
+        return grasps, solve_grasp(mesh, object_rng(oid, "hand-grasp-0"), free_grasps=free)
+
+    bounded = solve()
+    monkeypatch.setattr(SignedDistance, "within", lambda self, points, reach: self(points))
+    every_point = solve()
+    np.testing.assert_array_equal(bounded[0], every_point[0])
+    assert bounded[1] == every_point[1]

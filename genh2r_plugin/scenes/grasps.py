@@ -27,6 +27,7 @@ FRICTION_CONE = np.arctan(0.5)  # half-angle of the friction cone for mu = 0.5
 MIN_GRASPS = 200
 NUM_SAMPLED = 600  # candidates kept per object before the per-scene hand filter
 GRASP_VERSION = 2  # bump when the sampler changes: cached grasps (and hand grasps) are keyed by it
+GRIPPER_CLEARANCE = 0.002  # metres between the open gripper and the object
 
 
 def gripper_points(opening: float = MAX_OPENING) -> np.ndarray:
@@ -52,6 +53,9 @@ def gripper_points(opening: float = MAX_OPENING) -> np.ndarray:
     return np.concatenate([fingers, body])
 
 
+NUM_FINGER_POINTS = 72  # gripper_points() lists the fingers' points first, then the hand body's
+
+
 def _frames(
     centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, inward: np.ndarray | None = None
 ) -> np.ndarray:
@@ -72,6 +76,21 @@ def _frames(
     poses = np.tile(np.eye(4), (len(centers), 1, 1))
     poses[:, :3, 0], poses[:, :3, 1], poses[:, :3, 2], poses[:, :3, 3] = x, y, z, centers
     return poses
+
+
+def _clear_of_object(sdf: SignedDistance, poses: np.ndarray, gpts: np.ndarray) -> np.ndarray:
+    """Which poses keep the open gripper's points ``GRIPPER_CLEARANCE`` from the object: the fingers
+    first (where most blocked poses are found), the hand body only for the poses still clear, and only
+    its points near the object's box queried (``SignedDistance.within``: the same answer as every point
+    queried, in a fraction of the time)."""
+    clear = np.ones(len(poses), bool)
+    for chunk in (gpts[:NUM_FINGER_POINTS], gpts[NUM_FINGER_POINTS:]):
+        alive = np.flatnonzero(clear)
+        if len(alive) == 0:
+            break
+        world = np.einsum("nij,pj->npi", poses[alive, :3, :3], chunk) + poses[alive, None, :3, 3]
+        clear[alive] = sdf.within(world, GRIPPER_CLEARANCE).min(axis=1) > GRIPPER_CLEARANCE
+    return clear
 
 
 def sample_antipodal_grasps(
@@ -114,10 +133,7 @@ def sample_antipodal_grasps(
         poses = _frames(
             np.repeat(centers, k, 0), np.repeat(axes, k, 0), rng.uniform(0, 2 * np.pi, len(centers) * k)
         )
-        # The open gripper must not intersect the object.
-        world = np.einsum("nij,pj->npi", poses[:, :3, :3], gpts) + poses[:, None, :3, 3]
-        clear = sdf(world).min(axis=1) > 0.002
-        found.append(poses[clear])
+        found.append(poses[_clear_of_object(sdf, poses, gpts)])
         if sum(len(f) for f in found) >= num:
             break
     grasps = np.concatenate(found) if found else np.zeros((0, 4, 4))

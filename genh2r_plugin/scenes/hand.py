@@ -43,6 +43,7 @@ CURL_MAX = np.array([1.45, 1.6, 1.2])  # max flexion (rad) of the three joints a
 CURL_STEPS = np.linspace(0.0, 1.0, 33)
 CONTACT_TOL = 0.006  # a finger "touches" when it comes within 6 mm of the surface
 PENETRATION_TOL = 0.003  # and may not sink more than 3 mm into it
+SLIDE_STOP = 0.004  # the open hand slides in until palm or straight fingers come this close (metres)
 MAX_COVERAGE = 0.35  # share of the object's surface within 2 cm of the hand
 MIN_FREE_GRASPS = 20  # robot grasps of the object's candidate set that must stay clear of the hand
 FREE_BONUS = 4.0  # score of a hand pose that leaves MIN_FREE_GRASPS (as much as 4 fingers touching)
@@ -209,14 +210,14 @@ def solve_grasp(
         offsets = np.linspace(radius, 0.0, 80)
         pts = (np.concatenate([palm, open_fingers]) @ rot.T)[None] + offsets[:, None, None] * approach
         margin = np.concatenate([np.zeros(len(palm)), np.full(len(open_fingers), FINGER_RADIUS * scale)])
-        dmin = (sdf(pts) - margin).min(axis=1)
-        hit = np.nonzero(dmin <= 0.004)[0]
+        dmin = (sdf.within(pts, SLIDE_STOP + margin.max()) - margin).min(axis=1)
+        hit = np.nonzero(dmin <= SLIDE_STOP)[0]
         if len(hit) == 0:
             continue
         T = make_pose(rot, offsets[hit[0]] * approach)
         # (2) curl each finger until it touches, never past the penetration tolerance.
-        d = sdf(transform_points(T, curled).reshape(len(CURL_STEPS), 5, -1, 3))
-        d = d - FINGER_RADIUS * scale
+        curled_world = transform_points(T, curled).reshape(len(CURL_STEPS), 5, -1, 3)
+        d = sdf.within(curled_world, CONTACT_TOL + FINGER_RADIUS * scale) - FINGER_RADIUS * scale
         curls, touches, rejected = np.zeros(5), np.zeros(5, bool), False
         for f in range(5):
             # curl as far as possible before the first curl that sinks in deeper than the tolerance

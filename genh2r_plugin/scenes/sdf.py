@@ -8,6 +8,9 @@ import trimesh
 
 from ..geometry import box_distance
 
+# Open3D computes in float32: a point whose box distance is this close above a threshold is queried
+BOUND_SLACK = 1e-4  # metres
+
 
 class SignedDistance:
     """Signed distance to a watertight mesh (negative inside), backed by Open3D's RaycastingScene."""
@@ -33,6 +36,18 @@ class SignedDistance:
         """The distance to the mesh's bounding box: never more than the distance to the mesh itself."""
         centre, half = self.bounds.mean(axis=0), (self.bounds[1] - self.bounds[0]) / 2
         return box_distance(np.asarray(points) - centre, half)
+
+    def within(self, points: np.ndarray, reach: float) -> np.ndarray:
+        """The signed distance where it can be at most ``reach``; elsewhere the bounding box's distance,
+        which is then above ``reach`` (and never above the mesh's). Any test ``d <= t`` or ``d > t`` with
+        t <= reach gives what ``__call__`` gives, at the cost of querying only the points near the box:
+        most of a gripper's or a hand's points, most of the time."""
+        points = np.asarray(points)
+        d = self.lower_bound(points)
+        near = d <= reach + BOUND_SLACK
+        if near.any():
+            d[near] = self(points[near])
+        return d
 
     def distance_and_gradient(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance (P,) and its unit gradient (P, 3) from one closest-point query per point.
