@@ -59,6 +59,12 @@ class GenH2RConfig(PreTrainedConfig):
     # and 32 centres over the whole cloud leave the object between the fingers a handful of them.
     sa1_near_centres: int = 0
     sa1_near_radius: float = 0.1
+    # Coordinates into the network's first layers in units of ``pointnet2.XYZ_UNIT`` (10 cm) and each ball's
+    # offsets in units of its radius, instead of metres (as pointnet2_ops' ``normalize_xyz``): the same
+    # network up to a rescaling of those layers' weights. In metres a 2 cm ball's offsets are ~50 times
+    # smaller than the label channels, and at lr 1e-4 Adam grows their weights too slowly for the local
+    # shape to count: the network fits 60 episodes only to 24.6 mm (docs/results_dagger.md, section 15).
+    normalize_xyz: bool = False
     fc_dims: tuple[int, ...] = (1024, 512)
     head_dim: int = 256
 

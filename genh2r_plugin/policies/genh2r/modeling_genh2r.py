@@ -32,7 +32,7 @@ from ...motion import (
 from ...post_grasp import GRIPPER_OPEN, PostGrasp
 from .configuration_genh2r import GenH2RConfig
 from .cpu_memory import keep_freed_memory
-from .pointnet2 import PointNet2Encoder
+from .pointnet2 import XYZ_UNIT, PointNet2Encoder
 from .processor_genh2r import training_targets_are_kept
 
 STILL_LABEL = 1e-6  # a label below this in every component is no motion (skip_still_labels)
@@ -71,6 +71,18 @@ def _kept_per_frame(cache: dict[int, Tensor], keys: list[int], compute, device) 
         if len(cache) < MOTION_CACHE_FRAMES:
             cache.update({k: v.cpu() for k, v in fresh.items()})
     return torch.stack([fresh[k] if k in fresh else cache[k].to(device) for k in keys])
+
+
+def feature_scale(cfg: GenH2RConfig) -> Tensor:
+    """(point_feature_dim,) what each per-point input channel is multiplied by before the encoder: with
+    ``normalize_xyz``, 1 / ``XYZ_UNIT`` on the coordinates (now and, with the flow, in each past frame),
+    1 on the label channels and frame stamps; all ones without it."""
+    scale = torch.ones(cfg.point_feature_dim)
+    if cfg.normalize_xyz:
+        scale[:3] = 1.0 / XYZ_UNIT
+        if cfg.use_flow:
+            scale[5:] = 1.0 / XYZ_UNIT
+    return scale
 
 
 def point_matching_distance(a: Tensor, b: Tensor, points: Tensor | None = None) -> Tensor:
@@ -127,8 +139,14 @@ class GenH2RPolicy(PreTrainedPolicy):
         if config.keep_freed_memory and str(config.device).startswith("cpu"):
             keep_freed_memory()
         self.encoder = PointNet2Encoder(
-            config.point_feature_dim, config.sa1, config.sa2, config.sa3_mlp, config.sa1_near_field
+            config.point_feature_dim,
+            config.sa1,
+            config.sa2,
+            config.sa3_mlp,
+            config.sa1_near_field,
+            config.normalize_xyz,
         )
+        self.register_buffer("feature_scale", feature_scale(config), persistent=False)
         self.fc = _mlp([self.encoder.out_dim, *config.fc_dims], batch_norm=True)
         width = config.fc_dims[-1]
         self.action_head = nn.Sequential(
@@ -378,6 +396,8 @@ class GenH2RPolicy(PreTrainedPolicy):
         else:
             features = pc
         centres = self._training_centres(index, xyz) if self.training and index is not None else None
+        if cfg.normalize_xyz:
+            features = features * self.feature_scale
         h = self.fc(self.encoder(xyz, features, sa1_centres=centres))
         delta = torch.tanh(self.action_head(h)) * self.action_scale
         motion = None

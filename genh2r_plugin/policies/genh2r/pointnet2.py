@@ -37,6 +37,11 @@ class NearField(NamedTuple):
 
 NO_NEAR_FIELD = NearField()
 
+# With ``normalize_xyz``: coordinates enter the first layers in units of this length (metres) and each ball's
+# offsets in units of its radius, instead of metres: the same functions (a rescaling of those layers'
+# weights), but Adam's per-weight steps then move a 2 cm offset's weight as fast as a label channel's.
+XYZ_UNIT = 0.1
+
 
 def farthest_point_sample(xyz: Tensor, num: int, near: NearField = NO_NEAR_FIELD) -> Tensor:
     """(B, N, 3) -> (B, num) indices, starting from point 0 (deterministic). With ``near.centres`` the first
@@ -234,11 +239,13 @@ class SetAbstraction(nn.Module):
         in_dim: int,
         mlp: tuple[int, ...],
         near: NearField = NO_NEAR_FIELD,
+        normalize_xyz: bool = False,
     ):
         super().__init__()
         if not 0 <= near.centres <= centres:
             raise ValueError(f"near-field centres must be in [0, {centres}], got {near.centres}")
         self.centres, self.radius, self.samples, self.near = centres, radius, samples, near
+        self.offset_scale = 1.0 / radius if normalize_xyz else 1.0  # offsets in radii, or in metres
         self.mlp = shared_mlp([in_dim + 3, *mlp])
 
     @torch.no_grad()
@@ -260,8 +267,9 @@ class SetAbstraction(nn.Module):
         layers = _layers(self.mlp)
         # layer 1 on (point - centre, features) = W_xyz point + W_f features - W_xyz centre
         w = layers[0][0].weight
-        per_point = (F.linear(xyz, w[:, :3]) + F.linear(features, w[:, 3:])).reshape(b * n, -1)
-        per_centre = F.linear(centres, w[:, :3]).reshape(-1, w.shape[0])
+        w_xyz = w[:, :3] * self.offset_scale
+        per_point = (F.linear(xyz, w_xyz) + F.linear(features, w[:, 3:])).reshape(b * n, -1)
+        per_centre = F.linear(centres, w_xyz).reshape(-1, w.shape[0])
         x = per_point.index_select(0, groups.point) - per_centre.index_select(0, groups.centre)
         for i, (linear, bn) in enumerate(layers):
             if i:
@@ -275,7 +283,7 @@ class SetAbstraction(nn.Module):
         packed groups are tested and benchmarked against."""
         centres = gather(xyz, self.sample_centres(xyz))
         idx = ball_query(xyz, centres, self.radius, self.samples)
-        local = gather(xyz, idx) - centres[:, :, None]  # (B, S, K, 3)
+        local = (gather(xyz, idx) - centres[:, :, None]) * self.offset_scale  # (B, S, K, 3)
         x = torch.cat([local, gather(features, idx)], -1)  # (B, S, K, 3 + C)
         out = self.mlp(x.flatten(0, 2)).reshape(*x.shape[:3], -1)
         return centres, out.max(2).values
@@ -284,12 +292,13 @@ class SetAbstraction(nn.Module):
 class GlobalAbstraction(nn.Module):
     """All points in one group: shared MLP on xyz + features, max pool to a global feature."""
 
-    def __init__(self, in_dim: int, mlp: tuple[int, ...]):
+    def __init__(self, in_dim: int, mlp: tuple[int, ...], normalize_xyz: bool = False):
         super().__init__()
         self.mlp = shared_mlp([in_dim + 3, *mlp])
+        self.xyz_scale = 1.0 / XYZ_UNIT if normalize_xyz else 1.0
 
     def forward(self, xyz: Tensor, features: Tensor) -> Tensor:
-        x = torch.cat([xyz, features], -1)  # (B, S, 3 + C)
+        x = torch.cat([xyz * self.xyz_scale, features], -1)  # (B, S, 3 + C)
         return self.mlp(x.flatten(0, 1)).reshape(*x.shape[:2], -1).max(1).values
 
 
@@ -304,11 +313,21 @@ def _squeeze_pointwise_conv_weights(state_dict: dict, prefix: str, *args) -> Non
 class PointNet2Encoder(nn.Module):
     """SA1 -> SA2 -> global SA3: (B, N, 3) xyz and (B, N, C) per-point features -> (B, out_dim)."""
 
-    def __init__(self, in_dim: int, sa1, sa2, sa3_mlp: tuple[int, ...], sa1_near: NearField = NO_NEAR_FIELD):
+    def __init__(
+        self,
+        in_dim: int,
+        sa1,
+        sa2,
+        sa3_mlp: tuple[int, ...],
+        sa1_near: NearField = NO_NEAR_FIELD,
+        normalize_xyz: bool = False,
+    ):
+        """``normalize_xyz``: ball offsets in radii and SA3's centres in ``XYZ_UNIT``s (the caller scales
+        the per-point features it passes)."""
         super().__init__()
-        self.sa1 = SetAbstraction(sa1[0], sa1[1], sa1[2], in_dim, tuple(sa1[3]), sa1_near)
-        self.sa2 = SetAbstraction(sa2[0], sa2[1], sa2[2], sa1[3][-1], tuple(sa2[3]))
-        self.sa3 = GlobalAbstraction(sa2[3][-1], tuple(sa3_mlp))
+        self.sa1 = SetAbstraction(*sa1[:3], in_dim, tuple(sa1[3]), sa1_near, normalize_xyz)
+        self.sa2 = SetAbstraction(*sa2[:3], sa1[3][-1], tuple(sa2[3]), NO_NEAR_FIELD, normalize_xyz)
+        self.sa3 = GlobalAbstraction(sa2[3][-1], tuple(sa3_mlp), normalize_xyz)
         self.out_dim = sa3_mlp[-1]
         self._register_load_state_dict_pre_hook(_squeeze_pointwise_conv_weights)
 
