@@ -206,3 +206,41 @@ def test_near_field_centres_are_checked():
         GenH2RConfig(sa1_near_centres=33)
     with pytest.raises(ValueError, match="sa1_near_radius must be > 0"):
         GenH2RConfig(sa1_near_radius=0.0)
+
+
+def test_normalized_coordinates_are_the_plain_network_with_rescaled_first_layers():
+    """``normalize_xyz`` changes the units the first layers read (ball offsets in radii, coordinates in
+    ``XYZ_UNIT``s), not the function class: the plain policy with those layers' coordinate weights
+    rescaled gives the normalized one's actions, packed and padded alike."""
+    from genh2r_plugin.policies.genh2r.configuration_genh2r import handover_config
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy, feature_scale
+    from genh2r_plugin.policies.genh2r.pointnet2 import XYZ_UNIT
+
+    torch.manual_seed(0)
+    plain = GenH2RPolicy(handover_config()).double()
+    normalized = GenH2RPolicy(handover_config(normalize_xyz=True)).double()
+    cfg = normalized.config
+    scale = feature_scale(cfg)
+    assert scale[:3].tolist() == [1 / XYZ_UNIT] * 3 and scale[3:5].tolist() == [1, 1]
+    assert torch.all(scale[5:] == 1 / XYZ_UNIT) and torch.all(feature_scale(plain.config) == 1)
+    weights = {k: v.clone() for k, v in plain.state_dict().items()}
+    sa1 = weights["encoder.sa1.mlp.0.weight"]
+    sa1[:, :3] *= cfg.sa1[1]  # offsets: the plain layer's weight per metre is this one's per radius
+    sa1[:, 3:] *= scale.double().reciprocal()
+    weights["encoder.sa2.mlp.0.weight"][:, :3] *= cfg.sa2[1]
+    weights["encoder.sa3.mlp.0.weight"][:, :3] *= XYZ_UNIT
+    normalized.load_state_dict(weights)
+    plain.eval(), normalized.eval()
+    xyz, _ = _clouds(2, torch.float64)
+    pc = torch.cat([xyz, (torch.rand(2, 1024, 2) > 0.5).double()], -1)
+    tcp = torch.eye(4, dtype=torch.float64).expand(2, 4, 4)
+    motion = torch.eye(4, dtype=torch.float64).repeat(2, cfg.history, 1, 1)
+    motion[..., :3, 3] = torch.tensor([0.01, -0.02, 0.005], dtype=torch.float64)
+    with torch.no_grad():
+        a, _ = plain._network(pc, tcp, None, None, motion)
+        b, _ = normalized._network(pc, tcp, None, None, motion)
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+        features = torch.cat([pc, torch.zeros(2, 1024, 3 * cfg.history, dtype=torch.float64)], -1) * scale
+        packed = normalized.encoder(xyz, features.double())
+        padded = normalized.encoder(xyz, features.double(), padded=True)
+        torch.testing.assert_close(packed, padded, rtol=0, atol=1e-10)
