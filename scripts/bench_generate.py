@@ -173,18 +173,15 @@ def scaling(split: str, planner: str, scenes: int, options: dict | None = None) 
     }
 
 
-PER_OBJECT_CACHES = ("coacd", "grasps", "hand_grasps", "meshes")  # filled once per object a machine loads
-
-
 def fresh_object_cache() -> Path:
     """A cache folder with none of the per-object entries (collision shapes, robot and hand grasps,
     exported meshes) and this machine's once-per-machine ones (the forecaster's fit, the light robot
     files) linked in: what a run over scenes this machine has never loaded starts from."""
-    from genh2r_plugin.scenes.objects.collision import cache_dir
+    from genh2r_plugin.scenes.objects.collision import PER_OBJECT_CACHE_DIRS, cache_dir
 
     real, fresh = cache_dir(), Path(tempfile.mkdtemp(prefix="genh2r_cache_"))
     for entry in real.iterdir():
-        if entry.name not in PER_OBJECT_CACHES:
+        if entry.name not in PER_OBJECT_CACHE_DIRS:
             (fresh / entry.name).symlink_to(entry)
     return fresh
 

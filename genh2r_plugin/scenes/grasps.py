@@ -17,7 +17,7 @@ import os
 import numpy as np
 import trimesh
 
-from .objects.collision import cache_dir, mesh_hash
+from .objects.collision import ROBOT_GRASPS_DIR, cache_dir, mesh_hash
 from .sdf import SignedDistance
 
 log = logging.getLogger(__name__)
@@ -146,7 +146,7 @@ def object_grasps(object_id: int) -> np.ndarray:
     from .objects.library import object_mesh, object_rng
 
     mesh = object_mesh(object_id)
-    path = cache_dir() / "grasps" / f"{mesh_hash(mesh)}_v{GRASP_VERSION}_{NUM_SAMPLED}.npy"
+    path = cache_dir() / ROBOT_GRASPS_DIR / f"{mesh_hash(mesh)}_v{GRASP_VERSION}_{NUM_SAMPLED}.npy"
     if path.exists():
         return np.load(path)
     grasps = sample_antipodal_grasps(mesh, object_rng(object_id, "gripper-grasps"), num=NUM_SAMPLED)

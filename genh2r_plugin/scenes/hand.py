@@ -274,13 +274,13 @@ def _count_free_robot_grasps(object_id: int) -> Callable[[HandGrasp], int]:
 def object_hand_grasp(object_id: int, grasp_index: int) -> HandGrasp:
     """Grasp ``grasp_index`` of the object's hand-grasp set (as DexGraspNet gives a set per object),
     solved once and cached on disk by mesh content, since it counts the robot grasps it leaves free."""
-    from .objects.collision import cache_dir, mesh_hash
+    from .objects.collision import HAND_GRASPS_DIR, cache_dir, mesh_hash
     from .objects.library import object_mesh, object_rng
 
     mesh = object_mesh(object_id)
     # the solver's version and that of the robot grasps it counts (their sampler and number)
     versions = f"v{HAND_GRASP_VERSION}_g{GRASP_VERSION}x{NUM_SAMPLED}"
-    path = cache_dir() / "hand_grasps" / f"{mesh_hash(mesh)}_{versions}_{grasp_index}.json"
+    path = cache_dir() / HAND_GRASPS_DIR / f"{mesh_hash(mesh)}_{versions}_{grasp_index}.json"
     if path.exists():
         try:
             return _hand_grasp_from_json(path.read_text())

@@ -11,7 +11,7 @@ import numpy as np
 import trimesh
 from mani_skill import PACKAGE_ASSET_DIR
 
-from ..scenes.objects.collision import cache_dir, convex_parts, mesh_hash
+from ..scenes.objects.collision import EXPORTED_MESHES_DIR, cache_dir, convex_parts, mesh_hash
 
 FINGER_MESH = Path(PACKAGE_ASSET_DIR) / "robots/panda/franka_description/meshes/visual/finger.glb"
 
@@ -19,7 +19,7 @@ FINGER_MESH = Path(PACKAGE_ASSET_DIR) / "robots/panda/franka_description/meshes/
 @functools.lru_cache(maxsize=256)
 def mesh_files(mesh: trimesh.Trimesh, convex: bool) -> tuple[str, tuple[str, ...]]:
     """(visual .obj, collision part .obj files) for a mesh, written once into the cache by content hash."""
-    root = cache_dir() / "meshes"
+    root = cache_dir() / EXPORTED_MESHES_DIR
     root.mkdir(parents=True, exist_ok=True)
     h = mesh_hash(mesh)
     visual = root / f"{h}.obj"

@@ -16,6 +16,15 @@ import trimesh
 
 log = logging.getLogger(__name__)
 
+# The cache's folders of per-object entries, each filled the first time a machine loads an object: its
+# collision shapes (here), its robot grasps (``scenes.grasps``), the hand's grasps of it (``scenes.hand``)
+# and its exported mesh files (``sim.assets``). Everything else in the cache is made once per machine.
+COLLISION_SHAPES_DIR = "coacd"
+ROBOT_GRASPS_DIR = "grasps"
+HAND_GRASPS_DIR = "hand_grasps"
+EXPORTED_MESHES_DIR = "meshes"
+PER_OBJECT_CACHE_DIRS = (COLLISION_SHAPES_DIR, ROBOT_GRASPS_DIR, HAND_GRASPS_DIR, EXPORTED_MESHES_DIR)
+
 
 def cache_dir() -> Path:
     """``$GENH2R_CACHE`` or ``~/.cache/genh2r``."""
@@ -35,7 +44,7 @@ def convex_parts(mesh: trimesh.Trimesh, convex: bool, threshold: float = 0.05) -
     """Convex pieces whose union approximates ``mesh``; cached on disk by content hash."""
     if convex:
         return [mesh.convex_hull]
-    path = cache_dir() / "coacd" / f"{mesh_hash(mesh)}_{threshold:g}.npz"
+    path = cache_dir() / COLLISION_SHAPES_DIR / f"{mesh_hash(mesh)}_{threshold:g}.npz"
     if path.exists():
         data = np.load(path)
         return [trimesh.Trimesh(data[f"v{i}"], data[f"f{i}"], process=False) for i in range(int(data["n"]))]
