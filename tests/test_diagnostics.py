@@ -223,6 +223,26 @@ def test_error_map_bins_each_frame_by_the_nearest_object_and_hand_point(replan_d
     assert frames == result["frames"] and mean_mm == pytest.approx(result["overall"]["policy_mm"], rel=1e-4)
 
 
+def test_the_error_maps_parts_say_which_part_of_the_action_is_wrong():
+    """With the label's translation put in, an action wrong only in translation scores 0; with the label's
+    rotation put in, it keeps its whole error; the rotation columns are the actions' angles."""
+    from genh2r_plugin.diagnostics.error_map import part_errors
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import GRIPPER_POINTS
+
+    points = torch.tensor(GRIPPER_POINTS)
+    expert = torch.tensor([[0.02, 0.0, 0.01, 0.0, 0.0, float(np.deg2rad(10.0))]])
+    off_in_translation = expert + torch.tensor([[0.0, 0.01, 0.0, 0.0, 0.0, 0.0]])
+    parts = part_errors(off_in_translation, expert, points)
+    assert parts["with_label_translation_mm"][0] == pytest.approx(0.0, abs=1e-4)
+    assert parts["with_label_rotation_mm"][0] == pytest.approx(10.0, rel=1e-4)  # 1 cm along y, L1
+    assert parts["policy_rotation_deg"][0] == pytest.approx(10.0, rel=1e-4)
+    still = torch.zeros(1, 6)
+    parts = part_errors(still, expert, points)
+    assert parts["policy_rotation_deg"][0] == pytest.approx(0.0, abs=1e-3)
+    assert parts["label_rotation_deg"][0] == pytest.approx(10.0, rel=1e-4)
+    assert parts["with_label_rotation_mm"][0] == pytest.approx(30.0, rel=1e-4)  # the label's 2 + 1 cm, L1
+
+
 def test_near_centre_count_is_how_many_sa1_centres_lie_near_the_tcp():
     """The error map's "near SA1" column: the checkpoint's own SA1 sampling, counted within its
     sa1_near_radius of the TCP; the near field's 16 centres show there."""

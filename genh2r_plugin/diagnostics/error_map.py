@@ -9,6 +9,9 @@ each bin the table gives:
 - its share of the frames;
 - the policy's error (the training loss, point matching, mm), and its translation (mm) and rotation
   (degrees) parts;
+- the policy's error with its translation replaced by the label's, and with its rotation replaced by the
+  label's (what a policy perfect in that part alone would score), and the rotation it commands beside the
+  label's (degrees a step): which part of the action it has not learnt;
 - the error of the mean expert action over all the frames (a policy that learnt nothing of the scene);
 - the error of the bin's own mean action (a policy that knows only how near things are);
 - how many of SA1's centres the checkpoint's sampling puts within ``sa1_near_radius`` (10 cm) of the TCP:
@@ -30,6 +33,7 @@ from ..policies.genh2r.modeling_genh2r import (
     HAND_CHANNEL,
     OBJECT_CHANNEL,
     nearest_point_distance,
+    point_matching_distance,
 )
 from ..policies.genh2r.pointnet2 import gather
 from .rollout import add_checkpoint_arguments, expert_episodes, open_loop_frames
@@ -82,6 +86,24 @@ def near_centre_count(policy, cloud: torch.Tensor) -> torch.Tensor:
     return (centres.norm(dim=-1) <= policy.config.sa1_near_radius).sum(-1)
 
 
+def part_errors(delta: torch.Tensor, expert: torch.Tensor, points: torch.Tensor) -> dict[str, np.ndarray]:
+    """Per frame (F, 6 actions): the point-matching error (mm) with the policy's translation replaced by
+    the label's and with its rotation replaced by the label's, and the rotation angles (degrees) of the
+    policy's action and of the label."""
+    target = delta_to_matrix(expert)
+    identity = torch.eye(4, dtype=delta.dtype).expand(len(delta), 4, 4)
+
+    def error(action: torch.Tensor) -> np.ndarray:
+        return 1000 * point_matching_distance(delta_to_matrix(action), target, points).numpy()
+
+    return {
+        "with_label_translation_mm": error(torch.cat([expert[:, :3], delta[:, 3:6]], -1)),
+        "with_label_rotation_mm": error(torch.cat([delta[:, :3], expert[:, 3:6]], -1)),
+        "policy_rotation_deg": rotation_angle_deg(delta_to_matrix(delta), identity).numpy(),
+        "label_rotation_deg": rotation_angle_deg(target, identity).numpy(),
+    }
+
+
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     add_checkpoint_arguments(
         ap, "a dataset written by genh2r-generate (held-out or its own)", 40, "error_map.json"
@@ -112,6 +134,7 @@ def run(a: argparse.Namespace) -> dict:
         "translation_mm": 1000 * (delta[:, :3] - expert[:, :3]).norm(dim=-1).numpy(),
         "rotation_deg": rotation_angle_deg(pred_m, expert_m).numpy(),
         "label_mm": 1000 * expert[:, :3].norm(dim=-1).numpy(),
+        **part_errors(delta, expert, policy.gripper_points),
         "near_centres": near_centre_count(policy, cloud).numpy().astype(np.float64),
     }
     tables = {
@@ -121,18 +144,26 @@ def run(a: argparse.Namespace) -> dict:
     overall = {k: float(v.mean()) for k, v in errors.items()}
     overall["mean_action_mm"] = 1000 * mean_action_error(expert, expert, policy)
     print(f"all frames: policy {overall['policy_mm']:.1f} mm, mean action {overall['mean_action_mm']:.1f} mm")
-    head = ["share", "policy", "transl.", "rot.", "label len", "mean act.", "bin mean", "near SA1"]
+    head = ["share", "policy", "transl.", "rot.", "label len", "w/ l. tr.", "w/ l. rot", "its rot."]
+    head += ["label rot", "mean act.", "bin mean", "near SA1"]
     keys = [
         "policy_mm",
         "translation_mm",
         "rotation_deg",
         "label_mm",
+        "with_label_translation_mm",
+        "with_label_rotation_mm",
+        "policy_rotation_deg",
+        "label_rotation_deg",
         "mean_action_mm",
         "bin_mean_action_mm",
         "near_centres",
     ]
     for name, rows in tables.items():
-        print(f"\nby the nearest {name} point (errors in mm, rotation in degrees)")
+        print(
+            f"\nby the nearest {name} point (errors in mm, rotation in degrees; w/ l. tr., w/ l. rot: the "
+            "policy's error with the label's translation, with the label's rotation)"
+        )
         print(f"{'bin':>22} | " + " | ".join(f"{h:>9}" for h in head))
         for r in rows:
             cells = [f"{100 * r['share']:8.1f}%"] + [
