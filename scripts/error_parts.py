@@ -1,0 +1,78 @@
+"""Plot what part of the action checkpoints get wrong, from ``genh2r-diagnose error-map`` results: per
+distance bin, the policy's error, the same with the label's translation put in and with the label's
+rotation put in, and the turn it commands beside the label's.
+
+    .venv/bin/python scripts/error_parts.py --map NAME=error_map.json [--map NAME=...] --out docs/NAME.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+PARTS = (
+    ("policy_mm", "policy"),
+    ("with_label_translation_mm", "with the label's translation"),
+    ("with_label_rotation_mm", "with the label's rotation"),
+)
+
+
+def load(pairs: list[str]) -> dict[str, dict]:
+    maps = {}
+    for pair in pairs:
+        name, sep, path = pair.partition("=")
+        if not sep:
+            raise SystemExit(f"--map {pair!r}: expected NAME=error_map.json")
+        result = json.loads(Path(path).read_text())
+        rows = result["by_object_distance"]
+        if "with_label_translation_mm" not in rows[0]:
+            raise SystemExit(f"{path}: no part errors (an error map older than them: run it again)")
+        maps[name] = result
+    return maps
+
+
+def plot(maps: dict[str, dict], out: Path) -> None:
+    bins = [r["bin"] for r in next(iter(maps.values()))["by_object_distance"]]
+    fig, (ax, ax_rot) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [2, 1]})
+    x, width = np.arange(len(bins)), 0.8 / (len(maps) * len(PARTS))
+    for m, (name, result) in enumerate(maps.items()):
+        rows = result["by_object_distance"]
+        for p, (key, label) in enumerate(PARTS):
+            k = m * len(PARTS) + p
+            values = [r[key] or 0.0 for r in rows]
+            left = x - 0.4 + (k + 0.5) * width
+            ax.bar(left, values, width, label=f"{name}: {label}", alpha=0.55 + 0.45 * m)
+        ax_rot.plot(x, [r["policy_rotation_deg"] for r in rows], "o-", label=f"{name}: commanded")
+    label_rot = [r["label_rotation_deg"] for r in next(iter(maps.values()))["by_object_distance"]]
+    ax_rot.plot(x, label_rot, "k--", label="the labels")
+    ax.set_xticks(x, bins)
+    ax.set_ylabel("open-loop error, mm (point matching)")
+    ax.set_xlabel("nearest seen object point")
+    ax.legend(fontsize=7)
+    ax_rot.set_xticks(x, bins, fontsize=7)
+    ax_rot.set_ylabel("turn a step, degrees")
+    ax_rot.legend(fontsize=7)
+    fig.suptitle("What the policy gets wrong: the step's direction (translation) and the turn")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--map", action="append", required=True, help="NAME=error_map.json (repeatable)")
+    ap.add_argument("--out", type=Path, default=Path("outputs/error_parts.png"))
+    a = ap.parse_args()
+    plot(load(a.map), a.out)
+
+
+if __name__ == "__main__":
+    main()
