@@ -43,7 +43,8 @@ class SignedDistance:
         t <= reach gives what ``__call__`` gives, at the cost of querying only the points near the box:
         most of a gripper's or a hand's points, most of the time."""
         points = np.asarray(points)
-        d = self.lower_bound(points)
+        # float32, as ``__call__`` answers: every comparison then rounds as it did with every point queried
+        d = self.lower_bound(points).astype(np.float32)
         near = d <= reach + BOUND_SLACK
         if near.any():
             d[near] = self(points[near])
