@@ -4,6 +4,9 @@ one dataset reader and the policy's public hooks."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -221,6 +224,21 @@ def test_error_map_bins_each_frame_by_the_nearest_object_and_hand_point(replan_d
     frames = sum(o["frames"] for o in per_episode)
     mean_mm = 1000 * sum(o["action_error"] * o["frames"] for o in per_episode) / frames
     assert frames == result["frames"] and mean_mm == pytest.approx(result["overall"]["policy_mm"], rel=1e-4)
+    # the picture of its parts reads the map; a map without them is refused with the reason
+    script = Path(__file__).parents[1] / "scripts" / "error_parts.py"
+    picture = tmp_path / "parts.png"
+    subprocess.run(
+        [sys.executable, str(script), "--map", f"a={tmp_path / 'e.json'}", "--out", str(picture)], check=True
+    )
+    assert picture.stat().st_size > 0
+    old = json.loads((tmp_path / "e.json").read_text())
+    for row in old["by_object_distance"]:
+        del row["with_label_translation_mm"]
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    refused = subprocess.run(
+        [sys.executable, str(script), "--map", f"a={tmp_path / 'old.json'}"], capture_output=True, text=True
+    )
+    assert refused.returncode != 0 and "no part errors" in refused.stderr
 
 
 def test_the_error_maps_parts_say_which_part_of_the_action_is_wrong():
