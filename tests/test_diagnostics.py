@@ -145,6 +145,24 @@ def test_the_fit_probe_takes_one_kind_of_episode_and_config_overrides(replan_dat
         main(["fit", str(replan_dataset), "--set", "sa1=(1,2)"])
 
 
+def test_grasp_switches_count_changes_of_target_between_consecutive_reach_steps():
+    from genh2r_plugin.diagnostics.memoryless import GraspSwitches, switch_summary
+    from genh2r_plugin.geometry import axis_angle_to_matrix, make_pose
+
+    a = make_pose(translation=[0.0, 0.0, 0.0])
+    b = make_pose(axis_angle_to_matrix(np.array([0.0, 0.0, np.pi / 2])), [0.0, 0.01, 0.0])
+    switches = GraspSwitches(standoff=0.1)
+    for phase, grasp in [("reach", a), ("reach", a), ("reach", b), ("insert", b), ("reach", a), ("reach", a)]:
+        switches.see(phase, grasp)
+    record = switches.summary()  # a -> a, a -> b, (insert breaks the run), a -> a: one switch in 3 pairs
+    assert (record["reach_steps"], record["consecutive_pairs"], record["switches"]) == (5, 3, 1)
+    assert record["turns_deg"] == [pytest.approx(90.0)]  # a turn about the approach axis: the stand-off
+    assert record["standoff_jumps_m"] == [pytest.approx(0.01)]  # stays on it, so only the shift shows
+    summary = switch_summary([{"grasp_switches": record}])
+    assert summary["switch_share"] == pytest.approx(1 / 3)
+    assert summary["median_turn_deg"] == pytest.approx(90.0)
+
+
 def test_the_memoryless_probe_refuses_a_negative_guard_clearance():
     with pytest.raises(SystemExit, match=r"--step-clearance must be >= 0 metres .* got -0\.01"):
         main(["memoryless", "--scenes", "0", "1", "--step-clearance", "-0.01"])
@@ -311,4 +329,7 @@ def test_rollout_grasp_rule_and_memoryless_probes(replan_dataset, tmp_path):
     assert grasp["closing_region"]["min_points"] == 40
     assert [e["scene_index"] for e in grasp["episodes"]["expert alone"]] == [2]
     main(["memoryless", "--split", "simple_train", "--scenes", "0", "1", "--out", str(tmp_path / "m.json")])
-    assert json.loads((tmp_path / "m.json").read_text())["metrics"]["num_episodes"] == 1
+    memoryless = json.loads((tmp_path / "m.json").read_text())
+    assert memoryless["metrics"]["num_episodes"] == 1
+    switches = memoryless["grasp_switches"]
+    assert 0 <= switches["switches"] <= switches["reach_steps"] and 0 <= switches["switch_share"] <= 1

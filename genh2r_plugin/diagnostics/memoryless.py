@@ -5,6 +5,11 @@ A policy that imitated ``HandoverPlanner.label`` perfectly would act as this exp
 earlier plan), and once the label says close, it runs the shared post-grasp script
 (``post_grasp.PostGrasp``) open loop, as the policy's grasp rule does. Its S, T and AS are the ceiling of
 what imitating these labels can reach.
+
+Beside the outcome, each episode counts how often the grasp its reach labels aim for changes from one reach
+step to the next, and by how much (the turn between the two grasps' orientations, the jump between their
+stand-offs): a label whose target switches between neighbouring states is one a policy that cannot see
+which grasp the expert picks averages (docs/results_dagger.md, section 15).
 """
 
 from __future__ import annotations
@@ -13,10 +18,52 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 from ..constants import ENV_ID
 from ..demos.planners import LABEL_REACH, PLANNERS, HandoverPlanner, PlannerConfig
 from ..sim.metrics import EpisodeResult, compute_metrics
 from ..sim.rules import Outcome
+
+SAME_GRASP_M, SAME_GRASP_RAD = 1e-6, 1e-6  # two label targets closer than this are one grasp
+
+
+class GraspSwitches:
+    """The reach labels' target grasps along one episode: how often it changes between consecutive reach
+    steps, and by how much (orientation turn, stand-off jump)."""
+
+    def __init__(self, standoff: float):
+        self.standoff, self.previous = standoff, None
+        self.reach_steps, self.pairs, self.turns_deg, self.jumps_m = 0, 0, [], []
+
+    def see(self, phase: str, grasp: np.ndarray | None) -> None:
+        if phase != "reach" or grasp is None:
+            self.previous = None  # a switch counts between consecutive reach steps only
+            return
+        self.reach_steps += 1
+        if self.previous is not None:
+            self.pairs += 1
+            rel = self.previous[:3, :3].T @ grasp[:3, :3]
+            turn = float(np.arccos(np.clip((np.trace(rel) - 1) / 2, -1.0, 1.0)))
+            back = np.array([0.0, 0.0, -self.standoff])
+            jump = float(
+                np.linalg.norm(
+                    (grasp[:3, :3] - self.previous[:3, :3]) @ back + grasp[:3, 3] - self.previous[:3, 3]
+                )
+            )
+            if turn > SAME_GRASP_RAD or jump > SAME_GRASP_M:
+                self.turns_deg.append(float(np.degrees(turn)))
+                self.jumps_m.append(jump)
+        self.previous = grasp
+
+    def summary(self) -> dict:
+        return {
+            "reach_steps": self.reach_steps,
+            "consecutive_pairs": self.pairs,
+            "switches": len(self.turns_deg),
+            "turns_deg": self.turns_deg,
+            "standoff_jumps_m": self.jumps_m,
+        }
 
 
 def run_episode(env, scene: int, cfg: PlannerConfig) -> dict:
@@ -24,11 +71,13 @@ def run_episode(env, scene: int, cfg: PlannerConfig) -> dict:
     env.reset(options={"scene_index": scene})
     expert = HandoverPlanner(env, replace(cfg, act_by_label=True))
     phases: dict[str, int] = {}
+    switches = GraspSwitches(cfg.standoff)
     while True:
         label = None
         if expert.phase != "post_grasp":
             label = expert.label()
             phases[label.phase] = phases.get(label.phase, 0) + 1
+            switches.see(label.phase, label.grasp_in_object)
         *_, terminated, truncated, info = env.step(expert.act(label))
         if terminated or truncated:
             break
@@ -37,6 +86,23 @@ def run_episode(env, scene: int, cfg: PlannerConfig) -> dict:
         "outcome": Outcome(int(info["outcome"])).label,
         "time": float(info["outcome_time"]),
         "label_phases": phases,
+        "grasp_switches": switches.summary(),
+    }
+
+
+def switch_summary(episodes: list[dict]) -> dict:
+    """Over episodes: the share of consecutive reach steps whose target grasp changes, and the median
+    turn and stand-off jump of the changes."""
+    steps = sum(e["grasp_switches"]["reach_steps"] for e in episodes)
+    turns = [t for e in episodes for t in e["grasp_switches"]["turns_deg"]]
+    jumps = [j for e in episodes for j in e["grasp_switches"]["standoff_jumps_m"]]
+    pairs = max(sum(e["grasp_switches"]["consecutive_pairs"] for e in episodes), 1)
+    return {
+        "reach_steps": steps,
+        "switches": len(turns),
+        "switch_share": len(turns) / pairs,
+        "median_turn_deg": float(np.median(turns)) if turns else 0.0,
+        "median_standoff_jump_m": float(np.median(jumps)) if jumps else 0.0,
     }
 
 
@@ -95,6 +161,14 @@ def run(a: argparse.Namespace) -> dict:
     env.close()
     metrics = compute_metrics([EpisodeResult(e["outcome"], e["time"]) for e in episodes])
     print(metrics.summary())
+    switches = switch_summary(episodes)
+    print(
+        f"reach labels: the target grasp changed {switches['switches']} times in "
+        f"{switches['reach_steps']} reach steps ({100 * switches['switch_share']:.1f} % of consecutive "
+        "pairs); "
+        f"median turn {switches['median_turn_deg']:.1f} deg, median stand-off jump "
+        f"{100 * switches['median_standoff_jump_m']:.1f} cm"
+    )
     return {
         "split": a.split,
         "planner": a.planner,
@@ -103,5 +177,6 @@ def run(a: argparse.Namespace) -> dict:
         "guard_step": a.guard_step,
         "step_clearance": a.step_clearance,
         "metrics": metrics.to_dict(),
+        "grasp_switches": switches,
         "episodes": episodes,
     }
