@@ -60,6 +60,10 @@ class PlannerConfig:
     kind: str = "landmark"
     period: int = 5  # control steps between replans (0.65 s), landmark only
     standoff: float = 0.1  # pre-grasp distance behind the grasp along the approach axis, metres
+    # metres a radian of turn weighs against distance when the nearest candidate grasp is chosen: at 0.1 the
+    # choice is nearly by position, so neighbouring states can aim for grasps that differ by tens of
+    # degrees (the target changes at 21.5 % of consecutive reach steps: docs/results_dagger.md, section 15)
+    grasp_turn_weight: float = 0.1
     limit_margin: float = 0.2  # radians an IK solution keeps from every joint limit
     # metres the arm keeps from the person's hand at the stand-off and (less the fingers) at the grasp;
     # 0: not checked
@@ -112,6 +116,8 @@ class PlannerConfig:
             raise ValueError(f"unknown label_reach {self.label_reach!r}; allowed: {list(LABEL_REACH)}")
         if self.label_lead < 1:
             raise ValueError(f"label_lead must be >= 1 (the first waypoint is 1), got {self.label_lead}")
+        if self.grasp_turn_weight < 0:
+            raise ValueError(f"grasp_turn_weight must be >= 0 (m a radian), got {self.grasp_turn_weight}")
 
 
 _WAIT = np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)  # hold still, gripper open
@@ -150,6 +156,7 @@ def select_grasp(
     clear_of: Callable[..., float] | None = None,
     min_clearance: float = 0.0,
     extra_seeds: tuple[np.ndarray, ...] = (),
+    turn_weight: float = 0.1,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """(grasp pose, IK solution) of the nearest reachable candidate grasp for the object at ``obj_pose``.
 
@@ -158,6 +165,7 @@ def select_grasp(
     comes closer than ``min_clearance``; if every candidate does, the clearest one above a third of it
     is taken. (At the grasp the fingers are near the hand by design; the grasp filter keeps them 6 mm
     clear with their exact shapes.) IK is seeded with ``q0``, then with each of ``extra_seeds``.
+    Nearest: by distance plus ``turn_weight`` metres a radian of turn from the TCP's orientation.
     """
     in_object = candidate_grasps(object_id, hand_grasp)
     if len(in_object) == 0:
@@ -169,7 +177,7 @@ def select_grasp(
     if len(world) == 0:
         return None
     rot = np.arccos(np.clip((np.einsum("nij,ij->n", world[:, :3, :3], tcp_pose[:3, :3]) - 1) / 2, -1, 1))
-    dist = np.linalg.norm(world[:, :3, 3] - tcp_pose[:3, 3], axis=1) + 0.1 * rot
+    dist = np.linalg.norm(world[:, :3, 3] - tcp_pose[:3, 3], axis=1) + turn_weight * rot
     best, best_clear = None, min_clearance / 3  # none clear enough: the clearest above a third of it
     seeds = [q0, *extra_seeds]
     for k in np.argsort(dist)[:max_tries]:
@@ -318,6 +326,7 @@ class HandoverPlanner:
             clear_of=self._hand_clearance(obj_pose),
             min_clearance=self.cfg.hand_clearance,
             extra_seeds=extra_seeds,
+            turn_weight=self.cfg.grasp_turn_weight,
         )
 
     def _fallback_choice(self, q_now: np.ndarray, tcp: np.ndarray):

@@ -133,6 +133,12 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         default=PlannerConfig.step_clearance,
         help="metres from where the hand will be at which the guard backs the arm away",
     )
+    ap.add_argument(
+        "--grasp-turn-weight",
+        type=float,
+        default=PlannerConfig.grasp_turn_weight,
+        help="metres a radian of turn weighs when the nearest grasp is chosen (PlannerConfig)",
+    )
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/memoryless.json"))
 
 
@@ -153,6 +159,7 @@ def run(a: argparse.Namespace) -> dict:
         label_reach=a.label_reach,
         guard_step=a.guard_step,
         step_clearance=a.step_clearance,
+        grasp_turn_weight=a.grasp_turn_weight,
     )
     torch.set_num_threads(1)
     env = gym.make(ENV_ID, split=a.split, camera="raycast")
@@ -176,6 +183,7 @@ def run(a: argparse.Namespace) -> dict:
         "label_reach": a.label_reach,
         "guard_step": a.guard_step,
         "step_clearance": a.step_clearance,
+        "grasp_turn_weight": a.grasp_turn_weight,
         "metrics": metrics.to_dict(),
         "grasp_switches": switches,
         "episodes": episodes,
