@@ -370,3 +370,23 @@ def test_a_planner_acting_by_label_executes_its_state_based_label(simple_env):
         assert expert.phase == "reach" and expert.grasp_in_object is not None
         np.testing.assert_array_equal(expert.act(label), label.action)
         simple_env.step(action)
+
+
+def test_a_larger_turn_weight_chooses_a_grasp_nearer_the_grippers_orientation(simple_env):
+    """``select_grasp``'s ``turn_weight`` (``PlannerConfig.grasp_turn_weight``): candidates are ranked by
+    distance plus that many metres a radian of turn, so a larger weight picks a reachable grasp that turns
+    the gripper no more; a negative weight is refused."""
+    from genh2r_plugin.demos.planners import select_grasp
+
+    simple_env.reset(options={"scene_index": 0})
+    env = simple_env.unwrapped
+    spec, tcp, obj = env.scene_specs[0], env.tcp_world_pose(0), env.object_world_pose(0)
+    ik, q0 = ArmIK(simple_env), env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+    turns = []
+    for weight in (0.0, 0.1, 10.0):
+        grasp, _ = select_grasp(obj, spec.object_id, spec.hand, tcp, ik, q0, 0.1, turn_weight=weight)
+        cos = (np.trace(tcp[:3, :3].T @ grasp[:3, :3]) - 1) / 2
+        turns.append(float(np.arccos(np.clip(cos, -1, 1))))
+    assert turns[2] <= turns[1] <= turns[0] and turns[2] < turns[0] - 0.1  # by position only: > 5° more
+    with pytest.raises(ValueError, match="grasp_turn_weight must be >= 0"):
+        PlannerConfig("landmark", grasp_turn_weight=-0.1)
