@@ -148,12 +148,13 @@ def test_grasps_and_the_hand_are_those_of_every_point_queried(oid, monkeypatch):
     """The gripper's collision check and the hand's solver query only the points near the object's box;
     their grasps are exactly those of querying every point (what GRASP_VERSION 2 and HAND_GRASP_VERSION 4
     cached before the bound), so the caches stay valid."""
-    from genh2r_plugin.scenes.grasps import NUM_FINGER_POINTS, NUM_SAMPLED, sample_antipodal_grasps
+    from genh2r_plugin.scenes.grasps import NUM_SAMPLED, body_points, finger_points, sample_antipodal_grasps
     from genh2r_plugin.scenes.hand import solve_grasp
     from genh2r_plugin.scenes.objects.library import object_rng
 
-    assert np.all(gripper_points()[:NUM_FINGER_POINTS, 2] >= -0.045)  # the fingers come first
-    assert np.all(gripper_points()[NUM_FINGER_POINTS:, 2] <= -0.065)
+    # the check tests the fingers, then the body: together the gripper's points
+    np.testing.assert_array_equal(np.concatenate([finger_points(), body_points()]), gripper_points())
+    assert np.all(finger_points()[:, 2] >= -0.045) and np.all(body_points()[:, 2] <= -0.065)
     mesh = object_mesh(oid)
 
     def solve():

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..constants import ENV_ID
 from ..demos.planners import LABEL_REACH, PLANNERS, HandoverPlanner, PlannerConfig
+from ..geometry import make_pose, matrix_to_axis_angle
 from ..sim.metrics import EpisodeResult, compute_metrics
 from ..sim.rules import Outcome
 
@@ -33,7 +34,7 @@ class GraspSwitches:
     steps, and by how much (orientation turn, stand-off jump)."""
 
     def __init__(self, standoff: float):
-        self.standoff, self.previous = standoff, None
+        self.to_standoff, self.previous = make_pose(translation=[0.0, 0.0, -standoff]), None  # as the expert
         self.reach_steps, self.pairs, self.turns_deg, self.jumps_m = 0, 0, [], []
 
     def see(self, phase: str, grasp: np.ndarray | None) -> None:
@@ -43,13 +44,9 @@ class GraspSwitches:
         self.reach_steps += 1
         if self.previous is not None:
             self.pairs += 1
-            rel = self.previous[:3, :3].T @ grasp[:3, :3]
-            turn = float(np.arccos(np.clip((np.trace(rel) - 1) / 2, -1.0, 1.0)))
-            back = np.array([0.0, 0.0, -self.standoff])
+            turn = float(np.linalg.norm(matrix_to_axis_angle(self.previous[:3, :3].T @ grasp[:3, :3])))
             jump = float(
-                np.linalg.norm(
-                    (grasp[:3, :3] - self.previous[:3, :3]) @ back + grasp[:3, 3] - self.previous[:3, 3]
-                )
+                np.linalg.norm((grasp @ self.to_standoff)[:3, 3] - (self.previous @ self.to_standoff)[:3, 3])
             )
             if turn > SAME_GRASP_RAD or jump > SAME_GRASP_M:
                 self.turns_deg.append(float(np.degrees(turn)))

@@ -30,10 +30,10 @@ GRASP_VERSION = 2  # bump when the sampler changes: cached grasps (and hand gras
 GRIPPER_CLEARANCE = 0.002  # metres between the open gripper and the object
 
 
-def gripper_points(opening: float = MAX_OPENING) -> np.ndarray:
-    """Points on the open Panda gripper (TCP frame): both fingers and the hand body behind them."""
+def finger_points(opening: float = MAX_OPENING) -> np.ndarray:
+    """Points on the open Panda gripper's two fingers (TCP frame)."""
     half = opening / 2
-    fingers = np.array(
+    return np.array(
         [
             [x, s * y, z]
             for s in (-1, 1)
@@ -42,7 +42,11 @@ def gripper_points(opening: float = MAX_OPENING) -> np.ndarray:
             for z in np.linspace(-0.045, 0.0, 6)
         ]
     )
-    body = np.array(
+
+
+def body_points() -> np.ndarray:
+    """Points on the Panda hand's body behind the fingers (TCP frame)."""
+    return np.array(
         [
             [x, y, z]
             for x in (-0.025, 0.0, 0.025)
@@ -50,10 +54,11 @@ def gripper_points(opening: float = MAX_OPENING) -> np.ndarray:
             for z in (-0.065, -0.085, -0.105)
         ]
     )
-    return np.concatenate([fingers, body])
 
 
-NUM_FINGER_POINTS = 72  # gripper_points() lists the fingers' points first, then the hand body's
+def gripper_points(opening: float = MAX_OPENING) -> np.ndarray:
+    """Points on the open Panda gripper (TCP frame): both fingers, then the hand body behind them."""
+    return np.concatenate([finger_points(opening), body_points()])
 
 
 def _frames(
@@ -78,13 +83,13 @@ def _frames(
     return poses
 
 
-def _clear_of_object(sdf: SignedDistance, poses: np.ndarray, gpts: np.ndarray) -> np.ndarray:
+def _clear_of_object(sdf: SignedDistance, poses: np.ndarray) -> np.ndarray:
     """Which poses keep the open gripper's points ``GRIPPER_CLEARANCE`` from the object: the fingers
     first (where most blocked poses are found), the hand body only for the poses still clear, and only
     its points near the object's box queried (``SignedDistance.within``: the same answer as every point
     queried, in a fraction of the time)."""
     clear = np.ones(len(poses), bool)
-    for chunk in (gpts[:NUM_FINGER_POINTS], gpts[NUM_FINGER_POINTS:]):
+    for chunk in (finger_points(), body_points()):  # together: gripper_points()
         alive = np.flatnonzero(clear)
         if len(alive) == 0:
             break
@@ -105,7 +110,6 @@ def sample_antipodal_grasps(
         o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)),
     )
     sdf = SignedDistance(mesh)
-    gpts = gripper_points()
     found = []
     for _ in range(max_tries):
         pts, face = trimesh.sample.sample_surface(mesh, 2000, seed=int(rng.integers(2**31)))
@@ -133,7 +137,7 @@ def sample_antipodal_grasps(
         poses = _frames(
             np.repeat(centers, k, 0), np.repeat(axes, k, 0), rng.uniform(0, 2 * np.pi, len(centers) * k)
         )
-        found.append(poses[_clear_of_object(sdf, poses, gpts)])
+        found.append(poses[_clear_of_object(sdf, poses)])
         if sum(len(f) for f in found) >= num:
             break
     grasps = np.concatenate(found) if found else np.zeros((0, 4, 4))
