@@ -116,27 +116,17 @@ def test_the_fit_probe_takes_one_kind_of_episode_and_config_overrides(replan_dat
         "sa1": (16, 0.02, 32, (8, 8, 16)),
         "prediction_weight": 0,
     }
-    out = tmp_path / "fit.json"
-    main(
-        [
-            "fit",
-            str(replan_dataset),
-            "--episodes",
-            "1",
-            "--kind",
-            kind,
-            "--steps",
-            "1",
-            "--batch-size",
-            "4",
-            "--lr",
-            "1e-4",
-        ]
-        + ["--set", "sa1=[16,0.02,32,[8,8,16]]", "--out", str(out)]
-    )
+    args = ["fit", str(replan_dataset), "--episodes", "1", "--kind", kind, "--steps", "1"]
+    args += ["--batch-size", "4", "--lr", "1e-4"]
+    out, plain = tmp_path / "fit.json", tmp_path / "plain.json"
+    main([*args, "--set", "sa1=[16,0.02,32,[8,8,16]]", "--out", str(out)])
+    main([*args, "--out", str(plain)])
     result = json.loads(out.read_text())
     assert result["kind"] == kind and result["overrides"] == ["sa1=[16,0.02,32,[8,8,16]]"]
     assert np.isfinite(result["curves"]["0.0001"][-1]["fit"])
+    # the override reaches the network that is trained: another SA1, another fit from the same seed
+    plain_fit = json.loads(plain.read_text())["curves"]["0.0001"][-1]["fit"]
+    assert result["curves"]["0.0001"][-1]["fit"] != plain_fit
     with pytest.raises(SystemExit, match="only .* episodes of kind"):
         main(["fit", str(replan_dataset), "--episodes", "4", "--kind", kind])
     with pytest.raises(SystemExit, match="FIELD a genh2r config field"):

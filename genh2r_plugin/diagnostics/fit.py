@@ -103,12 +103,15 @@ def _tensors(root: Path, episodes: int, kind: str = "all") -> dict[str, torch.Te
     return data
 
 
-def fit_curve(data: dict[str, torch.Tensor], lr: float, a: argparse.Namespace) -> list[dict]:
-    """Train from the seed's initial weights at ``lr``; the fit every ``a.every`` steps."""
+def fit_curve(
+    data: dict[str, torch.Tensor], lr: float, a: argparse.Namespace, overrides: dict | None = None
+) -> list[dict]:
+    """Train from the seed's initial weights at ``lr`` (the policy config with ``overrides``: fields of
+    ``policy_overrides``); the fit every ``a.every`` steps."""
     from lerobot.policies.factory import make_pre_post_processors
 
     torch.manual_seed(a.seed)
-    cfg = handover_config(device="cpu", **policy_overrides(a.overrides))
+    cfg = handover_config(device="cpu", **(overrides or {}))
     policy = GenH2RPolicy(cfg)
     pre, _ = make_pre_post_processors(cfg, dataset_stats=None)
     opt = torch.optim.Adam(policy.parameters(), lr=lr, weight_decay=1e-4)
@@ -162,7 +165,7 @@ def run(a: argparse.Namespace) -> dict:
     labels = data["action"]
     open_ = torch.from_numpy(gripper_open(labels.numpy()))
     mean_error = mean_action_error(labels[open_, :6].double())
-    curves = {f"{lr:g}": fit_curve(data, lr, a) for lr in a.lr}
+    curves = {f"{lr:g}": fit_curve(data, lr, a, overrides) for lr in a.lr}
     schedule = "cosine" if a.cosine else "constant"
     print(
         f"\n{a.root}: the first {a.episodes} episodes of kind {a.kind} ({int(open_.sum())} frames before "
