@@ -51,6 +51,7 @@ ROUND0_FIELDS = (
     "dart_fraction",
     "label_lead",
     "label_reach",
+    "grasp_choice",
     "act_by_label",
 )
 # the rates of a genh2r_metrics.json that each curve point keeps
@@ -99,6 +100,7 @@ class DaggerRecipe:
     dart_fraction: float = 0.5  # round 0's share of DART episodes
     label_lead: int = 1  # the waypoint of a fresh path the state-based label steps to (genh2r-generate)
     label_reach: str = "straight"  # the reach label: straight, clear or path (genh2r-generate --label-reach)
+    grasp_choice: str = "nearest"  # the grasp rule: nearest or steady (genh2r-generate --grasp-choice)
     # round 0's expert executes its own labels (genh2r-generate --act-by-label, experts version 5): its
     # demonstrations are the labels the rounds give the learner's states, from one labeller; False: it
     # follows its plan (version 4)
@@ -169,7 +171,7 @@ class DaggerRecipe:
             )
         from lerobot.policies.act.configuration_act import ACTConfig
 
-        from .demos.planners import LABEL_REACH
+        from .demos.planners import GRASP_CHOICES, LABEL_REACH
         from .policies.genh2r.configuration_genh2r import GenH2RConfig
 
         if not isinstance(self.act_by_label, bool):
@@ -177,6 +179,10 @@ class DaggerRecipe:
         if self.label_reach not in LABEL_REACH:
             raise ValueError(
                 f"{path}: label_reach must be one of {list(LABEL_REACH)}, got {self.label_reach!r}"
+            )
+        if self.grasp_choice not in GRASP_CHOICES:
+            raise ValueError(
+                f"{path}: grasp_choice must be one of {list(GRASP_CHOICES)}, got {self.grasp_choice!r}"
             )
         learners = {"genh2r": GenH2RConfig, "act": ACTConfig}  # what the rounds train and roll out
         if self.policy not in learners:
@@ -385,6 +391,7 @@ class DaggerRun:
             labels="replan",
             label_lead=r.label_lead,
             label_reach=r.label_reach,
+            grasp_choice=r.grasp_choice,
             act_by_label=r.act_by_label,  # one dataset, one recipe (a driven round's expert only labels)
             driver=driver,
             dagger_round=k,

@@ -97,6 +97,9 @@ def card_kwargs(config: dict, report: dict) -> dict:
         cmd += f" --label-reach {reach}"
     if config.get("planner") != "scripted":
         cmd += " --act-by-label" if acts else " --no-act-by-label"
+    choice = config.get("grasp_choice", "nearest")  # a dataset made before grasp_choice existed: nearest
+    if choice != "nearest":
+        cmd += f" --grasp-choice {choice}"
     step = {
         "straight": "stepping straight toward the grasp's stand-off (`--label-reach straight`)",
         "clear": "stepping straight toward the grasp's stand-off, deflected smoothly around the person's "
@@ -112,6 +115,11 @@ def card_kwargs(config: dict, report: dict) -> dict:
         if acts
         else "the action the expert executed from its current plan (DART noise, where applied, is not in it)"
     )
+    if choice == "steady":
+        labels += (
+            "; the grasp aimed for is the nearest by its stand-off, turn and approach side weighed "
+            "(`--grasp-choice steady`), so it rarely changes between neighbouring states"
+        )
     if acts and replan:
         labels += (
             "; the expert executes its state-based label each step (`--act-by-label`: memoryless, it "

@@ -56,6 +56,7 @@ RECIPE_FIELDS = (
     "label_reach",
     "act_by_label",
     "object_source",
+    "grasp_choice",
 )
 # What the ``action`` column holds: "plan", the action the expert executed from its current plan (the
 # paper's); "replan", the expert's state-based label (``HandoverPlanner.label``: planned afresh from the
@@ -102,6 +103,8 @@ class GenerateConfig:
     # a folder of the user's own meshes (OBJ/GLB/GLTF/STL/PLY) instead of the procedural objects, as the
     # env's object_source; unusable files are skipped with their reason logged and recorded in the card
     object_source: str | None = None
+    # the planners' grasp rule (planners.GRASP_CHOICES): "nearest" (the experts' own), or "steady"
+    grasp_choice: str = "nearest"
     # DAgger (genh2r-dagger): who drives the episodes instead of the expert (a picklable spec with
     # ``make(env)``, see ``EpisodeDriver``), and the round number recorded in ``dagger_round``
     driver: object | None = None
@@ -157,6 +160,10 @@ class GenerateConfig:
                 f"--label-reach {self.label_reach} needs --labels replan or --act-by-label: it shapes the "
                 "state-based label"
             )
+        from .planners import GRASP_CHOICES
+
+        if self.grasp_choice not in GRASP_CHOICES:
+            raise ValueError(f"unknown --grasp-choice {self.grasp_choice!r}; allowed: {list(GRASP_CHOICES)}")
         if self.act_by_label and self.planner == "scripted":
             raise ValueError("--act-by-label needs a planner (destination, dense, landmark), not 'scripted'")
         if self.driver is not None and self.labels != "replan":
@@ -261,6 +268,7 @@ def run_episode(
     object_source: str | None = None,
     label_reach: str = "straight",
     act_by_label: bool = True,
+    grasp_choice: str = "nearest",
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
     (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back). With
@@ -276,7 +284,7 @@ def run_episode(
 
     from ..sim.rules import Outcome
     from .failures import TraceRecorder
-    from .planners import HandoverPlanner, PlannerConfig
+    from .planners import HandoverPlanner, PlannerConfig, grasp_choice_fields
     from .scripted import ScriptedHandover
     from .writer import add_object_motions, frame_from_step
 
@@ -302,6 +310,7 @@ def run_episode(
                 label_lead=label_lead,
                 label_reach=label_reach,
                 act_by_label=act_by_label,
+                **grasp_choice_fields(grasp_choice),
             ),
         )
     )
@@ -525,6 +534,7 @@ def _episode_results(cfg: GenerateConfig, todo: list[int]):
             cfg.object_source,
             cfg.label_reach,
             cfg.act_by_label,
+            cfg.grasp_choice,
         )
         for i in todo
     ]
@@ -765,6 +775,12 @@ def main(argv: list[str] | None = None) -> None:
         "(along the optimised joint path, version 4's)",
     )
     p.add_argument(
+        "--grasp-choice",
+        default="nearest",
+        help="the planners' grasp rule: nearest (the experts' own) | steady (by the stand-off, turn and "
+        "approach side weighed, so the target rarely switches between neighbouring states)",
+    )
+    p.add_argument(
         "--act-by-label",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -820,6 +836,7 @@ def main(argv: list[str] | None = None) -> None:
         label_reach=a.label_reach,
         act_by_label=a.act_by_label,
         object_source=a.object_source,
+        grasp_choice=a.grasp_choice,
     )
     try:
         cfg.validate()

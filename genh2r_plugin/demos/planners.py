@@ -53,6 +53,25 @@ ENDPOINTS = ("forecast", "true", "none")
 # the gripper, which the wrist cloud shows; the path also depends on the arm's joints, which it does not),
 # or that straight step deflected smoothly around the hand ("clear": ``HandoverPlanner._around_hand``)
 LABEL_REACH = ("path", "straight", "clear")
+# where the nearest candidate grasp is measured from the TCP: its grasp pose, or its stand-off (the pose a
+# reach step heads for: a straight step toward the nearest stand-off keeps it the nearest while the object
+# is still, so the choice does not switch between neighbouring states; docs/results_dagger.md, section 16)
+GRASP_SCORES = ("grasp", "standoff")
+# named grasp rules (PlannerConfig fields), the recipe field ``grasp_choice``: "nearest", the experts' since
+# version 1 (by the grasp pose, nearly by position, any candidate approaching from the robot's side);
+# "steady", chosen so that the target grasp rarely changes between consecutive reach steps (21.5 -> 11.4 %
+# on simple_train 9000-9023, the expert's S the same 19 of 24; docs/results_dagger.md, section 16)
+GRASP_CHOICES = {
+    "nearest": {"grasp_score": "grasp", "grasp_turn_weight": 0.1, "side_min": 0.2, "side_weight": 0.0},
+    "steady": {"grasp_score": "standoff", "grasp_turn_weight": 1.0, "side_min": 0.0, "side_weight": 0.1},
+}
+
+
+def grasp_choice_fields(name: str) -> dict:
+    """The PlannerConfig fields of the named grasp rule (GRASP_CHOICES)."""
+    if name not in GRASP_CHOICES:
+        raise ValueError(f"unknown grasp choice {name!r}; allowed: {list(GRASP_CHOICES)}")
+    return dict(GRASP_CHOICES[name])
 
 
 @dataclass(frozen=True)
@@ -64,6 +83,13 @@ class PlannerConfig:
     # choice is nearly by position, so neighbouring states can aim for grasps that differ by tens of
     # degrees (the target changes at 21.5 % of consecutive reach steps: docs/results_dagger.md, section 15)
     grasp_turn_weight: float = 0.1
+    grasp_score: str = "grasp"  # GRASP_SCORES: the nearest grasp by its grasp pose or by its stand-off
+    # a candidate approaches from the robot's side: the cosine between its approach axis and the direction
+    # from the robot's base to it is above ``side_min``; ``side_weight`` metres per unit of (1 - cosine) are
+    # added to its distance, so a grasp turning away from the robot loses to a neighbour before the cut
+    # drops it (the cut alone was the largest cause of target switches: docs/results_dagger.md, section 16)
+    side_min: float = 0.2
+    side_weight: float = 0.0
     limit_margin: float = 0.2  # radians an IK solution keeps from every joint limit
     # metres the arm keeps from the person's hand at the stand-off and (less the fingers) at the grasp;
     # 0: not checked
@@ -116,6 +142,12 @@ class PlannerConfig:
             raise ValueError(f"unknown label_reach {self.label_reach!r}; allowed: {list(LABEL_REACH)}")
         if self.label_lead < 1:
             raise ValueError(f"label_lead must be >= 1 (the first waypoint is 1), got {self.label_lead}")
+        if self.grasp_score not in GRASP_SCORES:
+            raise ValueError(f"unknown grasp_score {self.grasp_score!r}; allowed: {list(GRASP_SCORES)}")
+        if not -1.0 <= self.side_min < 1.0:
+            raise ValueError(f"side_min must be in [-1, 1) (a cosine), got {self.side_min}")
+        if self.side_weight < 0:
+            raise ValueError(f"side_weight must be >= 0 (m per unit of 1 - cosine), got {self.side_weight}")
         if self.grasp_turn_weight < 0:
             raise ValueError(f"grasp_turn_weight must be >= 0 (m a radian), got {self.grasp_turn_weight}")
 
@@ -157,6 +189,9 @@ def select_grasp(
     min_clearance: float = 0.0,
     extra_seeds: tuple[np.ndarray, ...] = (),
     turn_weight: float = 0.1,
+    score: str = "grasp",
+    side_min: float = 0.2,
+    side_weight: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """(grasp pose, IK solution) of the nearest reachable candidate grasp for the object at ``obj_pose``.
 
@@ -165,7 +200,8 @@ def select_grasp(
     comes closer than ``min_clearance``; if every candidate does, the clearest one above a third of it
     is taken. (At the grasp the fingers are near the hand by design; the grasp filter keeps them 6 mm
     clear with their exact shapes.) IK is seeded with ``q0``, then with each of ``extra_seeds``.
-    Nearest: by distance plus ``turn_weight`` metres a radian of turn from the TCP's orientation.
+    Nearest: by distance plus ``turn_weight`` metres a radian of turn from the TCP's orientation, the
+    distance to the grasp (``score`` "grasp") or to its stand-off ("standoff", GRASP_SCORES).
     """
     in_object = candidate_grasps(object_id, hand_grasp)
     if len(in_object) == 0:
@@ -173,11 +209,13 @@ def select_grasp(
     world = obj_pose @ in_object
     toward = world[:, :3, 3] - ik.base_position
     toward /= np.linalg.norm(toward, axis=1, keepdims=True)
-    world = world[np.einsum("ij,ij->i", world[:, :3, 2], toward) > 0.2]  # approach from the robot's side
+    side = np.einsum("ij,ij->i", world[:, :3, 2], toward)
+    world, side = world[side > side_min], side[side > side_min]  # approach from the robot's side
     if len(world) == 0:
         return None
     rot = np.arccos(np.clip((np.einsum("nij,ij->n", world[:, :3, :3], tcp_pose[:3, :3]) - 1) / 2, -1, 1))
-    dist = np.linalg.norm(world[:, :3, 3] - tcp_pose[:3, 3], axis=1) + turn_weight * rot
+    where = world[:, :3, 3] - (standoff * world[:, :3, 2] if score == "standoff" else 0.0)
+    dist = np.linalg.norm(where - tcp_pose[:3, 3], axis=1) + turn_weight * rot + side_weight * (1 - side)
     best, best_clear = None, min_clearance / 3  # none clear enough: the clearest above a third of it
     seeds = [q0, *extra_seeds]
     for k in np.argsort(dist)[:max_tries]:
@@ -327,6 +365,9 @@ class HandoverPlanner:
             min_clearance=self.cfg.hand_clearance,
             extra_seeds=extra_seeds,
             turn_weight=self.cfg.grasp_turn_weight,
+            score=self.cfg.grasp_score,
+            side_min=self.cfg.side_min,
+            side_weight=self.cfg.side_weight,
         )
 
     def _fallback_choice(self, q_now: np.ndarray, tcp: np.ndarray):

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..constants import ENV_ID
-from ..demos.planners import LABEL_REACH, PLANNERS, HandoverPlanner, PlannerConfig
+from ..demos.planners import GRASP_SCORES, LABEL_REACH, PLANNERS, HandoverPlanner, PlannerConfig
 from ..geometry import make_pose, matrix_to_axis_angle
 from ..sim.metrics import EpisodeResult, compute_metrics
 from ..sim.rules import Outcome
@@ -136,6 +136,24 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         default=PlannerConfig.grasp_turn_weight,
         help="metres a radian of turn weighs when the nearest grasp is chosen (PlannerConfig)",
     )
+    ap.add_argument(
+        "--grasp-score",
+        default=PlannerConfig.grasp_score,
+        choices=GRASP_SCORES,
+        help="the nearest grasp by the distance to its grasp pose or to its stand-off (PlannerConfig)",
+    )
+    ap.add_argument(
+        "--side-min",
+        type=float,
+        default=PlannerConfig.side_min,
+        help="the least cosine between a candidate's approach axis and the direction from the robot's base",
+    )
+    ap.add_argument(
+        "--side-weight",
+        type=float,
+        default=PlannerConfig.side_weight,
+        help="metres per unit of (1 - that cosine) added to a candidate's distance (PlannerConfig)",
+    )
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/memoryless.json"))
 
 
@@ -157,6 +175,9 @@ def run(a: argparse.Namespace) -> dict:
         guard_step=a.guard_step,
         step_clearance=a.step_clearance,
         grasp_turn_weight=a.grasp_turn_weight,
+        grasp_score=a.grasp_score,
+        side_min=a.side_min,
+        side_weight=a.side_weight,
     )
     torch.set_num_threads(1)
     env = gym.make(ENV_ID, split=a.split, camera="raycast")
@@ -181,6 +202,9 @@ def run(a: argparse.Namespace) -> dict:
         "guard_step": a.guard_step,
         "step_clearance": a.step_clearance,
         "grasp_turn_weight": a.grasp_turn_weight,
+        "grasp_score": a.grasp_score,
+        "side_min": a.side_min,
+        "side_weight": a.side_weight,
         "metrics": metrics.to_dict(),
         "grasp_switches": switches,
         "episodes": episodes,
