@@ -55,6 +55,11 @@ def test_a_bad_recipe_names_the_file_and_the_field(tmp_path):
         DaggerRecipe.load(_write(tmp_path, act_by_label="yes"))
     assert DaggerRecipe.load(_write(tmp_path, act_by_label=True, label_reach="clear")).act_by_label
     with pytest.raises(
+        ValueError, match=r"recipe\.json: grasp_choice must be one of \['nearest', 'steady'\], got"
+    ):
+        DaggerRecipe.load(_write(tmp_path, grasp_choice="sticky"))
+    assert DaggerRecipe.load(_write(tmp_path, grasp_choice="steady")).grasp_choice == "steady"
+    with pytest.raises(
         ValueError, match=r"recipe\.json: policy must be one of \['genh2r', 'act'\], got 'pi0'"
     ):
         DaggerRecipe.load(_write(tmp_path, policy="pi0"))

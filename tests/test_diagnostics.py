@@ -158,6 +158,19 @@ def test_the_memoryless_probe_refuses_a_negative_guard_clearance():
         main(["memoryless", "--scenes", "0", "1", "--step-clearance", "-0.01"])
 
 
+def test_the_memoryless_probes_grasp_rule_is_the_named_choice_with_each_given_flag_replaced():
+    import argparse
+
+    from genh2r_plugin.demos.planners import GRASP_CHOICES
+    from genh2r_plugin.diagnostics import memoryless
+
+    ap = argparse.ArgumentParser()
+    memoryless.add_arguments(ap)
+    assert memoryless.grasp_rule(ap.parse_args([])) == GRASP_CHOICES["nearest"]
+    steady = memoryless.grasp_rule(ap.parse_args(["--grasp-choice", "steady", "--side-weight", "0.3"]))
+    assert steady == {**GRASP_CHOICES["steady"], "side_weight": 0.3}
+
+
 def test_the_label_twin_holds_the_plan_labels(replan_dataset, tmp_path):
     twin = tmp_path / "twin"
     main(["label-twin", str(replan_dataset), str(twin)])

@@ -110,6 +110,7 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
         (["--label-lead", "0", "--labels", "replan", "--planner", "landmark"], "--label-lead must be >= 1"),
         (["--label-reach", "straight"], "--label-reach straight needs --labels replan"),
         (["--label-reach", "curved"], "unknown --label-reach 'curved'"),
+        (["--grasp-choice", "sticky"], "unknown --grasp-choice 'sticky'"),
         (["--object-source", "no_such_folder"], "object_source='no_such_folder' is not a folder"),
     ],
 )
@@ -145,6 +146,9 @@ def test_the_card_gives_the_label_lead_and_the_users_mesh_folder():
     clear = card_kwargs({**config, "label_reach": "clear"}, {})["dataset_description"]
     assert "--label-reach clear" in clear and "deflected smoothly around the person's hand" in clear
     assert "--object-source" not in text and "procedural objects" in text
+    assert "--grasp-choice" not in text  # "nearest", the experts' own (and a dataset made before the field)
+    steady = card_kwargs({**config, "grasp_choice": "steady"}, {})["dataset_description"]
+    assert "--grasp-choice steady" in steady and "rarely changes between neighbouring states" in steady
     record = {"folder": "my", "meshes": 3, "skipped": [{"path": "my/x.obj", "reason": "empty file"}]}
     text = card_kwargs({**config, "object_source": "my", "object_source_record": record}, {})
     assert "--object-source my" in text["dataset_description"]

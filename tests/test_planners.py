@@ -390,3 +390,76 @@ def test_a_larger_turn_weight_chooses_a_grasp_nearer_the_grippers_orientation(si
     assert turns[2] <= turns[1] <= turns[0] and turns[2] < turns[0] - 0.1  # by position only: > 5° more
     with pytest.raises(ValueError, match="grasp_turn_weight must be >= 0"):
         PlannerConfig("landmark", grasp_turn_weight=-0.1)
+
+
+def _step_toward(tcp: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The TCP after a straight reach label's step toward ``target`` (bounded_action, then applied)."""
+    from genh2r_plugin.geometry import axis_angle_to_matrix, bounded_action
+
+    action = bounded_action(tcp, target, 1.0, max_pos=PlannerConfig.straight_step).astype(np.float64)
+    return tcp @ make_pose(axis_angle_to_matrix(action[3:6]), action[:3])
+
+
+def test_measured_by_its_standoff_the_nearest_grasp_stays_nearest_after_a_step_toward_it():
+    """``grasp_distances`` with ``score="standoff"`` (the "steady" grasp choice): the reach label's
+    straight step toward the nearest grasp's stand-off leaves it the nearest (random grasps and TCPs, a
+    still object). Measured by the grasp pose (the "nearest" choice) it need not: grasp A ahead of the TCP
+    approaching sideways, B on the line to A's stand-off, 0.5 mm farther; one step and B is nearer."""
+    from genh2r_plugin.demos.planners import grasp_distances
+    from genh2r_plugin.geometry import axis_angle_to_matrix
+
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        turns, places = rng.normal(size=(12, 3)), rng.uniform(-0.1, 0.1, (12, 3))
+        grasps = np.stack([make_pose(axis_angle_to_matrix(r), p) for r, p in zip(turns, places)])
+        tcp = make_pose(axis_angle_to_matrix(rng.normal(size=3)), rng.uniform(-0.3, 0.3, 3))
+        for weight in (0.1, 1.0):
+            best = int(np.argmin(grasp_distances(grasps, tcp, 0.1, weight, "standoff")))
+            stepped = _step_toward(tcp, grasps[best] @ make_pose(translation=[0, 0, -0.1]))
+            assert int(np.argmin(grasp_distances(grasps, stepped, 0.1, weight, "standoff"))) == best
+
+    sideways = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # approach axis +y
+    a = make_pose(sideways, [0.2, 0.0, 0.0])
+    line = (a @ make_pose(translation=[0, 0, -0.1]))[:3, 3] / np.linalg.norm([0.2, 0.1])
+    b = make_pose(sideways, 0.2005 * line / np.linalg.norm(line))
+    tcp, grasps = make_pose(sideways), np.stack([a, b])
+    for score, switches in (("grasp", True), ("standoff", False)):
+        best = int(np.argmin(grasp_distances(grasps, tcp, 0.1, 0.1, score)))
+        stepped = _step_toward(tcp, grasps[best] @ make_pose(translation=[0, 0, -0.1]))
+        assert (int(np.argmin(grasp_distances(grasps, stepped, 0.1, 0.1, score))) != best) == switches
+
+
+def test_the_grasp_choices_are_named_planner_fields_and_their_bounds_are_checked(simple_env):
+    """``GRASP_CHOICES``: "nearest" is the experts' own rule (PlannerConfig's defaults), "steady" a valid
+    config; an unknown name and out-of-range fields are refused. ``side_weight`` prefers grasps whose
+    approach axis points away from the robot's base."""
+    from genh2r_plugin.demos.planners import GRASP_CHOICES, grasp_choice_fields, select_grasp
+
+    defaults = PlannerConfig("landmark")
+    assert all(getattr(defaults, k) == v for k, v in GRASP_CHOICES["nearest"].items())
+    PlannerConfig("landmark", **grasp_choice_fields("steady"))
+    with pytest.raises(ValueError, match="unknown grasp choice 'sticky'"):
+        grasp_choice_fields("sticky")
+    with pytest.raises(ValueError, match="side_min must be in"):
+        PlannerConfig("landmark", side_min=1.0)
+    with pytest.raises(ValueError, match="side_weight must be >= 0"):
+        PlannerConfig("landmark", side_weight=-1.0)
+    with pytest.raises(ValueError, match="unknown grasp_score"):
+        PlannerConfig("landmark", grasp_score="pose")
+
+    simple_env.reset(options={"scene_index": 0})
+    env = simple_env.unwrapped
+    spec, tcp, obj = env.scene_specs[0], env.tcp_world_pose(0), env.object_world_pose(0)
+    ik, q0 = ArmIK(simple_env), env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+
+    def side(grasp: np.ndarray) -> float:
+        toward = grasp[:3, 3] - ik.base_position
+        return float(grasp[:3, 2] @ toward / np.linalg.norm(toward))
+
+    sides = []
+    for weight in (0.0, 10.0):
+        grasp, _ = select_grasp(
+            obj, spec.object_id, spec.hand, tcp, ik, q0, 0.1, side_min=0.0, side_weight=weight
+        )
+        sides.append(side(grasp))
+    assert sides[1] >= sides[0] and sides[1] > 0.5

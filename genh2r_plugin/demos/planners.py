@@ -90,6 +90,10 @@ class PlannerConfig:
     # drops it (the cut alone was the largest cause of target switches: docs/results_dagger.md, section 16)
     side_min: float = 0.2
     side_weight: float = 0.0
+    # > 0: a straight reach label blends the steps toward the candidates ranked within 3 x this many metres
+    # of the chosen one, weighted exp(-extra distance / grasp_blend) (``HandoverPlanner._blended_step``);
+    # 0: the step toward the chosen grasp alone
+    grasp_blend: float = 0.0
     limit_margin: float = 0.2  # radians an IK solution keeps from every joint limit
     # metres the arm keeps from the person's hand at the stand-off and (less the fingers) at the grasp;
     # 0: not checked
@@ -148,6 +152,8 @@ class PlannerConfig:
             raise ValueError(f"side_min must be in [-1, 1) (a cosine), got {self.side_min}")
         if self.side_weight < 0:
             raise ValueError(f"side_weight must be >= 0 (m per unit of 1 - cosine), got {self.side_weight}")
+        if self.grasp_blend < 0:
+            raise ValueError(f"grasp_blend must be >= 0 metres (0: no blend), got {self.grasp_blend}")
         if self.grasp_turn_weight < 0:
             raise ValueError(f"grasp_turn_weight must be >= 0 (m a radian), got {self.grasp_turn_weight}")
 
@@ -155,6 +161,7 @@ class PlannerConfig:
 _WAIT = np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)  # hold still, gripper open
 _FLIP = make_pose(np.diag([-1.0, -1.0, 1.0]))  # a parallel gripper is symmetric under a half turn
 INSERT_STEP = 0.03  # metres per control step from the stand-off into the grasp
+BLEND_MOST = 8  # the most candidate grasps a blended reach label weighs (PlannerConfig.grasp_blend)
 AT_GRASP = 0.01  # metres from the grasp at which the insert is done and the gripper closes
 
 
@@ -173,6 +180,59 @@ class ExpertLabel:
     action: np.ndarray
     phase: str
     grasp_in_object: np.ndarray | None
+
+
+def grasp_distances(
+    world: np.ndarray, tcp_pose: np.ndarray, standoff: float, turn_weight: float, score: str
+) -> np.ndarray:
+    """(N,) how far each grasp (N, 4, 4, world) lies from the TCP: metres to the grasp (``score`` "grasp")
+    or to its stand-off ("standoff"), plus ``turn_weight`` metres a radian of turn.
+
+    By the stand-off, a reach step toward the nearest one's stand-off (straight, the turn along its
+    geodesic: ``bounded_action``) brings it nearer by the whole step and any other by no more (the triangle
+    inequality, in position and in rotation), so while the object is still the nearest stays the nearest."""
+    rot = np.arccos(np.clip((np.einsum("nij,ij->n", world[:, :3, :3], tcp_pose[:3, :3]) - 1) / 2, -1, 1))
+    where = world[:, :3, 3] - (standoff * world[:, :3, 2] if score == "standoff" else 0.0)
+    return np.linalg.norm(where - tcp_pose[:3, 3], axis=1) + turn_weight * rot
+
+
+def ranked_candidates(
+    obj_pose: np.ndarray,
+    object_id: int,
+    hand_grasp,
+    tcp_pose: np.ndarray,
+    ik: ArmIK,
+    standoff: float,
+    turn_weight: float,
+    score: str,
+    side_min: float,
+    side_weight: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """((N, 4, 4) world poses, (N,) distances) of the scene's candidate grasps for the object at
+    ``obj_pose`` that approach from the robot's side (the cosine between the approach axis and the
+    direction from the robot's base above ``side_min``), each at ``grasp_distances`` from the TCP plus
+    ``side_weight`` metres per unit of (1 - that cosine)."""
+    in_object = candidate_grasps(object_id, hand_grasp)
+    if len(in_object) == 0:
+        return np.zeros((0, 4, 4)), np.zeros(0)
+    world = obj_pose @ in_object
+    toward = world[:, :3, 3] - ik.base_position
+    toward /= np.linalg.norm(toward, axis=1, keepdims=True)
+    side = np.einsum("ij,ij->i", world[:, :3, 2], toward)
+    world, side = world[side > side_min], side[side > side_min]
+    dist = grasp_distances(world, tcp_pose, standoff, turn_weight, score) + side_weight * (1 - side)
+    return world, dist
+
+
+@dataclass(frozen=True)
+class GraspPick:
+    """A reachable, hand-clear grasp chosen for a pose of the object: the grasp (world), IK at its
+    stand-off, the object pose it was chosen for and the joint-limit margin its IK kept."""
+
+    grasp: np.ndarray
+    q_pre: np.ndarray
+    obj_pose: np.ndarray
+    margin: float
 
 
 def select_grasp(
@@ -203,31 +263,18 @@ def select_grasp(
     Nearest: by distance plus ``turn_weight`` metres a radian of turn from the TCP's orientation, the
     distance to the grasp (``score`` "grasp") or to its stand-off ("standoff", GRASP_SCORES).
     """
-    in_object = candidate_grasps(object_id, hand_grasp)
-    if len(in_object) == 0:
-        return None
-    world = obj_pose @ in_object
-    toward = world[:, :3, 3] - ik.base_position
-    toward /= np.linalg.norm(toward, axis=1, keepdims=True)
-    side = np.einsum("ij,ij->i", world[:, :3, 2], toward)
-    world, side = world[side > side_min], side[side > side_min]  # approach from the robot's side
+    world, dist = ranked_candidates(
+        obj_pose, object_id, hand_grasp, tcp_pose, ik, standoff, turn_weight, score, side_min, side_weight
+    )
     if len(world) == 0:
         return None
-    rot = np.arccos(np.clip((np.einsum("nij,ij->n", world[:, :3, :3], tcp_pose[:3, :3]) - 1) / 2, -1, 1))
-    where = world[:, :3, 3] - (standoff * world[:, :3, 2] if score == "standoff" else 0.0)
-    dist = np.linalg.norm(where - tcp_pose[:3, 3], axis=1) + turn_weight * rot + side_weight * (1 - side)
     best, best_clear = None, min_clearance / 3  # none clear enough: the clearest above a third of it
     seeds = [q0, *extra_seeds]
     for k in np.argsort(dist)[:max_tries]:
-        pre = world[k] @ make_pose(translation=[0, 0, -standoff])
-        q_pre = next(
-            (q for q in (ik.solve(pre, s, limit_margin=limit_margin) for s in seeds) if q is not None), None
-        )
-        if q_pre is None:
+        reached = _reach(world[k], ik, seeds, standoff, limit_margin)
+        if reached is None:
             continue
-        q_grasp = ik.solve(world[k], q_pre, limit_margin=limit_margin)
-        if q_grasp is None:
-            continue
+        q_pre, q_grasp = reached
         if clear_of is None:
             return world[k], q_pre
         clear = min(clear_of(q_pre), clear_of(q_grasp, fingers=False))
@@ -236,6 +283,65 @@ def select_grasp(
         if clear > best_clear:
             best, best_clear = (world[k], q_pre), clear
     return best
+
+
+def _reach(grasp: np.ndarray, ik: ArmIK, seeds, standoff: float, limit_margin: float):
+    """(IK at the stand-off, IK at the grasp) of a grasp (world), the stand-off seeded with each of
+    ``seeds`` in turn; None where either fails."""
+    pre = grasp @ make_pose(translation=[0, 0, -standoff])
+    q_pre = next(
+        (q for q in (ik.solve(pre, s, limit_margin=limit_margin) for s in seeds) if q is not None), None
+    )
+    if q_pre is None:
+        return None
+    q_grasp = ik.solve(grasp, q_pre, limit_margin=limit_margin)
+    return None if q_grasp is None else (q_pre, q_grasp)
+
+
+def nearby_grasps(
+    chosen: np.ndarray,
+    obj_pose: np.ndarray,
+    object_id: int,
+    hand_grasp,
+    tcp_pose: np.ndarray,
+    ik: ArmIK,
+    seeds,
+    standoff: float,
+    limit_margin: float,
+    clear_of: Callable[..., float] | None,
+    min_clearance: float,
+    turn_weight: float,
+    score: str,
+    side_min: float,
+    side_weight: float,
+    window: float,
+    most: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """((M, 4, 4) grasps, (M,) distance past the chosen one's) of ``chosen`` (world, as ``select_grasp``
+    picked it with these arguments) and the candidates ranked within ``window`` of it that IK reaches and
+    the hand leaves ``min_clearance`` clear, at most ``most`` in all: the grasps a blended label weighs."""
+    world, dist = ranked_candidates(
+        obj_pose, object_id, hand_grasp, tcp_pose, ik, standoff, turn_weight, score, side_min, side_weight
+    )
+    same = np.abs(world - chosen).reshape(len(world), -1).max(1) < 1e-9
+    d0 = float(dist[same].min()) if same.any() else float(dist.min())
+    grasps, extra = [chosen], [0.0]
+    for k in np.argsort(dist):
+        if dist[k] > d0 + window or len(grasps) >= most:
+            break
+        if same[k]:
+            continue
+        reached = _reach(world[k], ik, seeds, standoff, limit_margin)
+        if reached is None:
+            continue
+        if (
+            clear_of is not None
+            and min(clear_of(reached[0]), clear_of(reached[1], fingers=False)) < min_clearance
+        ):
+            continue
+        grasps.append(world[k])
+        extra.append(max(float(dist[k]) - d0, 0.0))
+    return np.stack(grasps), np.array(extra)
 
 
 class HandoverPlanner:
@@ -331,7 +437,7 @@ class HandoverPlanner:
         if choice is None and self.cfg.plan_fallbacks:
             found = self._fallback_choice(q_now, tcp)
             if found is not None:
-                choice, obj_pose = found
+                choice, obj_pose = (found.grasp, found.q_pre), found.obj_pose
         self.plan_count += 1
         if choice is None:  # keep the previous plan while it stays clear of the hand, else wait
             if clear_of is not None and any(clear_of(q) < self.cfg.hand_clearance for q in self.waypoints):
@@ -370,9 +476,9 @@ class HandoverPlanner:
             side_weight=self.cfg.side_weight,
         )
 
-    def _fallback_choice(self, q_now: np.ndarray, tcp: np.ndarray):
-        """((grasp pose, IK at its stand-off), object pose planned for) of the first of the fallbacks that
-        finds a reachable, hand-clear grasp; None where none does. The state-based label plans this way,
+    def _fallback_choice(self, q_now: np.ndarray, tcp: np.ndarray) -> GraspPick | None:
+        """The grasp of the first of the fallbacks that finds a reachable, hand-clear one; None where none
+        does. The state-based label plans this way,
         and ``_plan`` too where its own choice finds none (``plan_fallbacks``).
 
         The pose planned for, then (a person still reaching is often beyond the arm's reach at t + 0.65 s)
@@ -387,7 +493,7 @@ class HandoverPlanner:
             obj_pose = object_pose_at(traj, t)
             choice = self._fresh_choice(obj_pose, q_now, tcp, (READY_QPOS,), m)
             if choice is not None:
-                return choice, obj_pose
+                return GraspPick(choice[0], choice[1], obj_pose, m)
         return None
 
     def _hand_next_step(self) -> Obstacle:
@@ -453,13 +559,15 @@ class HandoverPlanner:
             if guard is not None:
                 return ExpertLabel(guard, "back_away", None)
             return ExpertLabel(self._toward_ready(tcp), "wait", None)
-        (grasp, q_pre), obj_pose = found
+        grasp, q_pre, obj_pose = found.grasp, found.q_pre, found.obj_pose
         grasp_in_object = np.linalg.inv(obj_pose) @ grasp
         pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
         if self.cfg.label_reach in ("straight", "clear"):
             if self.cfg.label_reach == "clear":
                 pre = self._around_hand(tcp, pre, q_now)
             action = bounded_action(tcp, pre, 1.0, max_pos=self.cfg.straight_step)
+            if self.cfg.grasp_blend > 0 and self.cfg.label_reach == "straight":
+                action = self._blended_step(found, tcp, q_now)
             q_next = self._stepped_joints(tcp, action, q_now) if self.cfg.guard_step else None
             guard = self._guard_action(tcp, q_next)
             if guard is not None:
@@ -472,6 +580,42 @@ class HandoverPlanner:
         lead = min(self.cfg.label_lead, len(waypoints)) - 1
         target = self.ik.fk(waypoints[lead]) if waypoints else pre
         return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object)
+
+    def _blended_step(self, found: GraspPick, tcp: np.ndarray, q_now: np.ndarray) -> np.ndarray:
+        """The straight reach step blended over the grasps ranked near the chosen one (``grasp_blend``):
+        each candidate within 3 ``grasp_blend`` metres of it, reachable and hand-clear, weighs
+        exp(-(its distance - the chosen one's) / grasp_blend), and the step is the weighted mean of the
+        straight steps toward their stand-offs (translation and rotation vectors). Where the ranking of two
+        near candidates swaps, the label moves by their weights' change, not the whole way from one grasp
+        to the other."""
+        spec, cfg = self.env.scene_specs[0], self.cfg
+        grasps, extra = nearby_grasps(
+            found.grasp,
+            found.obj_pose,
+            spec.object_id,
+            spec.hand,
+            tcp,
+            self.ik,
+            (q_now, READY_QPOS),
+            cfg.standoff,
+            found.margin,
+            self._hand_clearance(found.obj_pose),
+            cfg.hand_clearance,
+            cfg.grasp_turn_weight,
+            cfg.grasp_score,
+            cfg.side_min,
+            cfg.side_weight,
+            window=3 * cfg.grasp_blend,
+            most=BLEND_MOST,
+        )
+        weights = np.exp(-extra / cfg.grasp_blend)
+        to_standoff = make_pose(translation=[0, 0, -cfg.standoff])
+        steps = np.stack(
+            [bounded_action(tcp, g @ to_standoff, 1.0, max_pos=cfg.straight_step) for g in grasps]
+        )
+        action = (weights[:, None] * steps).sum(0) / weights.sum()
+        action[6] = 1.0
+        return action.astype(np.float32)
 
     def _stepped_joints(self, tcp: np.ndarray, action: np.ndarray, q_now: np.ndarray) -> np.ndarray | None:
         """The arm's joints once ``action`` is taken from ``tcp`` (IK seeded here; None where it fails)."""

@@ -21,7 +21,15 @@ from pathlib import Path
 import numpy as np
 
 from ..constants import ENV_ID
-from ..demos.planners import GRASP_SCORES, LABEL_REACH, PLANNERS, HandoverPlanner, PlannerConfig
+from ..demos.planners import (
+    GRASP_CHOICES,
+    GRASP_SCORES,
+    LABEL_REACH,
+    PLANNERS,
+    HandoverPlanner,
+    PlannerConfig,
+    grasp_choice_fields,
+)
 from ..geometry import make_pose, matrix_to_axis_angle
 from ..sim.metrics import EpisodeResult, compute_metrics
 from ..sim.rules import Outcome
@@ -36,12 +44,21 @@ class GraspSwitches:
     def __init__(self, standoff: float):
         self.to_standoff, self.previous = make_pose(translation=[0.0, 0.0, -standoff]), None  # as the expert
         self.reach_steps, self.pairs, self.turns_deg, self.jumps_m = 0, 0, [], []
+        self.previous_action, self.step_changes_mm, self.turn_changes_deg = None, [], []
 
-    def see(self, phase: str, grasp: np.ndarray | None) -> None:
+    def see(self, phase: str, grasp: np.ndarray | None, action: np.ndarray | None = None) -> None:
+        """One label: its phase, the grasp it aims for and (to measure how far consecutive reach labels
+        differ, blended or not) its action."""
         if phase != "reach" or grasp is None:
-            self.previous = None  # a switch counts between consecutive reach steps only
+            # a switch counts between consecutive reach steps only
+            self.previous = self.previous_action = None
             return
         self.reach_steps += 1
+        if action is not None and self.previous_action is not None:
+            change = np.asarray(action, np.float64) - self.previous_action
+            self.step_changes_mm.append(float(1000 * np.linalg.norm(change[:3])))
+            self.turn_changes_deg.append(float(np.degrees(np.linalg.norm(change[3:6]))))
+        self.previous_action = None if action is None else np.asarray(action, np.float64)
         if self.previous is not None:
             self.pairs += 1
             turn = float(np.linalg.norm(matrix_to_axis_angle(self.previous[:3, :3].T @ grasp[:3, :3])))
@@ -60,6 +77,8 @@ class GraspSwitches:
             "switches": len(self.turns_deg),
             "turns_deg": self.turns_deg,
             "standoff_jumps_m": self.jumps_m,
+            "label_step_changes_mm": self.step_changes_mm,
+            "label_turn_changes_deg": self.turn_changes_deg,
         }
 
 
@@ -74,7 +93,7 @@ def run_episode(env, scene: int, cfg: PlannerConfig) -> dict:
         if expert.phase != "post_grasp":
             label = expert.label()
             phases[label.phase] = phases.get(label.phase, 0) + 1
-            switches.see(label.phase, label.grasp_in_object)
+            switches.see(label.phase, label.grasp_in_object, label.action)
         *_, terminated, truncated, info = env.step(expert.act(label))
         if terminated or truncated:
             break
@@ -94,7 +113,12 @@ def switch_summary(episodes: list[dict]) -> dict:
     turns = [t for e in episodes for t in e["grasp_switches"]["turns_deg"]]
     jumps = [j for e in episodes for j in e["grasp_switches"]["standoff_jumps_m"]]
     pairs = max(sum(e["grasp_switches"]["consecutive_pairs"] for e in episodes), 1)
+    moved = [c for e in episodes for c in e["grasp_switches"].get("label_step_changes_mm", [])]
+    turns_changed = [c for e in episodes for c in e["grasp_switches"].get("label_turn_changes_deg", [])]
     return {
+        # how far consecutive reach labels' translations (mm) and rotations (deg) differ, on average
+        "mean_label_step_change_mm": float(np.mean(moved)) if moved else 0.0,
+        "mean_label_turn_change_deg": float(np.mean(turns_changed)) if turns_changed else 0.0,
         "reach_steps": steps,
         "switches": len(turns),
         "switch_share": len(turns) / pairs,
@@ -131,30 +155,47 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         help="metres from where the hand will be at which the guard backs the arm away",
     )
     ap.add_argument(
+        "--grasp-choice",
+        default="nearest",
+        choices=list(GRASP_CHOICES),
+        help="the named grasp rule (planners.GRASP_CHOICES); the four flags below replace its fields",
+    )
+    ap.add_argument(
         "--grasp-turn-weight",
         type=float,
-        default=PlannerConfig.grasp_turn_weight,
         help="metres a radian of turn weighs when the nearest grasp is chosen (PlannerConfig)",
     )
     ap.add_argument(
         "--grasp-score",
-        default=PlannerConfig.grasp_score,
         choices=GRASP_SCORES,
         help="the nearest grasp by the distance to its grasp pose or to its stand-off (PlannerConfig)",
     )
     ap.add_argument(
         "--side-min",
         type=float,
-        default=PlannerConfig.side_min,
         help="the least cosine between a candidate's approach axis and the direction from the robot's base",
     )
     ap.add_argument(
         "--side-weight",
         type=float,
-        default=PlannerConfig.side_weight,
         help="metres per unit of (1 - that cosine) added to a candidate's distance (PlannerConfig)",
     )
+    ap.add_argument(
+        "--grasp-blend",
+        type=float,
+        default=PlannerConfig.grasp_blend,
+        help="metres: > 0 blends a straight reach label over the grasps ranked near the chosen one",
+    )
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/memoryless.json"))
+
+
+def grasp_rule(a: argparse.Namespace) -> dict:
+    """The grasp rule's PlannerConfig fields: the named choice's, each replaced where its flag is given."""
+    rule = grasp_choice_fields(a.grasp_choice)
+    for name in rule:
+        if getattr(a, name, None) is not None:
+            rule[name] = getattr(a, name)
+    return rule
 
 
 def run(a: argparse.Namespace) -> dict:
@@ -174,10 +215,8 @@ def run(a: argparse.Namespace) -> dict:
         label_reach=a.label_reach,
         guard_step=a.guard_step,
         step_clearance=a.step_clearance,
-        grasp_turn_weight=a.grasp_turn_weight,
-        grasp_score=a.grasp_score,
-        side_min=a.side_min,
-        side_weight=a.side_weight,
+        **grasp_rule(a),
+        grasp_blend=a.grasp_blend,
     )
     torch.set_num_threads(1)
     env = gym.make(ENV_ID, split=a.split, camera="raycast")
@@ -192,7 +231,9 @@ def run(a: argparse.Namespace) -> dict:
         f"{switches['reach_steps']} reach steps ({100 * switches['switch_share']:.1f} % of consecutive "
         "pairs); "
         f"median turn {switches['median_turn_deg']:.1f} deg, median stand-off jump "
-        f"{100 * switches['median_standoff_jump_m']:.1f} cm"
+        f"{100 * switches['median_standoff_jump_m']:.1f} cm; consecutive reach labels differ by "
+        f"{switches['mean_label_step_change_mm']:.1f} mm and "
+        f"{switches['mean_label_turn_change_deg']:.1f} deg on average"
     )
     return {
         "split": a.split,
@@ -201,10 +242,9 @@ def run(a: argparse.Namespace) -> dict:
         "label_reach": a.label_reach,
         "guard_step": a.guard_step,
         "step_clearance": a.step_clearance,
-        "grasp_turn_weight": a.grasp_turn_weight,
-        "grasp_score": a.grasp_score,
-        "side_min": a.side_min,
-        "side_weight": a.side_weight,
+        "grasp_choice": a.grasp_choice,
+        **grasp_rule(a),
+        "grasp_blend": a.grasp_blend,
         "metrics": metrics.to_dict(),
         "grasp_switches": switches,
         "episodes": episodes,
