@@ -151,6 +151,23 @@ def test_grasp_switches_count_changes_of_target_between_consecutive_reach_steps(
     summary = switch_summary([{"grasp_switches": record}])
     assert summary["switch_share"] == pytest.approx(1 / 3)
     assert summary["median_turn_deg"] == pytest.approx(90.0)
+    assert summary["mean_label_step_change_mm"] == 0.0  # no actions seen: nothing to compare
+
+
+def test_grasp_switches_measure_how_far_consecutive_reach_labels_differ():
+    from genh2r_plugin.diagnostics.memoryless import GraspSwitches, switch_summary
+
+    grasp, switches = np.eye(4), GraspSwitches(standoff=0.1)
+    turn = np.radians(10.0)
+    actions = [[0.03, 0, 0, 0, 0, 0, 1], [0.03, 0.004, 0, 0, 0, turn, 1], [0, 0, 0, 0, 0, 0, 1]]
+    for phase, action in zip(("reach", "reach", "insert"), actions):
+        switches.see(phase, grasp, np.array(action))
+    record = switches.summary()  # one reach pair: 4 mm and 10 deg apart; the insert is not compared
+    assert record["label_step_changes_mm"] == [pytest.approx(4.0)]
+    assert record["label_turn_changes_deg"] == [pytest.approx(10.0)]
+    summary = switch_summary([{"grasp_switches": record}])
+    assert summary["mean_label_step_change_mm"] == pytest.approx(4.0)
+    assert summary["mean_label_turn_change_deg"] == pytest.approx(10.0)
 
 
 def test_the_memoryless_probe_refuses_a_negative_guard_clearance():

@@ -90,10 +90,6 @@ class PlannerConfig:
     # drops it (the cut alone was the largest cause of target switches: docs/results_dagger.md, section 16)
     side_min: float = 0.2
     side_weight: float = 0.0
-    # > 0: a straight reach label blends the steps toward the candidates ranked within 3 x this many metres
-    # of the chosen one, weighted exp(-extra distance / grasp_blend) (``HandoverPlanner._blended_step``);
-    # 0: the step toward the chosen grasp alone
-    grasp_blend: float = 0.0
     limit_margin: float = 0.2  # radians an IK solution keeps from every joint limit
     # metres the arm keeps from the person's hand at the stand-off and (less the fingers) at the grasp;
     # 0: not checked
@@ -152,8 +148,6 @@ class PlannerConfig:
             raise ValueError(f"side_min must be in [-1, 1) (a cosine), got {self.side_min}")
         if self.side_weight < 0:
             raise ValueError(f"side_weight must be >= 0 (m per unit of 1 - cosine), got {self.side_weight}")
-        if self.grasp_blend < 0:
-            raise ValueError(f"grasp_blend must be >= 0 metres (0: no blend), got {self.grasp_blend}")
         if self.grasp_turn_weight < 0:
             raise ValueError(f"grasp_turn_weight must be >= 0 (m a radian), got {self.grasp_turn_weight}")
 
@@ -161,7 +155,6 @@ class PlannerConfig:
 _WAIT = np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)  # hold still, gripper open
 _FLIP = make_pose(np.diag([-1.0, -1.0, 1.0]))  # a parallel gripper is symmetric under a half turn
 INSERT_STEP = 0.03  # metres per control step from the stand-off into the grasp
-BLEND_MOST = 8  # the most candidate grasps a blended reach label weighs (PlannerConfig.grasp_blend)
 AT_GRASP = 0.01  # metres from the grasp at which the insert is done and the gripper closes
 
 
@@ -296,52 +289,6 @@ def _reach(grasp: np.ndarray, ik: ArmIK, seeds, standoff: float, limit_margin: f
         return None
     q_grasp = ik.solve(grasp, q_pre, limit_margin=limit_margin)
     return None if q_grasp is None else (q_pre, q_grasp)
-
-
-def nearby_grasps(
-    chosen: np.ndarray,
-    obj_pose: np.ndarray,
-    object_id: int,
-    hand_grasp,
-    tcp_pose: np.ndarray,
-    ik: ArmIK,
-    seeds,
-    standoff: float,
-    limit_margin: float,
-    clear_of: Callable[..., float] | None,
-    min_clearance: float,
-    turn_weight: float,
-    score: str,
-    side_min: float,
-    side_weight: float,
-    window: float,
-    most: int,
-) -> tuple[np.ndarray, np.ndarray]:
-    """((M, 4, 4) grasps, (M,) distance past the chosen one's) of ``chosen`` (world, as ``select_grasp``
-    picked it with these arguments) and the candidates ranked within ``window`` of it that IK reaches and
-    the hand leaves ``min_clearance`` clear, at most ``most`` in all: the grasps a blended label weighs."""
-    world, dist = ranked_candidates(
-        obj_pose, object_id, hand_grasp, tcp_pose, ik, standoff, turn_weight, score, side_min, side_weight
-    )
-    same = np.abs(world - chosen).reshape(len(world), -1).max(1) < 1e-9
-    d0 = float(dist[same].min()) if same.any() else float(dist.min())
-    grasps, extra = [chosen], [0.0]
-    for k in np.argsort(dist):
-        if dist[k] > d0 + window or len(grasps) >= most:
-            break
-        if same[k]:
-            continue
-        reached = _reach(world[k], ik, seeds, standoff, limit_margin)
-        if reached is None:
-            continue
-        if (
-            clear_of is not None
-            and min(clear_of(reached[0]), clear_of(reached[1], fingers=False)) < min_clearance
-        ):
-            continue
-        grasps.append(world[k])
-        extra.append(max(float(dist[k]) - d0, 0.0))
-    return np.stack(grasps), np.array(extra)
 
 
 class HandoverPlanner:
@@ -566,8 +513,6 @@ class HandoverPlanner:
             if self.cfg.label_reach == "clear":
                 pre = self._around_hand(tcp, pre, q_now)
             action = bounded_action(tcp, pre, 1.0, max_pos=self.cfg.straight_step)
-            if self.cfg.grasp_blend > 0 and self.cfg.label_reach == "straight":
-                action = self._blended_step(found, tcp, q_now)
             q_next = self._stepped_joints(tcp, action, q_now) if self.cfg.guard_step else None
             guard = self._guard_action(tcp, q_next)
             if guard is not None:
@@ -580,42 +525,6 @@ class HandoverPlanner:
         lead = min(self.cfg.label_lead, len(waypoints)) - 1
         target = self.ik.fk(waypoints[lead]) if waypoints else pre
         return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object)
-
-    def _blended_step(self, found: GraspPick, tcp: np.ndarray, q_now: np.ndarray) -> np.ndarray:
-        """The straight reach step blended over the grasps ranked near the chosen one (``grasp_blend``):
-        each candidate within 3 ``grasp_blend`` metres of it, reachable and hand-clear, weighs
-        exp(-(its distance - the chosen one's) / grasp_blend), and the step is the weighted mean of the
-        straight steps toward their stand-offs (translation and rotation vectors). Where the ranking of two
-        near candidates swaps, the label moves by their weights' change, not the whole way from one grasp
-        to the other."""
-        spec, cfg = self.env.scene_specs[0], self.cfg
-        grasps, extra = nearby_grasps(
-            found.grasp,
-            found.obj_pose,
-            spec.object_id,
-            spec.hand,
-            tcp,
-            self.ik,
-            (q_now, READY_QPOS),
-            cfg.standoff,
-            found.margin,
-            self._hand_clearance(found.obj_pose),
-            cfg.hand_clearance,
-            cfg.grasp_turn_weight,
-            cfg.grasp_score,
-            cfg.side_min,
-            cfg.side_weight,
-            window=3 * cfg.grasp_blend,
-            most=BLEND_MOST,
-        )
-        weights = np.exp(-extra / cfg.grasp_blend)
-        to_standoff = make_pose(translation=[0, 0, -cfg.standoff])
-        steps = np.stack(
-            [bounded_action(tcp, g @ to_standoff, 1.0, max_pos=cfg.straight_step) for g in grasps]
-        )
-        action = (weights[:, None] * steps).sum(0) / weights.sum()
-        action[6] = 1.0
-        return action.astype(np.float32)
 
     def _stepped_joints(self, tcp: np.ndarray, action: np.ndarray, q_now: np.ndarray) -> np.ndarray | None:
         """The arm's joints once ``action`` is taken from ``tcp`` (IK seeded here; None where it fails)."""

@@ -48,7 +48,7 @@ class GraspSwitches:
 
     def see(self, phase: str, grasp: np.ndarray | None, action: np.ndarray | None = None) -> None:
         """One label: its phase, the grasp it aims for and (to measure how far consecutive reach labels
-        differ, blended or not) its action."""
+        differ) its action."""
         if phase != "reach" or grasp is None:
             # a switch counts between consecutive reach steps only
             self.previous = self.previous_action = None
@@ -180,12 +180,6 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         type=float,
         help="metres per unit of (1 - that cosine) added to a candidate's distance (PlannerConfig)",
     )
-    ap.add_argument(
-        "--grasp-blend",
-        type=float,
-        default=PlannerConfig.grasp_blend,
-        help="metres: > 0 blends a straight reach label over the grasps ranked near the chosen one",
-    )
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/memoryless.json"))
 
 
@@ -216,7 +210,6 @@ def run(a: argparse.Namespace) -> dict:
         guard_step=a.guard_step,
         step_clearance=a.step_clearance,
         **grasp_rule(a),
-        grasp_blend=a.grasp_blend,
     )
     torch.set_num_threads(1)
     env = gym.make(ENV_ID, split=a.split, camera="raycast")
@@ -244,7 +237,6 @@ def run(a: argparse.Namespace) -> dict:
         "step_clearance": a.step_clearance,
         "grasp_choice": a.grasp_choice,
         **grasp_rule(a),
-        "grasp_blend": a.grasp_blend,
         "metrics": metrics.to_dict(),
         "grasp_switches": switches,
         "episodes": episodes,
