@@ -170,6 +170,28 @@ def test_grasp_switches_measure_how_far_consecutive_reach_labels_differ():
     assert summary["mean_label_turn_change_deg"] == pytest.approx(10.0)
 
 
+def test_grasp_switches_ask_why_at_each_switch_and_count_the_causes():
+    from genh2r_plugin.demos.planners import SWITCH_CAUSES
+    from genh2r_plugin.diagnostics.memoryless import GraspSwitches, switch_summary
+    from genh2r_plugin.geometry import make_pose
+
+    a, b = np.eye(4), make_pose(translation=[0.0, 0.02, 0.0])
+    asked, switches = [], GraspSwitches(standoff=0.1)
+
+    def why(previous, stage):
+        asked.append((previous.copy(), stage))
+        return "off_side"
+
+    for grasp, stage in [(a, "ahead"), (a, "ahead"), (b, "now"), (b, "now")]:
+        switches.see("reach", grasp, None, stage, why)
+    record = switches.summary()  # one switch (a -> b): asked once, about a and the stage that found it
+    assert record["switch_causes"] == ["off_side"] and len(asked) == 1
+    np.testing.assert_array_equal(asked[0][0], a)
+    assert asked[0][1] == "ahead"
+    counts = switch_summary([{"grasp_switches": record}])["switch_causes"]
+    assert counts == {c: int(c == "off_side") for c in SWITCH_CAUSES}
+
+
 def test_the_memoryless_probe_refuses_a_negative_guard_clearance():
     with pytest.raises(SystemExit, match=r"--step-clearance must be >= 0 metres .* got -0\.01"):
         main(["memoryless", "--scenes", "0", "1", "--step-clearance", "-0.01"])

@@ -285,6 +285,29 @@ def test_a_straight_reach_label_steps_toward_the_same_grasps_standoff(simple_env
         PlannerConfig("landmark", label_reach="curved")
 
 
+def test_passed_over_names_why_a_grasp_is_no_longer_the_labels_choice(simple_env):
+    """``HandoverPlanner.passed_over``: the label's own grasp is still valid (it only ranks, "scores_worse"
+    where another is chosen); turned to approach from beyond the robot's side it is "off_side"; moved out
+    of the arm's reach its stand-off's IK fails; found by another fallback than the choice, "stage"."""
+    from genh2r_plugin.demos.planners import SWITCH_CAUSES
+    from genh2r_plugin.geometry import axis_angle_to_matrix
+
+    simple_env.reset(options={"scene_index": 0})
+    expert = HandoverPlanner(simple_env, PlannerConfig("landmark"))
+    label = expert.label()
+    assert label.phase == "reach" and label.stage in {s.name for s in expert.fallback_stages()}
+    grasp = label.grasp_in_object
+    assert expert.passed_over(grasp, label.stage, label.stage) == "scores_worse"
+    other = next(s.name for s in expert.fallback_stages() if s.name != label.stage)
+    assert expert.passed_over(grasp, other, label.stage) == "stage"
+    # the same grasp, approaching along the opposite direction (a half-turn about its closing axis)
+    flipped = grasp @ make_pose(axis_angle_to_matrix(np.array([np.pi, 0.0, 0.0])))
+    assert expert.passed_over(flipped, label.stage, label.stage) == "off_side"
+    far = grasp @ make_pose(translation=[0.0, 0.0, 3.0])  # 3 m on along its approach: beyond the arm
+    assert expert.passed_over(far, label.stage, label.stage) == "standoff_ik"
+    assert set(SWITCH_CAUSES) >= {"stage", "off_side", "standoff_ik", "scores_worse"}
+
+
 def test_a_clear_reach_label_turns_away_from_the_hand_smoothly(simple_env):
     """``label_reach="clear"``: the straight step where the arm is far from the hand; near it, the step
     loses its component into the hand and gains one away from it, by weights that grow continuously

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -44,6 +45,10 @@ from .ik import ArmIK
 from .optimizer import Obstacle, RobotPoints, clearance, mesh_obstacle, optimize_path, resample_path
 
 PLANNERS = ("destination", "dense", "landmark")
+# why a reach label's target grasp changed from one step to the next (``HandoverPlanner.passed_over``):
+# a different fallback found it; the old grasp now approaches from beyond the robot's side cut; its
+# stand-off's or its grasp's IK fails; the arm at it would touch the hand; it is still valid and ranks lower
+SWITCH_CAUSES = ("stage", "off_side", "standoff_ik", "grasp_ik", "hand", "scores_worse")
 # Raised whenever ``HandoverPlanner.label`` changes (a --labels replan dataset never mixes two): 2, where no
 # grasp is reachable the label steps toward the ready pose instead of standing still.
 LABEL_VERSION = 2
@@ -173,6 +178,7 @@ class ExpertLabel:
     action: np.ndarray
     phase: str
     grasp_in_object: np.ndarray | None
+    stage: str | None = None  # which fallback found the grasp (``FallbackStage.name``)
 
 
 def grasp_distances(
@@ -217,15 +223,25 @@ def ranked_candidates(
     return world, dist
 
 
+class FallbackStage(NamedTuple):
+    """One try of the grasp choice's fallbacks: its name, the person's time it plans for, the IK margin."""
+
+    name: str
+    time: float
+    margin: float
+
+
 @dataclass(frozen=True)
 class GraspPick:
     """A reachable, hand-clear grasp chosen for a pose of the object: the grasp (world), IK at its
-    stand-off, the object pose it was chosen for and the joint-limit margin its IK kept."""
+    stand-off, the object pose it was chosen for, the joint-limit margin its IK kept and which of the
+    fallbacks found it."""
 
     grasp: np.ndarray
     q_pre: np.ndarray
     obj_pose: np.ndarray
     margin: float
+    stage: str = "ahead"
 
 
 def select_grasp(
@@ -435,13 +451,54 @@ class HandoverPlanner:
         still reaching in has its elbow near its limit. Where the person has stopped, the pose planned for
         is the pose now, and it is tried once.
         """
-        traj, margin, now = self.env.scene_specs[0].trajectory, self.cfg.limit_margin, self.env.person_time(0)
-        for t, m in dict.fromkeys(((self._target_time(), margin), (now, margin), (now, margin / 4))):
-            obj_pose = object_pose_at(traj, t)
-            choice = self._fresh_choice(obj_pose, q_now, tcp, (READY_QPOS,), m)
+        traj = self.env.scene_specs[0].trajectory
+        for stage in self.fallback_stages():
+            obj_pose = object_pose_at(traj, stage.time)
+            choice = self._fresh_choice(obj_pose, q_now, tcp, (READY_QPOS,), stage.margin)
             if choice is not None:
-                return GraspPick(choice[0], choice[1], obj_pose, m)
+                return GraspPick(choice[0], choice[1], obj_pose, stage.margin, stage.name)
         return None
+
+    def fallback_stages(self) -> list[FallbackStage]:
+        """``_fallback_choice``'s tries in order, each once (where the person has stopped, the pose
+        planned for is the pose now)."""
+        margin, now, ahead = self.cfg.limit_margin, self.env.person_time(0), self._target_time()
+        tries = [(ahead, margin), (now, margin), (now, margin / 4)]
+        return [
+            FallbackStage(("now" if t == now else "ahead") + ("" if m == margin else "_loose"), t, m)
+            for t, m in dict.fromkeys(tries)
+        ]
+
+    def passed_over(self, grasp_in_object: np.ndarray, stage: str | None, chosen_stage: str | None) -> str:
+        """Why the state-based label's choice from the current state (found at ``chosen_stage``) is no
+        longer ``grasp_in_object``, the grasp a fallback ``stage`` found a step before: the first of
+        SWITCH_CAUSES that holds, checked as ``select_grasp`` checks each candidate
+        (``genh2r-diagnose memoryless`` counts them; docs/results_dagger.md, section 16)."""
+        stages = {s.name: s for s in self.fallback_stages()}
+        if stage != chosen_stage or chosen_stage not in stages:
+            return "stage"
+        t, margin = stages[chosen_stage].time, stages[chosen_stage].margin
+        obj_pose = object_pose_at(self.env.scene_specs[0].trajectory, t)
+        grasp = obj_pose @ grasp_in_object
+        toward = grasp[:3, 3] - self.ik.base_position
+        if float(grasp[:3, 2] @ toward) / max(float(np.linalg.norm(toward)), 1e-9) <= self.cfg.side_min:
+            return "off_side"
+        q_now = self.env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+        pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
+        q_pre = next(
+            (q for s in (q_now, READY_QPOS) if (q := self.ik.solve(pre, s, limit_margin=margin)) is not None),
+            None,
+        )
+        if q_pre is None:
+            return "standoff_ik"
+        q_grasp = self.ik.solve(grasp, q_pre, limit_margin=margin)
+        if q_grasp is None:
+            return "grasp_ik"
+        clear_of = self._hand_clearance(obj_pose)
+        if clear_of is not None:
+            if min(clear_of(q_pre), clear_of(q_grasp, fingers=False)) < self.cfg.hand_clearance:
+                return "hand"
+        return "scores_worse"
 
     def _hand_next_step(self) -> Obstacle:
         """The hand where it will be at the next control step (privileged: the person's trajectory)."""
@@ -516,15 +573,15 @@ class HandoverPlanner:
             q_next = self._stepped_joints(tcp, action, q_now) if self.cfg.guard_step else None
             guard = self._guard_action(tcp, q_next)
             if guard is not None:
-                return ExpertLabel(guard, "back_away", grasp_in_object)
-            return ExpertLabel(action, "reach", grasp_in_object)
+                return ExpertLabel(guard, "back_away", grasp_in_object, found.stage)
+            return ExpertLabel(action, "reach", grasp_in_object, found.stage)
         waypoints = self._path(q_now, q_pre, obj_pose)
         guard = self._guard_action(tcp, waypoints[0] if waypoints else None)
         if guard is not None:
-            return ExpertLabel(guard, "back_away", grasp_in_object)
+            return ExpertLabel(guard, "back_away", grasp_in_object, found.stage)
         lead = min(self.cfg.label_lead, len(waypoints)) - 1
         target = self.ik.fk(waypoints[lead]) if waypoints else pre
-        return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object)
+        return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object, found.stage)
 
     def _stepped_joints(self, tcp: np.ndarray, action: np.ndarray, q_now: np.ndarray) -> np.ndarray | None:
         """The arm's joints once ``action`` is taken from ``tcp`` (IK seeded here; None where it fails)."""

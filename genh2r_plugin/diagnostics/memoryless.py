@@ -15,6 +15,7 @@ which grasp the expert picks averages (docs/results_dagger.md, section 15).
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from ..demos.planners import (
     GRASP_SCORES,
     LABEL_REACH,
     PLANNERS,
+    SWITCH_CAUSES,
     HandoverPlanner,
     PlannerConfig,
     grasp_choice_fields,
@@ -45,13 +47,22 @@ class GraspSwitches:
         self.to_standoff, self.previous = make_pose(translation=[0.0, 0.0, -standoff]), None  # as the expert
         self.reach_steps, self.pairs, self.turns_deg, self.jumps_m = 0, 0, [], []
         self.previous_action, self.step_changes_mm, self.turn_changes_deg = None, [], []
+        self.previous_stage, self.causes = None, []
 
-    def see(self, phase: str, grasp: np.ndarray | None, action: np.ndarray | None = None) -> None:
+    def see(
+        self,
+        phase: str,
+        grasp: np.ndarray | None,
+        action: np.ndarray | None = None,
+        stage: str | None = None,
+        why: Callable[[np.ndarray, str | None], str] | None = None,
+    ) -> None:
         """One label: its phase, the grasp it aims for and (to measure how far consecutive reach labels
-        differ) its action."""
+        differ) its action; at a switch, ``why(previous grasp, its fallback stage)`` names the cause
+        (SWITCH_CAUSES)."""
         if phase != "reach" or grasp is None:
             # a switch counts between consecutive reach steps only
-            self.previous = self.previous_action = None
+            self.previous = self.previous_action = self.previous_stage = None
             return
         self.reach_steps += 1
         if action is not None and self.previous_action is not None:
@@ -68,7 +79,9 @@ class GraspSwitches:
             if turn > SAME_GRASP_RAD or jump > SAME_GRASP_M:
                 self.turns_deg.append(float(np.degrees(turn)))
                 self.jumps_m.append(jump)
-        self.previous = grasp
+                if why is not None:
+                    self.causes.append(why(self.previous, self.previous_stage))
+        self.previous, self.previous_stage = grasp, stage
 
     def summary(self) -> dict:
         return {
@@ -79,6 +92,7 @@ class GraspSwitches:
             "standoff_jumps_m": self.jumps_m,
             "label_step_changes_mm": self.step_changes_mm,
             "label_turn_changes_deg": self.turn_changes_deg,
+            "switch_causes": self.causes,
         }
 
 
@@ -93,7 +107,13 @@ def run_episode(env, scene: int, cfg: PlannerConfig) -> dict:
         if expert.phase != "post_grasp":
             label = expert.label()
             phases[label.phase] = phases.get(label.phase, 0) + 1
-            switches.see(label.phase, label.grasp_in_object, label.action)
+            switches.see(
+                label.phase,
+                label.grasp_in_object,
+                label.action,
+                label.stage,
+                lambda grasp, stage, label=label: expert.passed_over(grasp, stage, label.stage),
+            )
         *_, terminated, truncated, info = env.step(expert.act(label))
         if terminated or truncated:
             break
@@ -115,7 +135,10 @@ def switch_summary(episodes: list[dict]) -> dict:
     pairs = max(sum(e["grasp_switches"]["consecutive_pairs"] for e in episodes), 1)
     moved = [c for e in episodes for c in e["grasp_switches"].get("label_step_changes_mm", [])]
     turns_changed = [c for e in episodes for c in e["grasp_switches"].get("label_turn_changes_deg", [])]
+    causes = [c for e in episodes for c in e["grasp_switches"].get("switch_causes", [])]
     return {
+        # why the target changed (HandoverPlanner.passed_over), counted
+        "switch_causes": {c: causes.count(c) for c in SWITCH_CAUSES},
         # how far consecutive reach labels' translations (mm) and rotations (deg) differ, on average
         "mean_label_step_change_mm": float(np.mean(moved)) if moved else 0.0,
         "mean_label_turn_change_deg": float(np.mean(turns_changed)) if turns_changed else 0.0,
@@ -228,6 +251,7 @@ def run(a: argparse.Namespace) -> dict:
         f"{switches['mean_label_step_change_mm']:.1f} mm and "
         f"{switches['mean_label_turn_change_deg']:.1f} deg on average"
     )
+    print("why it changed: " + ", ".join(f"{c} {n}" for c, n in switches["switch_causes"].items()))
     return {
         "split": a.split,
         "planner": a.planner,
