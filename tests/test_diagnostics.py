@@ -178,8 +178,8 @@ def test_grasp_switches_ask_why_at_each_switch_and_count_the_causes():
     a, b = np.eye(4), make_pose(translation=[0.0, 0.02, 0.0])
     asked, switches = [], GraspSwitches(standoff=0.1)
 
-    def why(previous, stage):
-        asked.append((previous.copy(), stage))
+    def why(previous, stage, now_stage):
+        asked.append((previous.copy(), stage, now_stage))
         return "off_side"
 
     for grasp, stage in [(a, "ahead"), (a, "ahead"), (b, "now"), (b, "now")]:
@@ -187,7 +187,7 @@ def test_grasp_switches_ask_why_at_each_switch_and_count_the_causes():
     record = switches.summary()  # one switch (a -> b): asked once, about a and the stage that found it
     assert record["switch_causes"] == ["off_side"] and len(asked) == 1
     np.testing.assert_array_equal(asked[0][0], a)
-    assert asked[0][1] == "ahead"
+    assert asked[0][1:] == ("ahead", "now")
     counts = switch_summary([{"grasp_switches": record}])["switch_causes"]
     assert counts == {c: int(c == "off_side") for c in SWITCH_CAUSES}
 

@@ -215,12 +215,18 @@ def ranked_candidates(
     if len(in_object) == 0:
         return np.zeros((0, 4, 4)), np.zeros(0)
     world = obj_pose @ in_object
-    toward = world[:, :3, 3] - ik.base_position
-    toward /= np.linalg.norm(toward, axis=1, keepdims=True)
-    side = np.einsum("ij,ij->i", world[:, :3, 2], toward)
+    side = approach_side(world, ik.base_position)
     world, side = world[side > side_min], side[side > side_min]
     dist = grasp_distances(world, tcp_pose, standoff, turn_weight, score) + side_weight * (1 - side)
     return world, dist
+
+
+def approach_side(world: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """(N,) the cosine between each grasp's approach axis (N, 4, 4, world) and the direction from the
+    robot's base to it: above ``PlannerConfig.side_min``, it approaches from the robot's side."""
+    toward = world[:, :3, 3] - base
+    toward = toward / np.linalg.norm(toward, axis=1, keepdims=True)
+    return np.einsum("ij,ij->i", world[:, :3, 2], toward)
 
 
 class FallbackStage(NamedTuple):
@@ -286,7 +292,7 @@ def select_grasp(
         q_pre, q_grasp = reached
         if clear_of is None:
             return world[k], q_pre
-        clear = min(clear_of(q_pre), clear_of(q_grasp, fingers=False))
+        clear = _grasp_clearance(clear_of, q_pre, q_grasp)
         if clear >= min_clearance:
             return world[k], q_pre
         if clear > best_clear:
@@ -294,13 +300,24 @@ def select_grasp(
     return best
 
 
+def _grasp_clearance(clear_of: Callable[..., float], q_pre: np.ndarray, q_grasp: np.ndarray) -> float:
+    """The arm's clearance from the hand over a grasp: the whole arm at the stand-off, all but the
+    fingers at the grasp."""
+    return min(clear_of(q_pre), clear_of(q_grasp, fingers=False))
+
+
+def _standoff_ik(grasp: np.ndarray, ik: ArmIK, seeds, standoff: float, limit_margin: float):
+    """IK at a grasp's (world) stand-off, seeded with each of ``seeds`` in turn; None where all fail."""
+    pre = grasp @ make_pose(translation=[0, 0, -standoff])
+    return next(
+        (q for q in (ik.solve(pre, s, limit_margin=limit_margin) for s in seeds) if q is not None), None
+    )
+
+
 def _reach(grasp: np.ndarray, ik: ArmIK, seeds, standoff: float, limit_margin: float):
     """(IK at the stand-off, IK at the grasp) of a grasp (world), the stand-off seeded with each of
     ``seeds`` in turn; None where either fails."""
-    pre = grasp @ make_pose(translation=[0, 0, -standoff])
-    q_pre = next(
-        (q for q in (ik.solve(pre, s, limit_margin=limit_margin) for s in seeds) if q is not None), None
-    )
+    q_pre = _standoff_ik(grasp, ik, seeds, standoff, limit_margin)
     if q_pre is None:
         return None
     q_grasp = ik.solve(grasp, q_pre, limit_margin=limit_margin)
@@ -480,24 +497,18 @@ class HandoverPlanner:
         t, margin = stages[chosen_stage].time, stages[chosen_stage].margin
         obj_pose = object_pose_at(self.env.scene_specs[0].trajectory, t)
         grasp = obj_pose @ grasp_in_object
-        toward = grasp[:3, 3] - self.ik.base_position
-        if float(grasp[:3, 2] @ toward) / max(float(np.linalg.norm(toward)), 1e-9) <= self.cfg.side_min:
+        if approach_side(grasp[None], self.ik.base_position)[0] <= self.cfg.side_min:
             return "off_side"
         q_now = self.env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
-        pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
-        q_pre = next(
-            (q for s in (q_now, READY_QPOS) if (q := self.ik.solve(pre, s, limit_margin=margin)) is not None),
-            None,
-        )
+        q_pre = _standoff_ik(grasp, self.ik, (q_now, READY_QPOS), self.cfg.standoff, margin)
         if q_pre is None:
             return "standoff_ik"
         q_grasp = self.ik.solve(grasp, q_pre, limit_margin=margin)
         if q_grasp is None:
             return "grasp_ik"
         clear_of = self._hand_clearance(obj_pose)
-        if clear_of is not None:
-            if min(clear_of(q_pre), clear_of(q_grasp, fingers=False)) < self.cfg.hand_clearance:
-                return "hand"
+        if clear_of is not None and _grasp_clearance(clear_of, q_pre, q_grasp) < self.cfg.hand_clearance:
+            return "hand"
         return "scores_worse"
 
     def _hand_next_step(self) -> Obstacle:

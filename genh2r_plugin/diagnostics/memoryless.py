@@ -55,11 +55,11 @@ class GraspSwitches:
         grasp: np.ndarray | None,
         action: np.ndarray | None = None,
         stage: str | None = None,
-        why: Callable[[np.ndarray, str | None], str] | None = None,
+        why: Callable[[np.ndarray, str | None, str | None], str] | None = None,
     ) -> None:
-        """One label: its phase, the grasp it aims for and (to measure how far consecutive reach labels
-        differ) its action; at a switch, ``why(previous grasp, its fallback stage)`` names the cause
-        (SWITCH_CAUSES)."""
+        """One label: its phase, the grasp it aims for, its action (to measure how far consecutive reach
+        labels differ) and the fallback stage that found its grasp; at a switch, ``why(previous grasp, its
+        stage, this stage)`` names the cause (SWITCH_CAUSES; ``HandoverPlanner.passed_over``)."""
         if phase != "reach" or grasp is None:
             # a switch counts between consecutive reach steps only
             self.previous = self.previous_action = self.previous_stage = None
@@ -80,7 +80,7 @@ class GraspSwitches:
                 self.turns_deg.append(float(np.degrees(turn)))
                 self.jumps_m.append(jump)
                 if why is not None:
-                    self.causes.append(why(self.previous, self.previous_stage))
+                    self.causes.append(why(self.previous, self.previous_stage, stage))
         self.previous, self.previous_stage = grasp, stage
 
     def summary(self) -> dict:
@@ -107,13 +107,7 @@ def run_episode(env, scene: int, cfg: PlannerConfig) -> dict:
         if expert.phase != "post_grasp":
             label = expert.label()
             phases[label.phase] = phases.get(label.phase, 0) + 1
-            switches.see(
-                label.phase,
-                label.grasp_in_object,
-                label.action,
-                label.stage,
-                lambda grasp, stage, label=label: expert.passed_over(grasp, stage, label.stage),
-            )
+            switches.see(label.phase, label.grasp_in_object, label.action, label.stage, expert.passed_over)
         *_, terminated, truncated, info = env.step(expert.act(label))
         if terminated or truncated:
             break
