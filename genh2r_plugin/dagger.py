@@ -16,8 +16,9 @@ the recipe's seed gives the beta draws and ``lerobot-train --seed`` (the initial
 order), so two seeds of one recipe differ in training, on the same expert episodes. Resumable after a
 kill at any point: generation resumes as ``genh2r-generate`` does (crash-safe checkpoints), a training or
 evaluation without its final file is run again from its start, and ``dagger_state.json`` refuses a
-changed recipe. ``--data-from RUN`` takes round 0's demonstrations from another run whose recipe makes
-the same ones, to compare training settings at equal data.
+changed recipe. A recipe that only appends rounds to a run's goes on from it (its finished stages kept):
+more rounds on a finished run. ``--data-from RUN`` takes round 0's demonstrations from another run whose
+recipe makes the same ones, to compare training settings at equal data.
 """
 
 from __future__ import annotations
@@ -319,6 +320,14 @@ class PolicyDriver:
 # ----------------------------------------------------------------------------------------- the run
 
 
+def _extends(recipe: dict, recorded: dict) -> bool:
+    """Whether ``recipe`` is the recorded one with rounds appended (every other field the same, the
+    recorded rounds its first ones): a finished run goes on with more DAgger rounds, its stages kept."""
+    rounds, before = recipe["rounds"], recorded["rounds"]
+    same_rest = {**recipe, "rounds": None} == {**recorded, "rounds": None}
+    return same_rest and len(rounds) > len(before) and rounds[: len(before)] == before
+
+
 def _recorded_recipe(state: dict) -> dict:
     """A run's recorded recipe (its ``dagger_state.json``), with each field added since the run started
     read as what the run did then: its default, or ``RECORDED_BEFORE_FIELD``'s value."""
@@ -343,11 +352,18 @@ class DaggerRun:
         path = self.out / STATE_FILE
         if path.exists():
             state = json.loads(path.read_text())
-            if _recorded_recipe(state) != self.recipe.to_dict():
+            recorded, mine = _recorded_recipe(state), self.recipe.to_dict()
+            if recorded != mine and not _extends(mine, recorded):
                 raise ValueError(
                     f"{path}: recipe differs from the one this run was started with; use a new --out, "
-                    "or the recipe it records"
+                    "or the recipe it records (a recipe that only appends rounds to it goes on from it)"
                 )
+            if recorded != mine:
+                added = len(mine["rounds"]) - len(recorded["rounds"])
+                log.info("%s: the recipe appends %d round(s) to the run's; going on from it", path, added)
+                extension = {"rounds_before": len(recorded["rounds"]), "at": time.time()}
+                state.setdefault("extended", []).append(extension)
+                state["recipe"] = mine
             return state
         return {"recipe": self.recipe.to_dict(), "stages": {}}
 
