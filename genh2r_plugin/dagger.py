@@ -84,10 +84,9 @@ class TrainSettings:
     policy: dict = field(default_factory=dict)
 
     def policy_args(self) -> list[str]:
-        return [
-            f"--policy.{k}={json.dumps(v) if isinstance(v, (list, dict)) else v}"
-            for k, v in self.policy.items()
-        ]
+        """``--policy.<name>=<value>`` with each value as draccus reads it: JSON for all but strings
+        (``true``, not Python's ``True``: a fine-tuning round's ``--policy.path`` overrides refuse it)."""
+        return [f"--policy.{k}={v if isinstance(v, str) else json.dumps(v)}" for k, v in self.policy.items()]
 
 
 @dataclass(frozen=True)

@@ -55,7 +55,8 @@ def test_a_bad_recipe_names_the_file_and_the_field(tmp_path):
         DaggerRecipe.load(_write(tmp_path, act_by_label="yes"))
     assert DaggerRecipe.load(_write(tmp_path, act_by_label=True, label_reach="clear")).act_by_label
     with pytest.raises(
-        ValueError, match=r"recipe\.json: grasp_choice must be one of \['nearest', 'steady'\], got"
+        ValueError,
+        match=r"recipe\.json: grasp_choice must be one of \['nearest', 'steady', 'steady_wide', 'away'\]",
     ):
         DaggerRecipe.load(_write(tmp_path, grasp_choice="sticky"))
     assert DaggerRecipe.load(_write(tmp_path, grasp_choice="steady")).grasp_choice == "steady"
@@ -69,6 +70,26 @@ def test_a_bad_recipe_names_the_file_and_the_field(tmp_path):
     assert act.train.policy_args() == ["--policy.kl_weight=5.0"]
     with pytest.raises(ValueError, match=r"train\.save_every must be in \[0, train\.first_steps = 100\]"):
         DaggerRecipe.load(_write(tmp_path, train={"first_steps": 100, "save_every": 200}))
+
+
+def test_policy_fields_reach_a_fine_tuning_round_as_lerobot_train_parses_them(tmp_path):
+    """A later round fine-tunes with ``--policy.path`` and the recipe's policy fields as overrides, which
+    draccus reads as YAML 1.2: a bool must be ``true``, not Python's ``True`` (a round-1 training failed on
+    ``--policy.normalize_xyz=True``)."""
+    from lerobot.configs import parser
+    from lerobot.configs.policies import PreTrainedConfig
+
+    from genh2r_plugin.dagger import TrainSettings
+    from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
+
+    fields = {"normalize_xyz": True, "closing_region_z": [-0.045, -0.005], "near_object_weight": 2.0}
+    args = TrainSettings(policy=fields).policy_args()
+    assert args[0] == "--policy.normalize_xyz=true"
+    GenH2RConfig().save_pretrained(tmp_path)
+    overrides = parser.get_cli_overrides("policy", args)
+    cfg = PreTrainedConfig.from_pretrained(tmp_path, cli_overrides=overrides)
+    assert cfg.normalize_xyz is True and cfg.near_object_weight == 2.0
+    assert list(cfg.closing_region_z) == [-0.045, -0.005]
 
 
 def test_save_every_keeps_checkpoints_along_the_schedule():
@@ -336,6 +357,28 @@ def test_a_recorded_recipe_is_recognised_and_a_changed_one_refused(tmp_path):
     assert DaggerRun(recipe, tmp_path / "run").state["recipe"] == recipe.to_dict()
     with pytest.raises(ValueError, match="recipe differs"):
         DaggerRun(replace(recipe, rounds=(DaggerRound(scenes=2, beta=0.5, steps=2),)), tmp_path / "run")
+
+
+def test_a_recipe_that_appends_rounds_goes_on_from_the_finished_run(tmp_path):
+    """More DAgger rounds on a finished run: its stages are kept and the longer recipe is recorded; a
+    recipe that changes a recorded round or any other field is still refused."""
+    first = DaggerRound(scenes=1, beta=0.5, steps=2)
+    recipe = DaggerRecipe(expert_scenes=2, rounds=(first,))
+    run = DaggerRun(recipe, tmp_path / "run")
+    run.state["stages"]["train_round_0"] = {"wall_s": 60.0, "finished": 0.0}
+    run._save()
+    longer = replace(recipe, rounds=(first, DaggerRound(scenes=3, beta=0.0, steps=4)))
+    extended = DaggerRun(longer, tmp_path / "run")
+    assert extended.state["stages"]["train_round_0"]["wall_s"] == 60.0
+    assert extended.state["recipe"] == longer.to_dict()
+    assert extended.state["extended"][0]["rounds_before"] == 1
+    assert extended.recipe.scene_range(2) == (3, 3)  # the new round takes new scenes
+    extended._save()
+    DaggerRun(longer, tmp_path / "run")  # resumed as the longer recipe
+    with pytest.raises(ValueError, match="recipe differs"):
+        DaggerRun(recipe, tmp_path / "run")  # fewer rounds than recorded
+    with pytest.raises(ValueError, match="recipe differs"):
+        DaggerRun(replace(longer, rounds=(*longer.rounds, first), seed=5), tmp_path / "run")
 
 
 def _finished_round0(run_dir: Path, recipe: DaggerRecipe, expert_version: int | None = None) -> None:

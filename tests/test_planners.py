@@ -456,17 +456,20 @@ def test_the_grasp_choices_are_named_planner_fields_and_their_bounds_are_checked
     """``GRASP_CHOICES``: "nearest" is the experts' own rule (PlannerConfig's defaults), "steady" a valid
     config; an unknown name and out-of-range fields are refused. ``side_weight`` prefers grasps whose
     approach axis points away from the robot's base."""
-    from genh2r_plugin.demos.planners import GRASP_CHOICES, grasp_choice_fields, select_grasp
+    from genh2r_plugin.demos.planners import GRASP_CHOICES, away_from_hand, grasp_choice_fields, select_grasp
 
     defaults = PlannerConfig("landmark")
     assert all(getattr(defaults, k) == v for k, v in GRASP_CHOICES["nearest"].items())
-    PlannerConfig("landmark", **grasp_choice_fields("steady"))
+    for name in GRASP_CHOICES:
+        PlannerConfig("landmark", **grasp_choice_fields(name))
     with pytest.raises(ValueError, match="unknown grasp choice 'sticky'"):
         grasp_choice_fields("sticky")
     with pytest.raises(ValueError, match="side_min must be in"):
         PlannerConfig("landmark", side_min=1.0)
     with pytest.raises(ValueError, match="side_weight must be >= 0"):
         PlannerConfig("landmark", side_weight=-1.0)
+    with pytest.raises(ValueError, match="away_weight must be >= 0"):
+        PlannerConfig("landmark", away_weight=-0.1)
     with pytest.raises(ValueError, match="unknown grasp_score"):
         PlannerConfig("landmark", grasp_score="pose")
 
@@ -486,3 +489,34 @@ def test_the_grasp_choices_are_named_planner_fields_and_their_bounds_are_checked
         )
         sides.append(side(grasp))
     assert sides[1] >= sides[0] and sides[1] > 0.5
+
+    # away_weight prefers grasps that come in from the side opposite the person's palm
+    aways = []
+    for weight in (0.0, 10.0):
+        grasp, _ = select_grasp(
+            obj, spec.object_id, spec.hand, tcp, ik, q0, 0.1, side_min=-1.0, away_weight=weight
+        )
+        aways.append(float(away_from_hand(grasp[None], obj, spec.hand)[0]))
+    assert aways[1] >= aways[0] and aways[1] > 0.5
+
+
+def test_away_from_hand_is_the_cosine_to_the_palm_direction_in_the_world():
+    """The object-to-palm direction turns with the object: a grasp whose approach axis points at the palm
+    scores 1, the opposite -1, a perpendicular one 0, whatever the object's pose."""
+    from types import SimpleNamespace
+
+    from genh2r_plugin.demos.planners import away_from_hand
+
+    hand = SimpleNamespace(T_obj_hand=make_pose(translation=[0.0, 0.0, 0.07]))  # palm on the object's +z
+    turn = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]) @ np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+    obj = make_pose(turn, [0.3, -0.2, 1.0])
+    palm_dir = turn[:, 2]  # the palm's direction in the world
+    side = np.cross(palm_dir, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    up = np.cross(palm_dir, side)
+
+    def grasp(approach: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return make_pose(np.stack([x, np.cross(approach, x), approach], 1), [0.3, -0.2, 1.1])
+
+    grasps = np.stack([grasp(palm_dir, side), grasp(-palm_dir, side), grasp(up, side)])
+    np.testing.assert_allclose(away_from_hand(grasps, obj, hand), [1.0, -1.0, 0.0], atol=1e-12)

@@ -689,12 +689,14 @@ def _report(cfg: GenerateConfig, state: dict, wall: float) -> dict:
     }
     results = [EpisodeResult(v["outcome"], v["time"]) for _, v in sorted(attempts.items())]
     metrics = compute_metrics(results) if results else None
+    keep_all = cfg.keep_failures or cfg.driver is not None
     report = {
         "split": cfg.split,
         "planner": cfg.planner,
         "scenes": len(attempts),
         "wall_s_this_run": wall,
-        "kept_episodes": sum(v["outcome"] == "success" or cfg.keep_failures for v in attempts.values()),
+        # a driven (DAgger) episode is kept whatever its outcome
+        "kept_episodes": sum(v["outcome"] == "success" or keep_all for v in attempts.values()),
         "expert_version": state["expert_version"],
         "metrics": metrics.to_dict() if metrics else None,
         "summary": metrics.summary() if metrics else "",

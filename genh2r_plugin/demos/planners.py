@@ -67,8 +67,38 @@ GRASP_SCORES = ("grasp", "standoff")
 # "steady", chosen so that the target grasp rarely changes between consecutive reach steps (21.5 -> 11.4 %
 # on simple_train 9000-9023, the expert's S the same 19 of 24; docs/results_dagger.md, section 16)
 GRASP_CHOICES = {
-    "nearest": {"grasp_score": "grasp", "grasp_turn_weight": 0.1, "side_min": 0.2, "side_weight": 0.0},
-    "steady": {"grasp_score": "standoff", "grasp_turn_weight": 1.0, "side_min": 0.0, "side_weight": 0.1},
+    "nearest": {
+        "grasp_score": "grasp",
+        "grasp_turn_weight": 0.1,
+        "side_min": 0.2,
+        "side_weight": 0.0,
+        "away_weight": 0.0,
+    },
+    "steady": {
+        "grasp_score": "standoff",
+        "grasp_turn_weight": 1.0,
+        "side_min": 0.0,
+        "side_weight": 0.1,
+        "away_weight": 0.0,
+    },
+    # steady with the side cut at a cosine of -0.5: a quarter of the nearest rule's switches left on
+    # simple_train 9000-9023 (5.9 %), two thirds on t0_val 0-23 (docs/results_dagger.md, section 16)
+    "steady_wide": {
+        "grasp_score": "standoff",
+        "grasp_turn_weight": 1.0,
+        "side_min": -0.5,
+        "side_weight": 0.1,
+        "away_weight": 0.0,
+    },
+    # steady_wide preferring to come in from the side opposite the person's palm (``away_from_hand``): a
+    # target a point cloud shows (docs/results_dagger.md, section 17)
+    "away": {
+        "grasp_score": "standoff",
+        "grasp_turn_weight": 1.0,
+        "side_min": -0.5,
+        "side_weight": 0.1,
+        "away_weight": 0.3,
+    },
 }
 
 
@@ -95,6 +125,10 @@ class PlannerConfig:
     # drops it (the cut alone was the largest cause of target switches: docs/results_dagger.md, section 16)
     side_min: float = 0.2
     side_weight: float = 0.0
+    # metres per unit of (1 - the cosine between a candidate's approach axis and the object-to-palm
+    # direction) added to its distance: a preference for coming in from the side opposite the hand
+    # (``away_from_hand``); 0: none, the experts' since version 1
+    away_weight: float = 0.0
     limit_margin: float = 0.2  # radians an IK solution keeps from every joint limit
     # metres the arm keeps from the person's hand at the stand-off and (less the fingers) at the grasp;
     # 0: not checked
@@ -153,6 +187,8 @@ class PlannerConfig:
             raise ValueError(f"side_min must be in [-1, 1) (a cosine), got {self.side_min}")
         if self.side_weight < 0:
             raise ValueError(f"side_weight must be >= 0 (m per unit of 1 - cosine), got {self.side_weight}")
+        if self.away_weight < 0:
+            raise ValueError(f"away_weight must be >= 0 (m per unit of 1 - cosine), got {self.away_weight}")
         if self.grasp_turn_weight < 0:
             raise ValueError(f"grasp_turn_weight must be >= 0 (m a radian), got {self.grasp_turn_weight}")
 
@@ -206,11 +242,13 @@ def ranked_candidates(
     score: str,
     side_min: float,
     side_weight: float,
+    away_weight: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """((N, 4, 4) world poses, (N,) distances) of the scene's candidate grasps for the object at
     ``obj_pose`` that approach from the robot's side (the cosine between the approach axis and the
     direction from the robot's base above ``side_min``), each at ``grasp_distances`` from the TCP plus
-    ``side_weight`` metres per unit of (1 - that cosine)."""
+    ``side_weight`` metres per unit of (1 - that cosine) and ``away_weight`` metres per unit of (1 - the
+    cosine between the approach axis and the direction from the object to the person's palm)."""
     in_object = candidate_grasps(object_id, hand_grasp)
     if len(in_object) == 0:
         return np.zeros((0, 4, 4)), np.zeros(0)
@@ -218,7 +256,19 @@ def ranked_candidates(
     side = approach_side(world, ik.base_position)
     world, side = world[side > side_min], side[side > side_min]
     dist = grasp_distances(world, tcp_pose, standoff, turn_weight, score) + side_weight * (1 - side)
+    if away_weight > 0 and len(world):
+        dist = dist + away_weight * (1 - away_from_hand(world, obj_pose, hand_grasp))
     return world, dist
+
+
+def away_from_hand(world: np.ndarray, obj_pose: np.ndarray, hand_grasp) -> np.ndarray:
+    """(N,) the cosine between each grasp's approach axis (N, 4, 4, world) and the direction from the
+    object's origin to the person's palm: 1 for a gripper that comes in from the side opposite the hand,
+    moving toward it. Both are what a frame shows (the object's and the hand's points), so a rule that
+    prefers it aims where a point-cloud policy can see (docs/results_dagger.md, section 17)."""
+    palm = hand_grasp.T_obj_hand[:3, 3]
+    toward = obj_pose[:3, :3] @ (palm / max(float(np.linalg.norm(palm)), 1e-9))
+    return world[:, :3, 2] @ toward
 
 
 def approach_side(world: np.ndarray, base: np.ndarray) -> np.ndarray:
@@ -267,6 +317,7 @@ def select_grasp(
     score: str = "grasp",
     side_min: float = 0.2,
     side_weight: float = 0.0,
+    away_weight: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """(grasp pose, IK solution) of the nearest reachable candidate grasp for the object at ``obj_pose``.
 
@@ -279,7 +330,17 @@ def select_grasp(
     distance to the grasp (``score`` "grasp") or to its stand-off ("standoff", GRASP_SCORES).
     """
     world, dist = ranked_candidates(
-        obj_pose, object_id, hand_grasp, tcp_pose, ik, standoff, turn_weight, score, side_min, side_weight
+        obj_pose,
+        object_id,
+        hand_grasp,
+        tcp_pose,
+        ik,
+        standoff,
+        turn_weight,
+        score,
+        side_min,
+        side_weight,
+        away_weight,
     )
     if len(world) == 0:
         return None
@@ -454,6 +515,7 @@ class HandoverPlanner:
             score=self.cfg.grasp_score,
             side_min=self.cfg.side_min,
             side_weight=self.cfg.side_weight,
+            away_weight=self.cfg.away_weight,
         )
 
     def _fallback_choice(self, q_now: np.ndarray, tcp: np.ndarray) -> GraspPick | None:

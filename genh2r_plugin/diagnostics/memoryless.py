@@ -175,7 +175,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         "--grasp-choice",
         default="nearest",
         choices=list(GRASP_CHOICES),
-        help="the named grasp rule (planners.GRASP_CHOICES); the four flags below replace its fields",
+        help="the named grasp rule (planners.GRASP_CHOICES); the five flags below replace its fields",
     )
     ap.add_argument(
         "--grasp-turn-weight",
@@ -196,6 +196,12 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         "--side-weight",
         type=float,
         help="metres per unit of (1 - that cosine) added to a candidate's distance (PlannerConfig)",
+    )
+    ap.add_argument(
+        "--away-weight",
+        type=float,
+        help="metres per unit of (1 - the cosine between a candidate's approach axis and the object-to-palm "
+        "direction) added to its distance: come in from the side opposite the hand (PlannerConfig)",
     )
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/memoryless.json"))
 
