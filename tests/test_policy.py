@@ -88,8 +88,19 @@ def _single_frame(batch: dict) -> dict:
         ({"use_flow": False, "use_prediction": False}, 5),
         ({"use_flow": False, "frame_stacking": True}, 5 + 4),
         ({"flow_from_dataset": False}, 5 + 9),
+        ({"state_input": True}, 5 + 9),
+        ({"state_input": True, "flow_from_dataset": False}, 5 + 9),
     ],
-    ids=["full", "no_flow", "no_prediction", "neither", "frame_stacking", "flow_from_past_frames"],
+    ids=[
+        "full",
+        "no_flow",
+        "no_prediction",
+        "neither",
+        "frame_stacking",
+        "flow_from_past_frames",
+        "state_input",
+        "state_input_past_frames",
+    ],
 )
 def test_every_ablation_trains_and_acts(flags, feature_dim):
     torch.manual_seed(0)
@@ -119,6 +130,30 @@ def test_every_ablation_trains_and_acts(flags, feature_dim):
     assert (action[:, :3].abs() <= cfg.max_delta_pos + 1e-6).all()
     assert (action[:, 3:6].abs() <= cfg.max_delta_rot + 1e-6).all()
     assert (action[:, 6] == 1).all()  # nothing in the closing region: the gripper stays open
+
+
+def test_the_state_input_reads_the_robots_joints_and_pose():
+    """``state_input``: the same cloud at two arm configurations gives two actions (the plain network's
+    are equal), and the network refuses to run without the state. The state's features are continuous
+    where its quaternion flips sign."""
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import state_features
+
+    torch.manual_seed(0)
+    frame = _single_frame(_batch(b=2))
+    frame["observation.pointcloud"][1] = frame["observation.pointcloud"][0]  # one cloud
+    frame["observation.state"][1, :7] = 0.5  # env 1's joints differ, the TCP pose the same
+    tcp = flow.pose_to_matrix(frame["observation.state"][:, -7:])
+    pc = frame["observation.pointcloud"]
+    motion = torch.eye(4).expand(2, 3, 4, 4)
+    for state_input in (False, True):
+        policy = GenH2RPolicy(_config(state_input=state_input)).eval()
+        delta = policy.network_action(pc, tcp, motion=motion, state=frame["observation.state"])
+        assert torch.allclose(delta[0], delta[1]) != state_input
+    with pytest.raises(ValueError, match="state_input is set"):
+        policy.network_action(pc, tcp, motion=motion)
+    flipped = frame["observation.state"].clone()
+    flipped[:, -4:] *= -1
+    assert torch.allclose(state_features(flipped), state_features(frame["observation.state"]), atol=1e-6)
 
 
 def test_flags_that_exclude_each_other_are_refused():

@@ -65,6 +65,11 @@ class GenH2RConfig(PreTrainedConfig):
     # smaller than the label channels, and at lr 1e-4 Adam grows their weights too slowly for the local
     # shape to count: the network fits 60 episodes only to 24.6 mm (docs/results_dagger.md, section 15).
     normalize_xyz: bool = False
+    # The robot's joints and the TCP's world pose (``observation.state``) into the network beside the
+    # cloud's feature (not the paper's, whose network reads the cloud alone). The expert's target depends on
+    # what an end-effector-frame cloud does not show: which grasps the arm reaches from its joints, and
+    # which side of the object faces the robot's base (docs/results_dagger.md, section 17).
+    state_input: bool = False
     fc_dims: tuple[int, ...] = (1024, 512)
     head_dim: int = 256
 

@@ -59,6 +59,17 @@ def _mlp(dims: list[int], batch_norm: bool) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+STATE_FEATURE_DIM = 18  # ``state_features``: 9 joints, the TCP's position and two columns of its rotation
+STATE_EMBEDDING_DIM = 64
+
+
+def state_features(state: Tensor) -> Tensor:
+    """(..., 16) ``observation.state`` (9 joints, TCP xyz, wxyz) -> (..., 18): the joints, the TCP's
+    position and the first two columns of its rotation (continuous, where a quaternion's sign may flip)."""
+    rot = pose_to_matrix(state[..., -7:])[..., :3, :2]
+    return torch.cat([state[..., :-7], state[..., -7:-4], rot.transpose(-1, -2).flatten(-2)], -1)
+
+
 def _kept_per_frame(cache: dict[int, Tensor], keys: list[int], compute, device) -> Tensor:
     """A deterministic per-frame result for a training batch, computed only for the frames not kept yet
     (``compute(rows)``, rows a tensor of batch positions) and kept by dataset frame index, up to
@@ -147,7 +158,13 @@ class GenH2RPolicy(PreTrainedPolicy):
             config.normalize_xyz,
         )
         self.register_buffer("feature_scale", feature_scale(config), persistent=False)
-        self.fc = _mlp([self.encoder.out_dim, *config.fc_dims], batch_norm=True)
+        self.state_encoder = (
+            _mlp([STATE_FEATURE_DIM, STATE_EMBEDDING_DIM, STATE_EMBEDDING_DIM], batch_norm=True)
+            if config.state_input
+            else None
+        )
+        width_in = self.encoder.out_dim + (STATE_EMBEDDING_DIM if config.state_input else 0)
+        self.fc = _mlp([width_in, *config.fc_dims], batch_norm=True)
         width = config.fc_dims[-1]
         self.action_head = nn.Sequential(
             _mlp([width, config.head_dim, config.head_dim], False), nn.Linear(config.head_dim, 6)
@@ -208,7 +225,8 @@ class GenH2RPolicy(PreTrainedPolicy):
             env_state = batch[OBS_ENV_STATE] if cfg.use_prediction else None
             if cfg.use_flow:  # the tracker's motions, stored with the demonstrations
                 flow = pose_to_matrix(batch[PAST_OBJECT_MOTION].to(cur.device, cur.dtype))
-        delta, motion = self._network(cur, cur_tcp, past, past_tcp, flow, batch.get("index"))
+        robot = (state[:, -1] if cfg.uses_history else state) if cfg.state_input else None
+        delta, motion = self._network(cur, cur_tcp, past, past_tcp, flow, batch.get("index"), robot)
 
         expert = batch[ACTION].reshape(len(cur), -1)
         mask = (
@@ -262,7 +280,8 @@ class GenH2RPolicy(PreTrainedPolicy):
             past = torch.stack([f[0] for f in frames], 1)
             past_tcp = torch.stack([f[1] for f in frames], 1)
             self._history.append((seen, tcp))
-        delta = self.network_action(seen, tcp, past, past_tcp, flow)
+        robot = batch[OBS_STATE].float() if cfg.state_input else None
+        delta = self.network_action(seen, tcp, past, past_tcp, flow, robot)
         if cfg.translation_gain != 1.0:
             bound = cfg.max_delta_pos
             delta = torch.cat([(delta[:, :3] * cfg.translation_gain).clamp(-bound, bound), delta[:, 3:]], -1)
@@ -287,13 +306,17 @@ class GenH2RPolicy(PreTrainedPolicy):
         past: Tensor | None = None,
         past_tcp: Tensor | None = None,
         motion: Tensor | None = None,
+        state: Tensor | None = None,
     ) -> Tensor:
         """The network's (B, 6) egocentric action on network-layout clouds (B, N, 5) at TCP poses (B, 4, 4),
-        with the flow's object motions (B, n, 4, 4) or the stacked past frames: what ``select_action``
-        drives with before the grasp rule fires. Each env is computed alone, as the tracker's ICP is: an
-        episode must not depend on how many envs share the policy. A probe may override it (the expert
-        drives, the rest stays the policy's: ``genh2r-diagnose grasp-rule``)."""
-        return one_env_at_a_time(lambda *x: self._network(*x)[0], pc, tcp, past, past_tcp, motion)
+        with the flow's object motions (B, n, 4, 4) or the stacked past frames, and (``state_input``) the
+        robot's ``observation.state`` (B, 16): what ``select_action`` drives with before the grasp rule
+        fires. Each env is computed alone, as the tracker's ICP is: an episode must not depend on how many
+        envs share the policy. A probe may override it (the expert drives, the rest stays the policy's:
+        ``genh2r-diagnose grasp-rule``)."""
+        return one_env_at_a_time(
+            lambda *x: self._network(*x[:5], None, x[5])[0], pc, tcp, past, past_tcp, motion, state
+        )
 
     def grasp_started(self, i: int = 0) -> bool:
         """Whether env ``i``'s grasp rule has fired this episode (its actions are now the grasp script's)."""
@@ -374,11 +397,15 @@ class GenH2RPolicy(PreTrainedPolicy):
         past_tcp: Tensor | None,
         motion: Tensor | None,
         index: Tensor | None = None,
+        state: Tensor | None = None,
     ) -> tuple[Tensor, Tensor | None]:
         """pc (B, N, 5) ego, tcp (B, 4, 4); past (B, n, N, 5), past_tcp (B, n, 4, 4), oldest first;
         motion (B, n, 4, 4) the object's world motion from each past frame to now (with the flow);
-        ``index``: the batch's dataset frame indices, in training (SA1's centres are kept per frame)."""
+        ``index``: the batch's dataset frame indices, in training (SA1's centres are kept per frame);
+        ``state`` (B, 16): the robot's ``observation.state``, read with ``state_input``."""
         cfg = self.config
+        if cfg.state_input and state is None:
+            raise ValueError("policy.state_input is set: the network needs observation.state (B, 16)")
         xyz = pc[..., :3]
         if cfg.use_flow:
             features = torch.cat([pc, coordinates_in_past(xyz, tcp, motion)], -1)
@@ -398,7 +425,10 @@ class GenH2RPolicy(PreTrainedPolicy):
         centres = self._training_centres(index, xyz) if self.training and index is not None else None
         if cfg.normalize_xyz:
             features = features * self.feature_scale
-        h = self.fc(self.encoder(xyz, features, sa1_centres=centres))
+        h = self.encoder(xyz, features, sa1_centres=centres)
+        if self.state_encoder is not None:
+            h = torch.cat([h, self.state_encoder(state_features(state.to(h.dtype)))], -1)
+        h = self.fc(h)
         delta = torch.tanh(self.action_head(h)) * self.action_scale
         motion = None
         if self.prediction_head is not None:
