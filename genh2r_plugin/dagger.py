@@ -352,12 +352,12 @@ class DaggerRun:
         if path.exists():
             state = json.loads(path.read_text())
             recorded, mine = _recorded_recipe(state), self.recipe.to_dict()
-            if recorded != mine and not _extends(mine, recorded):
-                raise ValueError(
-                    f"{path}: recipe differs from the one this run was started with; use a new --out, "
-                    "or the recipe it records (a recipe that only appends rounds to it goes on from it)"
-                )
             if recorded != mine:
+                if not _extends(mine, recorded):
+                    raise ValueError(
+                        f"{path}: recipe differs from the one this run was started with; use a new --out, "
+                        "or the recipe it records (a recipe that only appends rounds to it goes on from it)"
+                    )
                 added = len(mine["rounds"]) - len(recorded["rounds"])
                 log.info("%s: the recipe appends %d round(s) to the run's; going on from it", path, added)
                 extension = {"rounds_before": len(recorded["rounds"]), "at": time.time()}

@@ -66,6 +66,13 @@ GRASP_SCORES = ("grasp", "standoff")
 # version 1 (by the grasp pose, nearly by position, any candidate approaching from the robot's side);
 # "steady", chosen so that the target grasp rarely changes between consecutive reach steps (21.5 -> 11.4 %
 # on simple_train 9000-9023, the expert's S the same 19 of 24; docs/results_dagger.md, section 16)
+_STEADY = {
+    "grasp_score": "standoff",
+    "grasp_turn_weight": 1.0,
+    "side_min": 0.0,
+    "side_weight": 0.1,
+    "away_weight": 0.0,
+}
 GRASP_CHOICES = {
     "nearest": {
         "grasp_score": "grasp",
@@ -74,31 +81,13 @@ GRASP_CHOICES = {
         "side_weight": 0.0,
         "away_weight": 0.0,
     },
-    "steady": {
-        "grasp_score": "standoff",
-        "grasp_turn_weight": 1.0,
-        "side_min": 0.0,
-        "side_weight": 0.1,
-        "away_weight": 0.0,
-    },
+    "steady": _STEADY,
     # steady with the side cut at a cosine of -0.5: a quarter of the nearest rule's switches left on
     # simple_train 9000-9023 (5.9 %), two thirds on t0_val 0-23 (docs/results_dagger.md, section 16)
-    "steady_wide": {
-        "grasp_score": "standoff",
-        "grasp_turn_weight": 1.0,
-        "side_min": -0.5,
-        "side_weight": 0.1,
-        "away_weight": 0.0,
-    },
+    "steady_wide": {**_STEADY, "side_min": -0.5},
     # steady_wide preferring to come in from the side opposite the person's palm (``away_from_hand``): a
     # target a point cloud shows (docs/results_dagger.md, section 17)
-    "away": {
-        "grasp_score": "standoff",
-        "grasp_turn_weight": 1.0,
-        "side_min": -0.5,
-        "side_weight": 0.1,
-        "away_weight": 0.3,
-    },
+    "away": {**_STEADY, "side_min": -0.5, "away_weight": 0.3},
 }
 
 

@@ -66,9 +66,9 @@ def open_loop_frames(policy, episode: dict) -> OpenLoopFrames | None:
     label = torch.from_numpy(episode["action"])
     frames = np.flatnonzero(gripper_open(episode["action"]))
     batch = network_batch(episode[OBS_POINTCLOUD][frames], episode["observation.state"][frames])
-    tcp = pose_to_matrix(batch["observation.state"][0, :, -7:])
+    state = batch["observation.state"][0]
+    tcp = pose_to_matrix(state[:, -7:])
     flow = pose_to_matrix(torch.from_numpy(episode[PAST_OBJECT_MOTION][frames])) if cfg.use_flow else None
-    state = batch["observation.state"][0] if cfg.state_input else None
     delta = policy.network_action(batch[OBS_POINTCLOUD], tcp, motion=flow, state=state)
     expert = label[frames, :6]
     error = point_matching_distance(delta_to_matrix(delta), delta_to_matrix(expert), policy.gripper_points)

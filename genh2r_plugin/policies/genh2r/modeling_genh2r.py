@@ -29,6 +29,7 @@ from ...motion import (
     pose_to_matrix,
     transform,
 )
+from ...observation import STATE_DIM
 from ...post_grasp import GRIPPER_OPEN, PostGrasp
 from .configuration_genh2r import GenH2RConfig
 from .cpu_memory import keep_freed_memory
@@ -59,7 +60,9 @@ def _mlp(dims: list[int], batch_norm: bool) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-STATE_FEATURE_DIM = 18  # ``state_features``: 9 joints, the TCP's position and two columns of its rotation
+# ``state_features``: the joints (the state less the TCP's 7-number pose), the TCP's position and two
+# columns of its rotation
+STATE_FEATURE_DIM = STATE_DIM - 7 + 3 + 6
 STATE_EMBEDDING_DIM = 64
 
 
@@ -225,8 +228,8 @@ class GenH2RPolicy(PreTrainedPolicy):
             env_state = batch[OBS_ENV_STATE] if cfg.use_prediction else None
             if cfg.use_flow:  # the tracker's motions, stored with the demonstrations
                 flow = pose_to_matrix(batch[PAST_OBJECT_MOTION].to(cur.device, cur.dtype))
-        robot = (state[:, -1] if cfg.uses_history else state) if cfg.state_input else None
-        delta, motion = self._network(cur, cur_tcp, past, past_tcp, flow, batch.get("index"), robot)
+        now = state[:, -1] if cfg.uses_history else state
+        delta, motion = self._network(cur, cur_tcp, past, past_tcp, flow, batch.get("index"), now)
 
         expert = batch[ACTION].reshape(len(cur), -1)
         mask = (
@@ -280,8 +283,7 @@ class GenH2RPolicy(PreTrainedPolicy):
             past = torch.stack([f[0] for f in frames], 1)
             past_tcp = torch.stack([f[1] for f in frames], 1)
             self._history.append((seen, tcp))
-        robot = batch[OBS_STATE].float() if cfg.state_input else None
-        delta = self.network_action(seen, tcp, past, past_tcp, flow, robot)
+        delta = self.network_action(seen, tcp, past, past_tcp, flow, batch[OBS_STATE])
         if cfg.translation_gain != 1.0:
             bound = cfg.max_delta_pos
             delta = torch.cat([(delta[:, :3] * cfg.translation_gain).clamp(-bound, bound), delta[:, 3:]], -1)
@@ -315,7 +317,7 @@ class GenH2RPolicy(PreTrainedPolicy):
         envs share the policy. A probe may override it (the expert drives, the rest stays the policy's:
         ``genh2r-diagnose grasp-rule``)."""
         return one_env_at_a_time(
-            lambda *x: self._network(*x[:5], None, x[5])[0], pc, tcp, past, past_tcp, motion, state
+            lambda *x, state: self._network(*x, state=state)[0], pc, tcp, past, past_tcp, motion, state=state
         )
 
     def grasp_started(self, i: int = 0) -> bool:
