@@ -173,13 +173,21 @@ def egocentric_delta(ee_pose: np.ndarray, target_pose: np.ndarray) -> np.ndarray
 
 
 def bounded_action(
-    tcp_pose: np.ndarray, target: np.ndarray, gripper: float, max_pos: float = MAX_DELTA_POS
+    tcp_pose: np.ndarray,
+    target: np.ndarray,
+    gripper: float,
+    max_pos: float = MAX_DELTA_POS,
+    turn_with_step: bool = False,
 ) -> np.ndarray:
-    """The 7D action toward ``target``, shortened to at most ``max_pos`` metres and ``MAX_DELTA_ROT``."""
+    """The 7D action toward ``target``, shortened to at most ``max_pos`` metres and ``MAX_DELTA_ROT``;
+    with ``turn_with_step`` its rotation is shortened by the same factor as its translation, so that a
+    sequence of such steps reaches the target's position and orientation together."""
     delta = egocentric_delta(tcp_pose, target)
     norm = np.linalg.norm(delta[:3])
     if norm > max_pos:
         delta[:3] *= max_pos / norm
+        if turn_with_step:
+            delta[3:] *= max_pos / norm
     angle = np.linalg.norm(delta[3:])
     if angle > MAX_DELTA_ROT:
         delta[3:] *= MAX_DELTA_ROT / angle

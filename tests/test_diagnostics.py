@@ -168,6 +168,11 @@ def test_grasp_switches_measure_how_far_consecutive_reach_labels_differ():
     summary = switch_summary([{"grasp_switches": record}])
     assert summary["mean_label_step_change_mm"] == pytest.approx(4.0)
     assert summary["mean_label_turn_change_deg"] == pytest.approx(10.0)
+    # each reach label's own turn: 0 and 10 degrees (the insert is not a reach step)
+    assert record["label_turns_deg"] == [pytest.approx(0.0), pytest.approx(10.0)]
+    assert summary["mean_label_turn_deg"] == pytest.approx(5.0)
+    assert summary["mean_first_label_turn_deg"] == pytest.approx(5.0)
+    assert summary["mean_episode_turn_deg"] == pytest.approx(10.0)
 
 
 def test_grasp_switches_ask_why_at_each_switch_and_count_the_causes():

@@ -145,6 +145,8 @@ def test_the_card_gives_the_label_lead_and_the_users_mesh_folder():
     assert "--label-reach straight" in straight and "straight toward the grasp's stand-off" in straight
     clear = card_kwargs({**config, "label_reach": "clear"}, {})["dataset_description"]
     assert "--label-reach clear" in clear and "deflected smoothly around the person's hand" in clear
+    along = card_kwargs({**config, "label_reach": "along"}, {})["dataset_description"]
+    assert "--label-reach along" in along and "turning in proportion to the step" in along
     assert "--object-source" not in text and "procedural objects" in text
     assert "--grasp-choice" not in text  # "nearest", the experts' own (and a dataset made before the field)
     steady = card_kwargs({**config, "grasp_choice": "steady"}, {})["dataset_description"]

@@ -285,6 +285,32 @@ def test_a_straight_reach_label_steps_toward_the_same_grasps_standoff(simple_env
         PlannerConfig("landmark", label_reach="curved")
 
 
+def test_an_along_reach_label_turns_in_proportion_to_its_step(simple_env):
+    """``label_reach="along"``: the straight label's step, with its turn shortened by the factor its
+    translation was (the gripper turns across the whole approach, not by the 30 degree bound in its first
+    steps); where the stand-off is within one step, the two labels are the same."""
+    from genh2r_plugin.geometry import MAX_DELTA_ROT, axis_angle_to_matrix, bounded_action, egocentric_delta
+
+    simple_env.reset(options={"scene_index": 0})
+    straight = HandoverPlanner(simple_env, PlannerConfig("landmark", label_reach="straight")).label()
+    along = HandoverPlanner(simple_env, PlannerConfig("landmark", label_reach="along")).label()
+    assert straight.phase == along.phase == "reach"
+    np.testing.assert_allclose(along.grasp_in_object, straight.grasp_in_object)
+    np.testing.assert_allclose(along.action[:3], straight.action[:3], atol=1e-6)
+    assert np.linalg.norm(along.action[3:6]) < np.linalg.norm(straight.action[3:6])
+
+    tcp = make_pose()
+    target = make_pose(axis_angle_to_matrix(np.array([0.0, 0.0, 1.0])), [0.0, 0.0, 0.3])  # 30 cm, 57 deg
+    whole = egocentric_delta(tcp, target)
+    first = bounded_action(tcp, target, 1.0, max_pos=0.03)
+    proportional = bounded_action(tcp, target, 1.0, max_pos=0.03, turn_with_step=True)
+    assert np.linalg.norm(first[3:6]) == pytest.approx(MAX_DELTA_ROT, rel=1e-5)
+    np.testing.assert_allclose(proportional[3:6], whole[3:] * 0.1, rtol=1e-5)
+    near = make_pose(axis_angle_to_matrix(np.array([0.0, 0.0, 0.2])), [0.0, 0.0, 0.02])
+    within = bounded_action(tcp, near, 1.0, max_pos=0.03, turn_with_step=True)
+    np.testing.assert_allclose(within, bounded_action(tcp, near, 1.0, max_pos=0.03))
+
+
 def test_passed_over_names_why_a_grasp_is_no_longer_the_labels_choice(simple_env):
     """``HandoverPlanner.passed_over``: the label's own grasp is still valid (it only ranks, "scores_worse"
     where another is chosen); turned to approach from beyond the robot's side it is "off_side"; moved out

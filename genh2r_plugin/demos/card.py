@@ -104,6 +104,8 @@ def card_kwargs(config: dict, report: dict) -> dict:
         "straight": "stepping straight toward the grasp's stand-off (`--label-reach straight`)",
         "clear": "stepping straight toward the grasp's stand-off, deflected smoothly around the person's "
         "hand (`--label-reach clear`)",
+        "along": "stepping straight toward the grasp's stand-off, turning in proportion to the step "
+        "(`--label-reach along`)",
     }.get(reach, f"stepping to the fresh path's waypoint {lead} (`--label-lead`)")
     labels = (
         "the expert's state-based label (`--labels replan`): the action it takes when it plans afresh "

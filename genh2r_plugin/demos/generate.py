@@ -773,8 +773,9 @@ def main(argv: list[str] | None = None) -> None:
         "--label-reach",
         default=None,
         help="the state-based label's reach: straight (default: a bounded straight step toward the grasp's "
-        "stand-off, which the wrist cloud shows) | clear (that step turned smoothly around the hand) | path "
-        "(along the optimised joint path, version 4's)",
+        "stand-off, which the wrist cloud shows) | clear (that step turned smoothly around the hand) | along "
+        "(the straight step turning in proportion to it, across the whole approach) | path (along the "
+        "optimised joint path, version 4's)",
     )
     p.add_argument(
         "--grasp-choice",

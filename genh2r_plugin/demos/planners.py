@@ -56,8 +56,13 @@ ENDPOINTS = ("forecast", "true", "none")
 # how the state-based label reaches for the grasp's stand-off: a step along the optimised joint path
 # (``label_lead``), or a straight, bounded step in the TCP's space (a function of where the grasp lies from
 # the gripper, which the wrist cloud shows; the path also depends on the arm's joints, which it does not),
-# or that straight step deflected smoothly around the hand ("clear": ``HandoverPlanner._around_hand``)
-LABEL_REACH = ("path", "straight", "clear")
+# or that straight step deflected smoothly around the hand ("clear": ``HandoverPlanner._around_hand``),
+# or the straight step with its turn shortened as its translation is ("along": the gripper turns toward the
+# stand-off's orientation across the whole approach instead of in its first steps, where the straight
+# label turns by the 30 degree bound while the step is still 3 cm of 40 and a policy hardly turns at all:
+# docs/results_dagger.md, section 18)
+LABEL_REACH = ("path", "straight", "clear", "along")
+STRAIGHT_REACH = ("straight", "clear", "along")  # the reach labels that step in the TCP's space
 # where the nearest candidate grasp is measured from the TCP: its grasp pose, or its stand-off (the pose a
 # reach step heads for: a straight step toward the nearest stand-off keeps it the nearest while the object
 # is still, so the choice does not switch between neighbouring states; docs/results_dagger.md, section 16)
@@ -628,10 +633,12 @@ class HandoverPlanner:
         grasp, q_pre, obj_pose = found.grasp, found.q_pre, found.obj_pose
         grasp_in_object = np.linalg.inv(obj_pose) @ grasp
         pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
-        if self.cfg.label_reach in ("straight", "clear"):
+        if self.cfg.label_reach in STRAIGHT_REACH:
             if self.cfg.label_reach == "clear":
                 pre = self._around_hand(tcp, pre, q_now)
-            action = bounded_action(tcp, pre, 1.0, max_pos=self.cfg.straight_step)
+            action = bounded_action(
+                tcp, pre, 1.0, max_pos=self.cfg.straight_step, turn_with_step=self.cfg.label_reach == "along"
+            )
             q_next = self._stepped_joints(tcp, action, q_now) if self.cfg.guard_step else None
             guard = self._guard_action(tcp, q_next)
             if guard is not None:

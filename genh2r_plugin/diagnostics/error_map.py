@@ -34,6 +34,7 @@ from ..policies.genh2r.modeling_genh2r import (
     OBJECT_CHANNEL,
     nearest_point_distance,
     point_matching_distance,
+    rotation_angle,
 )
 from ..policies.genh2r.pointnet2 import gather
 from .rollout import add_checkpoint_arguments, expert_episodes, open_loop_frames
@@ -52,9 +53,7 @@ def bin_names() -> list[str]:
 
 def rotation_angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """The angle between the rotations of (F, 4, 4) transforms, degrees."""
-    r = a[:, :3, :3].transpose(1, 2) @ b[:, :3, :3]
-    cos = ((r.diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2).clamp(-1, 1)
-    return torch.rad2deg(torch.arccos(cos))
+    return torch.rad2deg(rotation_angle(a, b))
 
 
 def binned_table(

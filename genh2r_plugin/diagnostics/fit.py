@@ -36,6 +36,7 @@ COLUMNS = [
     PAST_OBJECT_MOTION,
 ]
 EVAL_BATCH = 256
+SCORED = ("loss_action", "turn_deg", "label_turn_deg", "turn_error_deg")  # GenH2RPolicy.forward's logs
 EPISODE_KINDS = ("all", "clean", "dart")  # --kind: every episode, those without DART noise, those with it
 
 
@@ -122,17 +123,20 @@ def fit_curve(
     def batch(rows: np.ndarray) -> dict:
         return pre({k: v[rows] for k, v in data.items()})
 
-    def score() -> float:
+    def score() -> dict[str, float]:
+        """The action loss (m) and the turns (degrees) on all the frames, each batch weighted by its
+        open-gripper frames as the loss weighs them."""
         policy.eval()
-        total = weight = 0.0
+        totals, weight = dict.fromkeys(SCORED, 0.0), 0.0
         with torch.no_grad():
             for start in range(0, n, EVAL_BATCH):
                 rows = np.arange(start, min(start + EVAL_BATCH, n))
                 _, logs = policy.forward(batch(rows))
-                total += logs["loss_action"] * open_[rows].sum()
+                for key in SCORED:
+                    totals[key] += logs[key] * open_[rows].sum()
                 weight += open_[rows].sum()
         policy.train()
-        return total / max(weight, 1)
+        return {key: total / max(weight, 1) for key, total in totals.items()}
 
     curve, recent, t0 = [], [], time.perf_counter()
     policy.train()
@@ -145,11 +149,13 @@ def fit_curve(
             sched.step()
         recent.append(logs["loss_action"])
         if step % a.every == 0 or step == a.steps:
+            scored = score()
             curve.append(
                 {
                     "step": step,
                     "batch_loss": float(np.mean(recent)),
-                    "fit": float(score()),
+                    "fit": float(scored.pop("loss_action")),
+                    **{key: float(v) for key, v in scored.items()},
                     "wall_s": time.perf_counter() - t0,
                 }
             )
@@ -173,9 +179,13 @@ def run(a: argparse.Namespace) -> dict:
     )
     print(f"batch {a.batch_size}, {schedule} rate; the action loss on those frames (mm), eval mode")
     print(f"the mean action's: {1000 * mean_error:.1f} mm")
-    print(f"{'step':>6} | " + " | ".join(f"lr {lr:>8}" for lr in curves))
+    print(f"{'step':>6} | " + " | ".join(f"lr {lr:>8}: turn, label's, error (deg)" for lr in curves))
     for i, point in enumerate(next(iter(curves.values()))):
-        cells = " | ".join(f"{1000 * c[i]['fit']:11.1f}" for c in curves.values())
+        cells = " | ".join(
+            f"{1000 * c[i]['fit']:11.1f}: {c[i]['turn_deg']:4.1f}, {c[i]['label_turn_deg']:4.1f}, "
+            f"{c[i]['turn_error_deg']:4.1f}"
+            for c in curves.values()
+        )
         print(f"{point['step']:>6} | {cells}")
     return {
         "root": str(a.root),

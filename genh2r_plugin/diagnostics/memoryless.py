@@ -37,6 +37,7 @@ from ..sim.metrics import EpisodeResult, compute_metrics
 from ..sim.rules import Outcome
 
 SAME_GRASP_M, SAME_GRASP_RAD = 1e-6, 1e-6  # two label targets closer than this are one grasp
+FIRST_REACH_STEPS = 3  # an episode's first reach labels, which turn the gripper from its start pose
 
 
 class GraspSwitches:
@@ -48,6 +49,7 @@ class GraspSwitches:
         self.reach_steps, self.pairs, self.turns_deg, self.jumps_m = 0, 0, [], []
         self.previous_action, self.step_changes_mm, self.turn_changes_deg = None, [], []
         self.previous_stage, self.causes = None, []
+        self.label_turns_deg: list[float] = []  # each reach label's own turn, in order
 
     def see(
         self,
@@ -65,6 +67,8 @@ class GraspSwitches:
             self.previous = self.previous_action = self.previous_stage = None
             return
         self.reach_steps += 1
+        if action is not None:
+            self.label_turns_deg.append(float(np.degrees(np.linalg.norm(np.asarray(action)[3:6]))))
         if action is not None and self.previous_action is not None:
             change = np.asarray(action, np.float64) - self.previous_action
             self.step_changes_mm.append(float(1000 * np.linalg.norm(change[:3])))
@@ -92,6 +96,7 @@ class GraspSwitches:
             "standoff_jumps_m": self.jumps_m,
             "label_step_changes_mm": self.step_changes_mm,
             "label_turn_changes_deg": self.turn_changes_deg,
+            "label_turns_deg": self.label_turns_deg,
             "switch_causes": self.causes,
         }
 
@@ -130,7 +135,14 @@ def switch_summary(episodes: list[dict]) -> dict:
     moved = [c for e in episodes for c in e["grasp_switches"].get("label_step_changes_mm", [])]
     turns_changed = [c for e in episodes for c in e["grasp_switches"].get("label_turn_changes_deg", [])]
     causes = [c for e in episodes for c in e["grasp_switches"].get("switch_causes", [])]
+    turns_each = [e["grasp_switches"].get("label_turns_deg", []) for e in episodes]
+    first = [t for each in turns_each for t in each[:FIRST_REACH_STEPS]]
     return {
+        # how far the reach labels turn: on average, in each episode's first reach steps (where the labels
+        # turn the gripper from its start toward the chosen grasp; the policy hardly turns there), and in all
+        "mean_label_turn_deg": float(np.mean([t for each in turns_each for t in each])) if first else 0.0,
+        "mean_first_label_turn_deg": float(np.mean(first)) if first else 0.0,
+        "mean_episode_turn_deg": float(np.mean([sum(each) for each in turns_each])) if first else 0.0,
         # why the target changed (HandoverPlanner.passed_over), counted
         "switch_causes": {c: causes.count(c) for c in SWITCH_CAUSES},
         # how far consecutive reach labels' translations (mm) and rotations (deg) differ, on average
@@ -252,6 +264,11 @@ def run(a: argparse.Namespace) -> dict:
         f"{switches['mean_label_turn_change_deg']:.1f} deg on average"
     )
     print("why it changed: " + ", ".join(f"{c} {n}" for c, n in switches["switch_causes"].items()))
+    print(
+        f"reach labels turn {switches['mean_label_turn_deg']:.1f} deg a step, "
+        f"{switches['mean_first_label_turn_deg']:.1f} in an episode's first {FIRST_REACH_STEPS}, "
+        f"{switches['mean_episode_turn_deg']:.1f} in an episode"
+    )
     return {
         "split": a.split,
         "planner": a.planner,

@@ -10,6 +10,7 @@ gripper's closing region: close, back out and carry the object to the goal open-
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 import numpy as np
@@ -105,6 +106,26 @@ def point_matching_distance(a: Tensor, b: Tensor, points: Tensor | None = None) 
     pts = (torch.tensor(GRIPPER_POINTS) if points is None else points).to(a.device, a.dtype)
     moved_a = transform(a, pts.expand(*a.shape[:-2], -1, -1))
     return (moved_a - transform(b, pts.expand(*b.shape[:-2], -1, -1))).abs().sum(-1).mean(-1)
+
+
+def rotation_angle(a: Tensor, b: Tensor) -> Tensor:
+    """The angle (radians) between the rotations of transforms ``a`` and ``b`` (..., 4, 4)."""
+    r = a[..., :3, :3].transpose(-1, -2) @ b[..., :3, :3]
+    return ((r.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1).arccos()
+
+
+@torch.no_grad()
+def turn_logs(predicted: Tensor, labelled: Tensor, mean) -> dict[str, float]:
+    """How far the actions ``predicted`` and ``labelled`` (B, 4, 4) turn and how far apart their turns
+    are, in degrees, averaged by ``mean`` (the action loss's frame weights): whether the network learns the
+    rotation, which the point-matching loss weighs little (``GenH2RConfig.rotation_lever``)."""
+    eye = torch.eye(4, dtype=predicted.dtype, device=predicted.device).expand_as(predicted)
+    angles = {
+        "turn_deg": rotation_angle(eye, predicted),
+        "label_turn_deg": rotation_angle(eye, labelled),
+        "turn_error_deg": rotation_angle(predicted, labelled),
+    }
+    return {k: math.degrees(mean(v).item()) for k, v in angles.items()}
 
 
 def closing_region_count(
@@ -239,10 +260,19 @@ class GenH2RPolicy(PreTrainedPolicy):
             mask = mask * ~((expert[:, :6].abs().amax(-1) < STILL_LABEL) & (expert[:, 6] > 0))
         denom = mask.sum().clamp_min(1.0)
         pts = self.gripper_points
-        action_dist = point_matching_distance(delta_to_matrix(delta), delta_to_matrix(expert[:, :6]), pts)
+        predicted, labelled = delta_to_matrix(delta), delta_to_matrix(expert[:, :6])
         weight = mask * near_object_weights(cur, cfg)
-        loss_action = (action_dist * weight).sum() / weight.sum().clamp_min(1e-12)
-        loss, logs = loss_action, {"loss_action": loss_action.item()}
+
+        def weighted(per_frame: Tensor) -> Tensor:
+            return (per_frame * weight).sum() / weight.sum().clamp_min(1e-12)
+
+        loss_action = weighted(point_matching_distance(predicted, labelled, pts))
+        logs = {"loss_action": loss_action.item(), **turn_logs(predicted, labelled, weighted)}
+        if cfg.rotation_lever != 1:
+            loss = weighted(point_matching_distance(predicted, labelled, cfg.rotation_lever * pts))
+            logs["loss_action_lever"] = loss.item()
+        else:
+            loss = loss_action
         if motion is not None:
             # the object's motion from now to each future frame, in the current end-effector frame
             obj_now = invert(cur_tcp) @ pose_to_matrix(env_state[:, :7])
