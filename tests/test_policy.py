@@ -11,12 +11,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 
 from genh2r_plugin import motion as flow
 from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
-from genh2r_plugin.policies.genh2r.modeling_genh2r import (
-    GRIPPER_POINTS,
-    GenH2RPolicy,
-    closing_region_count,
-    point_matching_distance,
-)
+from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy, closing_region_count
 from genh2r_plugin.policies.genh2r.processor_genh2r import GenH2RPointCloudProcessorStep
 from genh2r_plugin.scenes.objects.library import object_mesh
 
@@ -541,49 +536,23 @@ def test_frames_near_the_object_weigh_more_in_the_action_loss():
         _config(near_object_weight=0.0)
 
 
-def test_the_rotation_lever_weighs_the_turn_and_logs_the_papers_loss():
-    """--policy.rotation_lever=k: the optimised loss is the point matching at the control points scaled k
-    times about the TCP, ``loss_action`` stays the paper's (the same number at every k), and the logs say
-    how far the network and the labels turn; values outside [1, 10] are refused."""
+def test_the_training_logs_say_how_far_the_network_and_the_labels_turn():
+    """``turn_deg``, ``label_turn_deg``, ``turn_error_deg``: the frames' turns in degrees, weighted as the
+    action loss weighs them; a network that answers the labels exactly has no turn error."""
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import turn_logs
+
     torch.manual_seed(0)
     batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch().items()}
     batch["past_object_motion"] = _still(len(batch["action"]))
     batch["action"][:, 3:6] = torch.tensor([0.0, 0.12, 0.0])  # labels that turn 6.9 degrees
-    plain = GenH2RPolicy(_config(use_prediction=False)).eval()
-    lever = GenH2RPolicy(_config(use_prediction=False, rotation_lever=3.0)).eval()
-    lever.load_state_dict(plain.state_dict())
     with torch.no_grad():
-        plain_loss, plain_logs = plain.forward(batch)
-        lever_loss, lever_logs = lever.forward(batch)
-    assert lever_logs["loss_action"] == pytest.approx(plain_logs["loss_action"], rel=1e-6)
-    assert float(plain_loss) == pytest.approx(plain_logs["loss_action"], rel=1e-6)
-    assert float(lever_loss) == pytest.approx(lever_logs["loss_action_lever"], rel=1e-6)
-    assert float(lever_loss) != pytest.approx(float(plain_loss), rel=1e-3)
-    assert plain_logs["label_turn_deg"] == pytest.approx(np.degrees(0.12), rel=1e-4)
-    assert 0 <= plain_logs["turn_deg"] < 30
-    assert plain_logs["turn_error_deg"] > 0
-    for bad in (0.5, 11.0):
-        with pytest.raises(ValueError, match=r"policy.rotation_lever must be in \[1, 10.0\]"):
-            _config(rotation_lever=bad)
-
-
-def test_a_longer_lever_makes_the_turns_gradient_follow_the_labels_turn():
-    """Why the lever exists: under the L1 point matching, where the step misses by 20 mm sideways, each
-    of the paper's gripper points (at most 10 cm from the TCP) has a residual whose sign is the
-    translation's, so the rotation's gradient is the same whichever way the label turns (it turns the
-    gripper to make up the step, not to match the label). With the points three times as far it points
-    toward the label's turn."""
-    points = torch.tensor(GRIPPER_POINTS)
-
-    def rotation_gradient(lever: float, label_turn: float) -> float:
-        label = flow.delta_to_matrix(torch.tensor([0.0, 0.0, 0.0, label_turn, 0.0, 0.0]))
-        delta = torch.tensor([0.0, 0.02, 0.0, 0.0, 0.0, 0.0], requires_grad=True)
-        point_matching_distance(flow.delta_to_matrix(delta), label, lever * points).backward()
-        return float(delta.grad[3])
-
-    turn = 0.12  # 6.9 degrees, the labels' mean turn a step
-    assert rotation_gradient(1.0, turn) > 0 and rotation_gradient(1.0, -turn) > 0
-    assert rotation_gradient(3.0, turn) < 0 < rotation_gradient(3.0, -turn)  # descent turns toward each label
+        _, logs = GenH2RPolicy(_config(use_prediction=False)).eval().forward(batch)
+    assert logs["label_turn_deg"] == pytest.approx(np.degrees(0.12), rel=1e-4)
+    assert 0 <= logs["turn_deg"] < 30 and logs["turn_error_deg"] > 0
+    labelled = flow.delta_to_matrix(batch["action"][:, :6])
+    exact = turn_logs(labelled, labelled, torch.mean)
+    assert exact["turn_error_deg"] == pytest.approx(0.0, abs=0.1)
+    assert exact["turn_deg"] == pytest.approx(exact["label_turn_deg"], rel=1e-6)
 
 
 def test_the_translation_gain_scales_only_the_networks_translation_within_its_bound():

@@ -14,8 +14,6 @@ from ...motion import ICP_SETTINGS, MOTION_HISTORY
 from ...observation import ENV_STATE_DIM, STATE_DIM
 from .pointnet2 import NearField
 
-ROTATION_LEVER_MAX = 10.0  # policy.rotation_lever: control points up to 1 m from the TCP
-
 
 @PreTrainedConfig.register_subclass("genh2r")
 @dataclass
@@ -50,14 +48,6 @@ class GenH2RConfig(PreTrainedConfig):
     # (docs/results_dagger.md, section 7).
     near_object_weight: float = 1.0
     near_object_distance: float = 0.1
-    # The training loss's control points scaled by this about the TCP (1: the paper's gripper points, at
-    # most 10 cm from it): a turn moves the points this many times as far, a translation alike. Under the L1
-    # point-matching loss each point's residual sign follows the translation error (~20 mm) wherever the
-    # turn's displacement at the gripper's points is smaller (a 7 degree turn: at most 12 mm), so the
-    # rotation's gradient from points on either side of the axis cancels and the network hardly turns
-    # (1.8 degrees a step against the labels' 6.9). ``loss_action`` is logged at the paper's points either
-    # way, so runs stay comparable (docs/results_dagger.md, section 18).
-    rotation_lever: float = 1.0
 
     # PointNet++ (as the official network): (centres, radius, samples, MLP) per set abstraction
     sa1: tuple[int, float, int, tuple[int, ...]] = (32, 0.02, 64, (64, 64, 128))
@@ -156,10 +146,6 @@ class GenH2RConfig(PreTrainedConfig):
             raise ValueError(
                 "policy.near_object_weight and policy.near_object_distance must be > 0, got "
                 f"{self.near_object_weight} and {self.near_object_distance}"
-            )
-        if not 1 <= self.rotation_lever <= ROTATION_LEVER_MAX:
-            raise ValueError(
-                f"policy.rotation_lever must be in [1, {ROTATION_LEVER_MAX}], got {self.rotation_lever}"
             )
         for name in ("closing_region_z", "still_region_z"):
             z = getattr(self, name)

@@ -118,7 +118,7 @@ def rotation_angle(a: Tensor, b: Tensor) -> Tensor:
 def turn_logs(predicted: Tensor, labelled: Tensor, mean) -> dict[str, float]:
     """How far the actions ``predicted`` and ``labelled`` (B, 4, 4) turn and how far apart their turns
     are, in degrees, averaged by ``mean`` (the action loss's frame weights): whether the network learns the
-    rotation, which the point-matching loss weighs little (``GenH2RConfig.rotation_lever``)."""
+    rotation (it hardly turns where the labels turn most: docs/results_dagger.md, section 18)."""
     eye = torch.eye(4, dtype=predicted.dtype, device=predicted.device).expand_as(predicted)
     angles = {
         "turn_deg": rotation_angle(eye, predicted),
@@ -266,13 +266,8 @@ class GenH2RPolicy(PreTrainedPolicy):
         def weighted(per_frame: Tensor) -> Tensor:
             return (per_frame * weight).sum() / weight.sum().clamp_min(1e-12)
 
-        loss_action = weighted(point_matching_distance(predicted, labelled, pts))
+        loss = loss_action = weighted(point_matching_distance(predicted, labelled, pts))
         logs = {"loss_action": loss_action.item(), **turn_logs(predicted, labelled, weighted)}
-        if cfg.rotation_lever != 1:
-            loss = weighted(point_matching_distance(predicted, labelled, cfg.rotation_lever * pts))
-            logs["loss_action_lever"] = loss.item()
-        else:
-            loss = loss_action
         if motion is not None:
             # the object's motion from now to each future frame, in the current end-effector frame
             obj_now = invert(cur_tcp) @ pose_to_matrix(env_state[:, :7])
