@@ -256,8 +256,9 @@ def test_an_expert_driven_policy_acts_through_the_policys_own_select_action():
 
 def test_error_map_bins_each_frame_by_the_nearest_object_and_hand_point(replan_dataset, tmp_path):
     """The bins partition the frames, their weighted errors give the whole, and a frame's bin is the
-    distance from the TCP to its nearest point of that label (object 7 cm away, hand unseen)."""
-    from genh2r_plugin.diagnostics.error_map import bin_names
+    distance from the TCP to its nearest point of that label (object 7 cm away, hand unseen), or its
+    place among its episode's frames."""
+    from genh2r_plugin.diagnostics.error_map import bin_names, step_bin_names
     from genh2r_plugin.diagnostics.rollout import expert_episodes, open_loop
     from genh2r_plugin.policies.genh2r.configuration_genh2r import handover_config
     from genh2r_plugin.policies.genh2r.modeling_genh2r import (
@@ -278,8 +279,11 @@ def test_error_map_bins_each_frame_by_the_nearest_object_and_hand_point(replan_d
     policy.save_pretrained(tmp_path / "ckpt")
     main(["error-map", str(tmp_path / "ckpt"), str(replan_dataset), "--out", str(tmp_path / "e.json")])
     result = json.loads((tmp_path / "e.json").read_text())
-    for rows in (result["by_object_distance"], result["by_hand_distance"]):
-        assert [r["bin"] for r in rows] == bin_names()
+    names = {"by_object_distance": bin_names(), "by_hand_distance": bin_names(), "by_step": step_bin_names()}
+    assert [r["frames"] for r in result["by_step"]][0] == result["episodes"]  # each episode's first frame
+    for key, expected in names.items():
+        rows = result[key]
+        assert [r["bin"] for r in rows] == expected
         assert sum(r["frames"] for r in rows) == result["frames"] > 0
         assert sum(r["share"] for r in rows) == pytest.approx(1.0)
         whole = sum(r["policy_mm"] * r["frames"] for r in rows if r["frames"]) / result["frames"]

@@ -56,14 +56,32 @@ def rotation_angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.rad2deg(rotation_angle(a, b))
 
 
+def distance_bins(distance: np.ndarray) -> np.ndarray:
+    """(F) each frame's ``bin_names`` index for its nearest-point distance (m)."""
+    return np.digitize(distance, BIN_EDGES_M)
+
+
+STEP_BINS = 5  # by_step: an episode's first five open-gripper frames one by one, then the rest
+
+
+def step_bin_names() -> list[str]:
+    return [f"step {i}" for i in range(STEP_BINS)] + [f"step {STEP_BINS}+"]
+
+
+def step_bins(steps: np.ndarray) -> np.ndarray:
+    """(F) each frame's ``step_bin_names`` index for its place among its episode's open-gripper frames:
+    the labels turn the gripper most in an episode's first steps (docs/results_dagger.md, section 18)."""
+    return np.minimum(steps, STEP_BINS)
+
+
 def binned_table(
-    distance: np.ndarray, errors: dict[str, np.ndarray], expert: torch.Tensor, policy
+    which: np.ndarray, names: list[str], errors: dict[str, np.ndarray], expert: torch.Tensor, policy
 ) -> list[dict]:
-    """One row per distance bin: its frame share, the mean of each per-frame error there, and the error
-    there of the mean expert action of all the frames and of the bin's own frames."""
-    which = np.digitize(distance, BIN_EDGES_M)
+    """One row per bin (frame i in bin ``which[i]`` of ``names``): its frame share, the mean of each
+    per-frame error there, and the error there of the mean expert action of all the frames and of the
+    bin's own frames."""
     rows = []
-    for i, name in enumerate(bin_names()):
+    for i, name in enumerate(names):
         keep = which == i
         row = {"bin": name, "frames": int(keep.sum()), "share": float(keep.mean()) if len(keep) else 0.0}
         row.update({k: (float(v[keep].mean()) if keep.any() else None) for k, v in errors.items()})
@@ -136,8 +154,11 @@ def run(a: argparse.Namespace) -> dict:
         **part_errors(delta, expert, policy.gripper_points),
         "near_centres": near_centre_count(policy, cloud).numpy().astype(np.float64),
     }
+    steps = np.concatenate([np.arange(len(p.frames)) for p in parts])
     tables = {
-        name: binned_table(d, errors, expert, policy) for name, d in (("object", obj_d), ("hand", hand_d))
+        "object": binned_table(distance_bins(obj_d), bin_names(), errors, expert, policy),
+        "hand": binned_table(distance_bins(hand_d), bin_names(), errors, expert, policy),
+        "step": binned_table(step_bins(steps), step_bin_names(), errors, expert, policy),
     }
     print(f"\n{a.checkpoint} on {len(episodes)} episodes of {a.root} ({len(expert)} frames before the close)")
     overall = {k: float(v.mean()) for k, v in errors.items()}
@@ -158,10 +179,12 @@ def run(a: argparse.Namespace) -> dict:
         "bin_mean_action_mm",
         "near_centres",
     ]
+    titles = {"object": "the nearest object point", "hand": "the nearest hand point"}
     for name, rows in tables.items():
         print(
-            f"\nby the nearest {name} point (errors in mm, rotation in degrees; w/ l. tr., w/ l. rot: the "
-            "policy's error with the label's translation, with the label's rotation)"
+            f"\nby {titles.get(name, 'the frame among its episode')} (errors in mm, rotation in degrees; "
+            "w/ l. tr., w/ l. rot: the policy's error with the label's translation, with the label's "
+            "rotation)"
         )
         print(f"{'bin':>22} | " + " | ".join(f"{h:>9}" for h in head))
         for r in rows:
@@ -177,4 +200,5 @@ def run(a: argparse.Namespace) -> dict:
         "overall": overall,
         "by_object_distance": tables["object"],
         "by_hand_distance": tables["hand"],
+        "by_step": tables["step"],
     }
