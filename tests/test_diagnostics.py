@@ -301,10 +301,8 @@ def test_error_map_bins_each_frame_by_the_nearest_object_and_hand_point(replan_d
     )
     assert picture.stat().st_size > 0
     by_step = tmp_path / "steps.png"
-    subprocess.run(
-        [sys.executable, str(script), "--map", f"a={tmp_path / 'e.json'}", "--by", "step", "--out", str(by_step)],
-        check=True,
-    )
+    args = ["--map", f"a={tmp_path / 'e.json'}", "--by", "step", "--out", str(by_step)]
+    subprocess.run([sys.executable, str(script), *args], check=True)
     assert by_step.stat().st_size > 0
     old = json.loads((tmp_path / "e.json").read_text())
     for row in old["by_object_distance"]:
