@@ -136,13 +136,14 @@ def switch_summary(episodes: list[dict]) -> dict:
     turns_changed = [c for e in episodes for c in e["grasp_switches"].get("label_turn_changes_deg", [])]
     causes = [c for e in episodes for c in e["grasp_switches"].get("switch_causes", [])]
     turns_each = [e["grasp_switches"].get("label_turns_deg", []) for e in episodes]
+    every = [t for each in turns_each for t in each]
     first = [t for each in turns_each for t in each[:FIRST_REACH_STEPS]]
     return {
         # how far the reach labels turn: on average, in each episode's first reach steps (where the labels
         # turn the gripper from its start toward the chosen grasp; the policy hardly turns there), and in all
-        "mean_label_turn_deg": float(np.mean([t for each in turns_each for t in each])) if first else 0.0,
+        "mean_label_turn_deg": float(np.mean(every)) if every else 0.0,
         "mean_first_label_turn_deg": float(np.mean(first)) if first else 0.0,
-        "mean_episode_turn_deg": float(np.mean([sum(each) for each in turns_each])) if first else 0.0,
+        "mean_episode_turn_deg": float(np.mean([sum(each) for each in turns_each])) if every else 0.0,
         # why the target changed (HandoverPlanner.passed_over), counted
         "switch_causes": {c: causes.count(c) for c in SWITCH_CAUSES},
         # how far consecutive reach labels' translations (mm) and rotations (deg) differ, on average
