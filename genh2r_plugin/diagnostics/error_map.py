@@ -179,10 +179,14 @@ def run(a: argparse.Namespace) -> dict:
         "bin_mean_action_mm",
         "near_centres",
     ]
-    titles = {"object": "the nearest object point", "hand": "the nearest hand point"}
+    titles = {
+        "object": "the nearest object point",
+        "hand": "the nearest hand point",
+        "step": "the frame's step in its episode",
+    }
     for name, rows in tables.items():
         print(
-            f"\nby {titles.get(name, 'the frame among its episode')} (errors in mm, rotation in degrees; "
+            f"\nby {titles[name]} (errors in mm, rotation in degrees; "
             "w/ l. tr., w/ l. rot: the policy's error with the label's translation, with the label's "
             "rotation)"
         )

@@ -67,13 +67,14 @@ class GraspSwitches:
             self.previous = self.previous_action = self.previous_stage = None
             return
         self.reach_steps += 1
+        action = None if action is None else np.asarray(action, np.float64)
         if action is not None:
-            self.label_turns_deg.append(float(np.degrees(np.linalg.norm(np.asarray(action)[3:6]))))
-        if action is not None and self.previous_action is not None:
-            change = np.asarray(action, np.float64) - self.previous_action
-            self.step_changes_mm.append(float(1000 * np.linalg.norm(change[:3])))
-            self.turn_changes_deg.append(float(np.degrees(np.linalg.norm(change[3:6]))))
-        self.previous_action = None if action is None else np.asarray(action, np.float64)
+            self.label_turns_deg.append(float(np.degrees(np.linalg.norm(action[3:6]))))
+            if self.previous_action is not None:
+                change = action - self.previous_action
+                self.step_changes_mm.append(float(1000 * np.linalg.norm(change[:3])))
+                self.turn_changes_deg.append(float(np.degrees(np.linalg.norm(change[3:6]))))
+        self.previous_action = action
         if self.previous is not None:
             self.pairs += 1
             turn = float(np.linalg.norm(matrix_to_axis_angle(self.previous[:3, :3].T @ grasp[:3, :3])))
