@@ -16,9 +16,18 @@ import numpy as np
 from .geometry import matrix_to_quat
 
 LABEL_NONE, LABEL_OBJECT, LABEL_HAND = 0, 1, 2
-STATE_DIM = 16
-ENV_STATE_DIM = 14
 POSE_NAMES = ["x", "y", "z", "qw", "qx", "qy", "qz"]
+POSE_DIM = len(POSE_NAMES)
+JOINT_DIM = 9  # the Panda's 7 arm joints and 2 finger joints
+STATE_DIM = JOINT_DIM + POSE_DIM
+ENV_STATE_DIM = 2 * POSE_DIM  # the object's pose, then the hand's
+# where the TCP world pose (and its position) lies in ``agent_pos`` / ``observation.state``, and the
+# object's and the hand's poses in ``environment_state``: slices, so one spelling indexes numpy arrays and
+# torch tensors alike
+STATE_TCP_POSE = slice(JOINT_DIM, STATE_DIM)
+STATE_TCP_XYZ = slice(JOINT_DIM, JOINT_DIM + 3)
+ENV_OBJECT_POSE = slice(0, POSE_DIM)
+ENV_HAND_POSE = slice(POSE_DIM, ENV_STATE_DIM)
 
 
 def encode_pointcloud(pc: np.ndarray) -> np.ndarray:

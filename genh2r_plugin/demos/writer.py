@@ -22,7 +22,7 @@ import numpy as np
 from ..constants import OBS_POINTCLOUD, TASK
 from ..geometry import invert_pose
 from ..motion import MOTION_HISTORY, ObjectMotionTracker, network_pointcloud, pose_to_matrix
-from ..observation import POSE_NAMES, policy_observation, pose_vector
+from ..observation import POSE_NAMES, STATE_TCP_POSE, policy_observation, pose_vector
 
 WRIST_IMAGE_KEY = "observation.images.wrist"  # lerobot-eval's name for the env's ``pixels/wrist``
 
@@ -106,7 +106,7 @@ def add_object_motions(frames: list[dict]) -> list[dict]:
     tracker = ObjectMotionTracker()
     for f in frames:
         pc = network_pointcloud(torch.from_numpy(f[OBS_POINTCLOUD])[None])
-        tcp = pose_to_matrix(torch.from_numpy(f["observation.state"][-7:]))[None]
+        tcp = pose_to_matrix(torch.from_numpy(f["observation.state"][STATE_TCP_POSE]))[None]
         motions = tracker.update(tracker.see(pc, tcp), tcp)[0].double().numpy()
         f["past_object_motion"] = np.stack([pose_vector(m) for m in motions]).astype(np.float32)
     return frames

@@ -24,6 +24,7 @@ import torch
 
 from ..constants import OBS_POINTCLOUD
 from ..motion import network_pointcloud
+from ..observation import STATE_TCP_XYZ
 from ..policies.genh2r.configuration_genh2r import GenH2RConfig, handover_config
 from ..policies.genh2r.modeling_genh2r import closing_region_count
 from .dataset import episode_metadata, first_close, gripper_open, read_frames
@@ -131,7 +132,7 @@ def step_lengths(frames: dict[str, np.ndarray]) -> dict | None:
     if "executed_action" not in frames:
         return None
     label, executed, episode = frames["action"], frames["executed_action"], frames["episode"]
-    tcp = frames["observation.state"][:, -7:-4]
+    tcp = frames["observation.state"][:, STATE_TCP_XYZ]
     rows = np.flatnonzero(
         (episode[:-1] == episode[1:]) & gripper_open(label[:-1]) & gripper_open(executed[:-1])
     )

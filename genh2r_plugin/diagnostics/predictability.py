@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from ..motion import delta_to_matrix, invert, pose_to_matrix
+from ..observation import ENV_HAND_POSE, ENV_OBJECT_POSE, STATE_TCP_POSE
 from ..policies.genh2r.configuration_genh2r import GenH2RConfig
 from ..policies.genh2r.modeling_genh2r import point_matching_distance
 from .dataset import gripper_open, read_frames
@@ -65,10 +66,10 @@ def features(frames: dict[str, np.ndarray], inputs: str = "privileged") -> tuple
         raise ValueError(f"inputs must be one of {INPUTS}, got {inputs!r}")
     state = torch.from_numpy(frames["observation.state"]).float()
     env = torch.from_numpy(frames["observation.environment_state"]).float()
-    tcp, obj_world = pose_to_matrix(state[:, -7:]), pose_to_matrix(env[:, :7])
+    tcp, obj_world = pose_to_matrix(state[:, STATE_TCP_POSE]), pose_to_matrix(env[:, ENV_OBJECT_POSE])
     tcp_inv = invert(tcp)
     obj = (tcp_inv @ obj_world)[:, :3].flatten(1)
-    hand = (tcp_inv @ pose_to_matrix(env[:, 7:]))[:, :3].flatten(1)
+    hand = (tcp_inv @ pose_to_matrix(env[:, ENV_HAND_POSE]))[:, :3].flatten(1)
     future = torch.from_numpy(frames["future_object_poses"]).float().flatten(1)
     step = torch.from_numpy(frames["frame_index"]).float()[:, None] / 50
     action, episode = torch.from_numpy(frames["action"]).float(), torch.from_numpy(frames["episode"])

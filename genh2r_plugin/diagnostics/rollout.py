@@ -24,7 +24,7 @@ import torch
 
 from ..constants import CONTROL_DT, ENV_ID, OBS_POINTCLOUD, PAST_OBJECT_MOTION
 from ..motion import delta_to_matrix, pose_to_matrix
-from ..observation import policy_observation
+from ..observation import STATE_TCP_POSE, policy_observation
 from ..policies.genh2r.modeling_genh2r import point_matching_distance
 from ..policies.genh2r.processor_genh2r import network_batch
 from ..sim.rules import Outcome
@@ -67,7 +67,7 @@ def open_loop_frames(policy, episode: dict) -> OpenLoopFrames | None:
     frames = np.flatnonzero(gripper_open(episode["action"]))
     batch = network_batch(episode[OBS_POINTCLOUD][frames], episode["observation.state"][frames])
     state = batch["observation.state"][0]
-    tcp = pose_to_matrix(state[:, -7:])
+    tcp = pose_to_matrix(state[:, STATE_TCP_POSE])
     flow = pose_to_matrix(torch.from_numpy(episode[PAST_OBJECT_MOTION][frames])) if cfg.use_flow else None
     delta = policy.network_action(batch[OBS_POINTCLOUD], tcp, motion=flow, state=state)
     expert = label[frames, :6]

@@ -30,7 +30,7 @@ from ...motion import (
     pose_to_matrix,
     transform,
 )
-from ...observation import STATE_DIM
+from ...observation import ENV_OBJECT_POSE, JOINT_DIM, STATE_TCP_POSE, STATE_TCP_XYZ
 from ...post_grasp import GRIPPER_OPEN, PostGrasp
 from .configuration_genh2r import GenH2RConfig
 from .cpu_memory import keep_freed_memory
@@ -63,15 +63,16 @@ def _mlp(dims: list[int], batch_norm: bool) -> nn.Sequential:
 
 # ``state_features``: the joints (the state less the TCP's 7-number pose), the TCP's position and two
 # columns of its rotation
-STATE_FEATURE_DIM = STATE_DIM - 7 + 3 + 6
+STATE_FEATURE_DIM = JOINT_DIM + 3 + 6
 STATE_EMBEDDING_DIM = 64
 
 
 def state_features(state: Tensor) -> Tensor:
     """(..., 16) ``observation.state`` (9 joints, TCP xyz, wxyz) -> (..., 18): the joints, the TCP's
     position and the first two columns of its rotation (continuous, where a quaternion's sign may flip)."""
-    rot = pose_to_matrix(state[..., -7:])[..., :3, :2]
-    return torch.cat([state[..., :-7], state[..., -7:-4], rot.transpose(-1, -2).flatten(-2)], -1)
+    rot = pose_to_matrix(state[..., STATE_TCP_POSE])[..., :3, :2]
+    joints, tcp_xyz = state[..., :JOINT_DIM], state[..., STATE_TCP_XYZ]
+    return torch.cat([joints, tcp_xyz, rot.transpose(-1, -2).flatten(-2)], -1)
 
 
 def _kept_per_frame(cache: dict[int, Tensor], keys: list[int], compute, device) -> Tensor:
@@ -233,8 +234,8 @@ class GenH2RPolicy(PreTrainedPolicy):
         if cfg.uses_history:
             pad = batch.get(f"{OBS_POINTCLOUD}_is_pad")
             pad = torch.zeros(pc.shape[:2], dtype=torch.bool, device=pc.device) if pad is None else pad.bool()
-            cur, cur_tcp = pc[:, -1], pose_to_matrix(state[:, -1, -7:])
-            past, past_tcp = pc[:, :-1], pose_to_matrix(state[:, :-1, -7:])
+            cur, cur_tcp = pc[:, -1], pose_to_matrix(state[:, -1, STATE_TCP_POSE])
+            past, past_tcp = pc[:, :-1], pose_to_matrix(state[:, :-1, STATE_TCP_POSE])
             pad = pad[:, :-1, None, None]
             past = torch.where(pad, cur[:, None], past)  # no past frame yet: the current one (no motion)
             past_tcp = torch.where(pad, cur_tcp[:, None], past_tcp)
@@ -245,7 +246,8 @@ class GenH2RPolicy(PreTrainedPolicy):
                 else None
             )
         else:
-            cur, cur_tcp, past, past_tcp, flow = pc, pose_to_matrix(state[..., -7:]), None, None, None
+            cur, cur_tcp = pc, pose_to_matrix(state[..., STATE_TCP_POSE])
+            past, past_tcp, flow = None, None, None
             env_state = batch[OBS_ENV_STATE] if cfg.use_prediction else None
             if cfg.use_flow:  # the tracker's motions, stored with the demonstrations
                 flow = pose_to_matrix(batch[PAST_OBJECT_MOTION].to(cur.device, cur.dtype))
@@ -270,7 +272,7 @@ class GenH2RPolicy(PreTrainedPolicy):
         logs = {"loss_action": loss_action.item(), **turn_logs(predicted, labelled, weighted)}
         if motion is not None:
             # the object's motion from now to each future frame, in the current end-effector frame
-            obj_now = invert(cur_tcp) @ pose_to_matrix(env_state[:, :7])
+            obj_now = invert(cur_tcp) @ pose_to_matrix(env_state[:, ENV_OBJECT_POSE])
             future = pose_to_matrix(batch[FUTURE_OBJECT_POSES].to(cur.device))
             target = future @ invert(obj_now)[:, None]
             dist = point_matching_distance(delta_to_matrix(motion), target, pts).mean(-1)
@@ -290,7 +292,7 @@ class GenH2RPolicy(PreTrainedPolicy):
             self.eval()
         cfg = self.config
         pc = batch[OBS_POINTCLOUD]
-        tcp = pose_to_matrix(batch[OBS_STATE][..., -7:].float())
+        tcp = pose_to_matrix(batch[OBS_STATE][..., STATE_TCP_POSE].float())
         b = len(pc)
         if self._grasp_step is None or len(self._grasp_step) != b:
             self._grasp_step = np.full(b, -1)
