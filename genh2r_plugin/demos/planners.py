@@ -231,6 +231,7 @@ def ranked_candidates(
     hand_grasp,
     tcp_pose: np.ndarray,
     ik: ArmIK,
+    *,
     standoff: float,
     turn_weight: float,
     score: str,
@@ -329,12 +330,12 @@ def select_grasp(
         hand_grasp,
         tcp_pose,
         ik,
-        standoff,
-        turn_weight,
-        score,
-        side_min,
-        side_weight,
-        away_weight,
+        standoff=standoff,
+        turn_weight=turn_weight,
+        score=score,
+        side_min=side_min,
+        side_weight=side_weight,
+        away_weight=away_weight,
     )
     if len(world) == 0:
         return None
@@ -395,6 +396,10 @@ class HandoverPlanner:
         self.hand_center = None
         self.endpoints = self._endpoints() if self.cfg.kind == "landmark" else ()
         self._meshes = None  # the scene's hand and object obstacles, built on the first plan
+
+    def _joints(self) -> np.ndarray:
+        """(9,) the robot's joint positions now (sub-scene 0), as float64 for the IK and the clearances."""
+        return self.env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
 
     def _obstacles(self, obj_pose: np.ndarray) -> list[Obstacle]:
         """Table, hand and object at the planned object pose (the meshes' distance fields built once)."""
@@ -458,7 +463,7 @@ class HandoverPlanner:
     def _plan(self) -> None:
         env, spec = self.env, self.env.scene_specs[0]
         obj_pose = object_pose_at(spec.trajectory, self._target_time())
-        q_now = env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+        q_now = self._joints()
         tcp = env.tcp_world_pose(0)
         choice, clear_of = None, self._hand_clearance(obj_pose)
         if self.grasp_in_object is not None:  # keep the current grasp while it stays reachable and clear
@@ -555,7 +560,7 @@ class HandoverPlanner:
         grasp = obj_pose @ grasp_in_object
         if approach_side(grasp[None], self.ik.base_position)[0] <= self.cfg.side_min:
             return "off_side"
-        q_now = self.env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+        q_now = self._joints()
         q_pre = _standoff_ik(grasp, self.ik, (q_now, READY_QPOS), self.cfg.standoff, margin)
         if q_pre is None:
             return "standoff_ik"
@@ -588,7 +593,7 @@ class HandoverPlanner:
         ``step_clearance`` of where the hand will be one step later; None when that step is clear."""
         if self.cfg.step_clearance <= 0:
             return None
-        q = self.env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)[:7]
+        q = self._joints()[:7]
         q_next = q if q_next is None else q_next[:7]
         hand = self._hand_next_step()
         d, g = clearance([hand], self.points.world(q_next), 2 * self.cfg.step_clearance)
@@ -623,7 +628,7 @@ class HandoverPlanner:
             grasp = obj_now @ grasp_in_object
             action = bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
             return ExpertLabel(action, "insert", grasp_in_object)
-        q_now = env.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64)
+        q_now = self._joints()
         found = self._fallback_choice(q_now, tcp)
         if found is None:  # nothing reachable from here: back toward the ready pose, where plans start
             guard = self._guard_action(tcp, None)
