@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import shutil
 import subprocess
 import sys
@@ -57,6 +58,10 @@ ROUND0_FIELDS = (
 )
 # the rates of a genh2r_metrics.json that each curve point keeps
 CURVE_RATES = ("success_rate", "average_success", "hand_contact_rate", "drop_rate", "timeout_rate")
+# the training's last logged values each curve point keeps (``lerobot-train``'s log line: the losses, the
+# turn the network and its labels make a step, and the seconds an update and a batch's loading took)
+TRAIN_LOG_FIELDS = ("loss", "loss_action", "turn_deg", "label_turn_deg", "turn_error_deg", "updt_s", "data_s")
+_LOG_VALUE = re.compile(r"(?P<name>\w+):(?P<value>-?[0-9.]+(?:e-?[0-9]+)?)(?=\s|$)")
 
 
 @dataclass(frozen=True)
@@ -556,7 +561,9 @@ class DaggerRun:
             if not metrics.exists():
                 break
             m = json.loads(metrics.read_text())
-            points.append({"round": k, "wall_min": wall / 60, **_metric_summary(m)})
+            point = {"round": k, "wall_min": wall / 60, **_metric_summary(m)}
+            logged = last_train_values(self.out / "logs" / f"train_round_{k}.log")
+            points.append({**point, "train": logged} if logged else point)
         (self.out / CURVE_FILE).write_text(json.dumps(points, indent=1))
         if points:
             r = self.recipe
@@ -579,6 +586,18 @@ def cosine_schedule_args(steps: int, peak_lr: float, decay_lr: float) -> list[st
         f"--scheduler.peak_lr={peak_lr}",
         f"--scheduler.decay_lr={decay_lr}",
     ]
+
+
+def last_train_values(log: Path) -> dict[str, float]:
+    """``TRAIN_LOG_FIELDS`` from the last ``lerobot-train`` log line (``step:2K smpl:128K ...
+    loss_action:0.022 turn_deg:1.652 ...``); empty when the log is missing or holds no such line."""
+    if not log.exists():
+        return {}
+    lines = [ln for ln in log.read_text(errors="replace").replace("\r", "\n").splitlines() if "smpl:" in ln]
+    if not lines:
+        return {}
+    values = {m["name"]: m["value"] for m in _LOG_VALUE.finditer(lines[-1])}
+    return {name: float(values[name]) for name in TRAIN_LOG_FIELDS if name in values}
 
 
 def _metric_summary(m: dict) -> dict:

@@ -13,7 +13,15 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from genh2r_plugin.dagger import DaggerRecipe, DaggerRound, DaggerRun, PolicyDriverSpec, TrainSettings, ship
+from genh2r_plugin.dagger import (
+    DaggerRecipe,
+    DaggerRound,
+    DaggerRun,
+    PolicyDriverSpec,
+    TrainSettings,
+    last_train_values,
+    ship,
+)
 from genh2r_plugin.demos.generate import GenerateConfig, generate
 from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
 
@@ -101,6 +109,28 @@ def test_save_every_keeps_checkpoints_along_the_schedule():
 
     assert save_freq() == ["--save_freq=600"]  # the last checkpoint only, as every recorded stage has it
     assert save_freq(save_freq=200) == ["--save_freq=200"]
+
+
+def test_the_curve_keeps_the_training_logs_last_values(tmp_path):
+    log = tmp_path / "train_round_0.log"
+    assert last_train_values(log) == {}  # no log yet (a round still training)
+    log.write_text(
+        "INFO 2026-12-22 10:00:00 ot_train.py:600 Creating optimizer\n"
+        "INFO 2026-12-22 10:30:00 ot_train.py:645 step:2K smpl:128K ep:2K epch:2.40 loss:0.031 grdn:0.412 "
+        "lr:5.0e-05 updt_s:0.912 data_s:0.004 loss_action:0.025 turn_deg:1.201\n"
+        "INFO 2026-12-22 11:00:00 ot_train.py:645 step:4K smpl:256K ep:4K epch:4.80 loss:0.027 grdn:0.388 "
+        "lr:1.0e-06 updt_s:0.904 data_s:0.003 loss_action:0.022 turn_deg:1.652 label_turn_deg:6.279 "
+        "turn_error_deg:5.957\n"
+    )
+    assert last_train_values(log) == {
+        "loss": 0.027,
+        "loss_action": 0.022,
+        "turn_deg": 1.652,
+        "label_turn_deg": 6.279,
+        "turn_error_deg": 5.957,
+        "updt_s": 0.904,
+        "data_s": 0.003,
+    }
 
 
 def test_the_shipped_recipes_load():
@@ -249,6 +279,7 @@ def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     run = DaggerRun(recipe, tmp_path / "run")
     curve = run.run()
     assert [p["round"] for p in curve] == [0, 1]
+    assert {"loss", "loss_action", "turn_deg", "updt_s"} <= set(curve[0]["train"])  # from the real log
     # save_every: round 0 keeps a checkpoint at each step, the rounds after it their last only
     assert {p.name for p in (tmp_path / "run" / "train" / "round_0" / "checkpoints").iterdir()} == {
         "000001",
