@@ -53,6 +53,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument(
         "--label-reach", default=None, help="the label's reach: straight (default) | clear | path"
     )
+    ap.add_argument(
+        "--grasp-choice",
+        default=None,
+        help="the grasp rule: nearest (default) | steady (genh2r-generate's option)",
+    )
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--root", type=Path, default=None, help="default outputs/expert_table")
     ap.add_argument("--out", type=Path, default=None, help="default docs/expert_table.md")
@@ -96,6 +101,7 @@ def main(argv: list[str] | None = None) -> None:
             object_source=None if source is None else str(source),
             act_by_label=args.act_by_label,
             label_reach=args.label_reach,
+            **({} if args.grasp_choice is None else {"grasp_choice": args.grasp_choice}),
         )
         try:
             cfg.validate()
@@ -122,6 +128,9 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
         planner = f"{planner} (planning)"
     elif reach != "straight":  # the version-5 experts execute their straight labels: the planner's name
         planner = f"{planner} by its {reach} labels"
+    choice = config.get("grasp_choice", "nearest")
+    if choice != "nearest":  # the default grasp rule goes unnamed
+        planner = f"{planner}, {choice} grasp choice"
     if not attempts:
         return None
     m = compute_metrics([EpisodeResult(v["outcome"], v["time"]) for _, v in sorted(attempts.items())])
