@@ -4,7 +4,7 @@
 
     .venv/bin/python scripts/bench_generate.py [--split simple_test] [--scenes 16] [--planners landmark]
         [--scaling-scenes 24] [--no-act-by-label --label-reach path]   # the last two: version 4's experts
-        [--object-cache fresh]
+        [--object-cache fresh] [--label-reach along --grasp-choice steady]
 
 A scene's object gets its collision shapes (CoACD's convex parts), its robot grasps and the hand's grasp
 the first time a machine loads it, and from the on-disk cache after (``$GENH2R_CACHE``).
@@ -84,10 +84,13 @@ def time_split(split: str, planner: str, scenes: list[int], options: dict | None
         timers.t["reset"] = timers.t.get("reset", 0.0) + time.perf_counter() - t0
         u.scene.step = timers.wrap("physics", u.scene.step)
         u.point_cloud = timers.wrap("camera", type(u).point_cloud.__get__(u))
+        fields = {k: v for k, v in (options or {}).items() if k != "grasp_choice"}
+        if options and "grasp_choice" in options:  # a named rule: the PlannerConfig fields it sets
+            fields.update(planners_mod.grasp_choice_fields(options["grasp_choice"]))
         expert = (
             ScriptedHandover(env)
             if planner == "scripted"
-            else planners_mod.HandoverPlanner(env, planners_mod.PlannerConfig(planner, **(options or {})))
+            else planners_mod.HandoverPlanner(env, planners_mod.PlannerConfig(planner, **fields))
         )
         obs, info = u.get_obs(), u.get_info()
         frames = []
@@ -151,6 +154,8 @@ def scaling(split: str, planner: str, scenes: int, options: dict | None = None) 
             cmd += ["--act-by-label" if options["act_by_label"] else "--no-act-by-label"]
         if "label_reach" in options:
             cmd += ["--label-reach", options["label_reach"]]
+        if "grasp_choice" in options:
+            cmd += ["--grasp-choice", options["grasp_choice"]]
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         wall = time.perf_counter() - t0
@@ -199,7 +204,8 @@ def main() -> None:
         help="the experts execute their labels (the default since version 5); --no-act-by-label: version 4's "
         "planning experts (with --label-reach path)",
     )
-    p.add_argument("--label-reach", default=None, help="straight (default) | clear | path")
+    p.add_argument("--label-reach", default=None, help="straight (default) | clear | path | along")
+    p.add_argument("--grasp-choice", default=None, help="nearest (default) | steady (genh2r-generate's)")
     p.add_argument(
         "--object-cache",
         choices=("warm", "fresh"),
@@ -211,7 +217,13 @@ def main() -> None:
     if a.object_cache == "fresh":  # read at each lookup, here and in the scaling runs' processes
         os.environ["GENH2R_CACHE"] = str(fresh_object_cache())
     options = {
-        k: v for k, v in (("act_by_label", a.act_by_label), ("label_reach", a.label_reach)) if v is not None
+        k: v
+        for k, v in (
+            ("act_by_label", a.act_by_label),
+            ("label_reach", a.label_reach),
+            ("grasp_choice", a.grasp_choice),
+        )
+        if v is not None
     }
     results = {
         "split": a.split,
