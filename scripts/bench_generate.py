@@ -205,7 +205,11 @@ def main() -> None:
         "planning experts (with --label-reach path)",
     )
     p.add_argument("--label-reach", default=None, help="straight (default) | clear | path | along")
-    p.add_argument("--grasp-choice", default=None, help="nearest (default) | steady (genh2r-generate's)")
+    p.add_argument(
+        "--grasp-choice",
+        default=None,
+        help="nearest (default) | steady | steady_wide | away (genh2r-generate's)",
+    )
     p.add_argument(
         "--object-cache",
         choices=("warm", "fresh"),
@@ -214,6 +218,13 @@ def main() -> None:
     )
     p.add_argument("--out", type=Path, default=Path("outputs/bench_generate.json"))
     a = p.parse_args()
+    if a.grasp_choice is not None:  # refused before any run starts, not at the first planner's
+        from genh2r_plugin.demos.planners import grasp_choice_fields
+
+        try:
+            grasp_choice_fields(a.grasp_choice)
+        except ValueError as exc:
+            p.error(f"--grasp-choice: {exc}")
     if a.object_cache == "fresh":  # read at each lookup, here and in the scaling runs' processes
         os.environ["GENH2R_CACHE"] = str(fresh_object_cache())
     options = {

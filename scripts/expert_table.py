@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument(
         "--grasp-choice",
         default=None,
-        help="the grasp rule: nearest (default) | steady (genh2r-generate's option)",
+        help="the grasp rule: nearest (default) | steady | steady_wide | away (genh2r-generate's option)",
     )
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--root", type=Path, default=None, help="default outputs/expert_table")
