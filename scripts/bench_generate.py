@@ -77,6 +77,9 @@ def time_split(split: str, planner: str, scenes: list[int], options: dict | None
     ds = LeRobotDataset.create(
         "local/bench", fps=FPS, features=dataset_features(), root=root, use_videos=False
     )
+    fields = {k: v for k, v in (options or {}).items() if k != "grasp_choice"}
+    if options and "grasp_choice" in options:  # a named rule: the PlannerConfig fields it sets
+        fields.update(planners_mod.grasp_choice_fields(options["grasp_choice"]))
     frames_kept, successes, t_start = 0, 0, time.perf_counter()
     for idx in scenes:
         t0 = time.perf_counter()
@@ -84,9 +87,6 @@ def time_split(split: str, planner: str, scenes: list[int], options: dict | None
         timers.t["reset"] = timers.t.get("reset", 0.0) + time.perf_counter() - t0
         u.scene.step = timers.wrap("physics", u.scene.step)
         u.point_cloud = timers.wrap("camera", type(u).point_cloud.__get__(u))
-        fields = {k: v for k, v in (options or {}).items() if k != "grasp_choice"}
-        if options and "grasp_choice" in options:  # a named rule: the PlannerConfig fields it sets
-            fields.update(planners_mod.grasp_choice_fields(options["grasp_choice"]))
         expert = (
             ScriptedHandover(env)
             if planner == "scripted"
