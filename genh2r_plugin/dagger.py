@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from .constants import METRICS_FILE
+from .demos import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
 
 log = logging.getLogger("genh2r.dagger")
 
@@ -104,8 +105,10 @@ class DaggerRecipe:
     expert_scenes: int = 160  # round 0
     dart_fraction: float = 0.5  # round 0's share of DART episodes
     label_lead: int = 1  # the waypoint of a fresh path the state-based label steps to (genh2r-generate)
-    label_reach: str = "straight"  # the reach label: straight, clear or path (genh2r-generate --label-reach)
-    grasp_choice: str = "nearest"  # the grasp rule: nearest or steady (genh2r-generate --grasp-choice)
+    # the reach label and the grasp rule (genh2r-generate --label-reach, --grasp-choice): the experts' own
+    # by default (experts version 7: along, steady; a recipe written for versions 5-6 names straight, nearest)
+    label_reach: str = DEFAULT_LABEL_REACH
+    grasp_choice: str = DEFAULT_GRASP_CHOICE
     # round 0's expert executes its own labels (genh2r-generate --act-by-label, experts version 5): its
     # demonstrations are the labels the rounds give the learner's states, from one labeller; False: it
     # follows its plan (version 4)

@@ -4,7 +4,7 @@
 
     .venv/bin/python scripts/bench_generate.py [--split simple_test] [--scenes 16] [--planners landmark]
         [--scaling-scenes 24] [--no-act-by-label --label-reach path]   # the last two: version 4's experts
-        [--object-cache fresh] [--label-reach along --grasp-choice steady]
+        [--object-cache fresh] [--label-reach straight --grasp-choice nearest]   # the version-6 experts
 
 A scene's object gets its collision shapes (CoACD's convex parts), its robot grasps and the hand's grasp
 the first time a machine loads it, and from the on-disk cache after (``$GENH2R_CACHE``).
@@ -204,11 +204,11 @@ def main() -> None:
         help="the experts execute their labels (the default since version 5); --no-act-by-label: version 4's "
         "planning experts (with --label-reach path)",
     )
-    p.add_argument("--label-reach", default=None, help="straight (default) | clear | path | along")
+    p.add_argument("--label-reach", default=None, help="along (default) | straight | clear | path")
     p.add_argument(
         "--grasp-choice",
         default=None,
-        help="nearest (default) | steady | steady_wide | away (genh2r-generate's)",
+        help="steady (default) | nearest | steady_wide | away (genh2r-generate's)",
     )
     p.add_argument(
         "--object-cache",

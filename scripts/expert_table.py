@@ -20,6 +20,7 @@ import subprocess
 import time
 from pathlib import Path
 
+from genh2r_plugin.demos import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
 from genh2r_plugin.demos.card import recorded_flag
 from genh2r_plugin.demos.failures import FAILURE_CAUSES, LAST_WINDOW_S, WAITING_MOTION, failure_counts
 from genh2r_plugin.demos.planners import PLANNERS
@@ -51,12 +52,12 @@ def main(argv: list[str] | None = None) -> None:
         "--no-act-by-label: they follow their plans (genh2r-generate's option)",
     )
     ap.add_argument(
-        "--label-reach", default=None, help="the label's reach: straight (default) | clear | path"
+        "--label-reach", default=None, help="the label's reach: along (default) | straight | clear | path"
     )
     ap.add_argument(
         "--grasp-choice",
         default=None,
-        help="the grasp rule: nearest (default) | steady | steady_wide | away (genh2r-generate's option)",
+        help="the grasp rule: steady (default) | nearest | steady_wide | away (genh2r-generate's option)",
     )
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--root", type=Path, default=None, help="default outputs/expert_table")
@@ -126,10 +127,10 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
     reach = config.get("label_reach", "path")
     if not recorded_flag(config, "act_by_label"):  # genh2r-generate --no-act-by-label, or version <= 4
         planner = f"{planner} (planning)"
-    elif reach != "straight":  # the version-5 experts execute their straight labels: the planner's name
+    elif reach != DEFAULT_LABEL_REACH:  # the experts execute their own labels: the default goes unnamed
         planner = f"{planner} by its {reach} labels"
-    choice = config.get("grasp_choice", "nearest")
-    if choice != "nearest":  # the default grasp rule goes unnamed
+    choice = config.get("grasp_choice", "nearest")  # a dataset made before grasp_choice existed: nearest
+    if choice != DEFAULT_GRASP_CHOICE:  # the default grasp rule goes unnamed
         planner = f"{planner}, {choice} grasp choice"
     if not attempts:
         return None
@@ -167,8 +168,9 @@ def _write(out: Path, rows: list[dict], source: Path | None = None) -> None:
         f"{sum(r['core_hours'] for r in rows):.1f} core-hours of episodes). Scenes 0..N-1 of each split (a",
         "row with fewer scenes than asked is a run still in progress); privileged experts; landmark with",
         f"the forecaster's endpoints (experts version {', '.join(map(str, versions))} as the runs record it,",
-        "`genh2r_plugin.demos.EXPERT_VERSION`; from version 5 each expert executes its own straight",
-        'state-based labels; "(planning)": it follows its optimised plan, as up to version 4). S and AS',
+        "`genh2r_plugin.demos.EXPERT_VERSION`; from version 5 each expert executes its own state-based",
+        "labels, straight ones in versions 5-6 and, from version 7, along ones with the steady grasp choice;",
+        '"(planning)": it follows its optimised plan, as up to version 4). S and AS',
         "in percent, T in seconds;",
         "s / episode: one worker's wall time as recorded, a timing and not a result (a row run beside",
         "other work is slower; `scripts/bench_generate.py` measures speed on an idle machine).",

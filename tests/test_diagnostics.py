@@ -210,9 +210,9 @@ def test_the_memoryless_probes_grasp_rule_is_the_named_choice_with_each_given_fl
 
     ap = argparse.ArgumentParser()
     memoryless.add_arguments(ap)
-    assert memoryless.grasp_rule(ap.parse_args([])) == GRASP_CHOICES["nearest"]
-    steady = memoryless.grasp_rule(ap.parse_args(["--grasp-choice", "steady", "--side-weight", "0.3"]))
-    assert steady == {**GRASP_CHOICES["steady"], "side_weight": 0.3}
+    assert memoryless.grasp_rule(ap.parse_args([])) == GRASP_CHOICES["steady"]  # the experts' (version 7)
+    nearest = memoryless.grasp_rule(ap.parse_args(["--grasp-choice", "nearest", "--side-weight", "0.3"]))
+    assert nearest == {**GRASP_CHOICES["nearest"], "side_weight": 0.3}
 
 
 def test_the_label_twin_holds_the_plan_labels(replan_dataset, tmp_path):

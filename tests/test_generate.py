@@ -148,7 +148,9 @@ def test_the_card_gives_the_label_lead_and_the_users_mesh_folder():
     along = card_kwargs({**config, "label_reach": "along"}, {})["dataset_description"]
     assert "--label-reach along" in along and "turning in proportion to the step" in along
     assert "--object-source" not in text and "procedural objects" in text
-    assert "--grasp-choice" not in text  # "nearest", the experts' own (and a dataset made before the field)
+    # the grasp rule is always named (the default changed in experts version 7); a dataset made before the
+    # field had the nearest rule
+    assert "--grasp-choice nearest" in text
     steady = card_kwargs({**config, "grasp_choice": "steady"}, {})["dataset_description"]
     assert "--grasp-choice steady" in steady and "rarely changes between neighbouring states" in steady
     record = {"folder": "my", "meshes": 3, "skipped": [{"path": "my/x.obj", "reason": "empty file"}]}
@@ -290,8 +292,8 @@ def test_wrist_images_are_stored_as_the_eval_env_gives_them(tmp_path):
     assert "--wrist-rgb 32" in (root / "README.md").read_text()
 
 
-def test_the_experts_execute_their_straight_labels_by_default_and_the_card_says_so():
-    """Since experts version 5: a planner executes its state-based straight labels unless told
+def test_the_experts_execute_their_along_labels_by_default_and_the_card_says_so():
+    """Since experts version 5: a planner executes its state-based labels (version 7: along) unless told
     ``--no-act-by-label`` (version 4's planning expert); the scripted reference has no label. The resolved
     options are what is recorded, and the card names them, so its command reproduces the dataset whatever
     the defaults become; a run recorded before the options existed read as version 4's."""
@@ -301,10 +303,10 @@ def test_the_experts_execute_their_straight_labels_by_default_and_the_card_says_
     def cfg(planner: str = "landmark", **kw) -> GenerateConfig:
         return GenerateConfig("simple_train", planner, 1, Path("r"), "local/r", **kw)
 
-    assert (cfg().act_by_label, cfg().label_reach) == (True, "straight")
+    assert (cfg().act_by_label, cfg().label_reach, cfg().grasp_choice) == (True, "along", "steady")
     assert (cfg("scripted").act_by_label, cfg("scripted").label_reach) == (False, "path")
     assert (cfg(act_by_label=False).act_by_label, cfg(act_by_label=False).label_reach) == (False, "path")
-    assert cfg(act_by_label=False, labels="replan").label_reach == "straight"
+    assert cfg(act_by_label=False, labels="replan").label_reach == "along"
     config = {"split": "simple_train", "planner": "landmark", "num_scenes": 4, "start": 0, "workers": 1,
               "repo_id": "local/x", "act_by_label": "True", "label_reach": "straight"}  # fmt: skip
     text = card_kwargs(config, {})["dataset_description"]

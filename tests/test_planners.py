@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from genh2r_plugin.demos import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
 from genh2r_plugin.demos.ik import ArmIK
 from genh2r_plugin.demos.optimizer import Obstacle, RobotPoints, optimize_path, resample_path
 from genh2r_plugin.demos.planners import HandoverPlanner, PlannerConfig
@@ -479,13 +480,14 @@ def test_measured_by_its_standoff_the_nearest_grasp_stays_nearest_after_a_step_t
 
 
 def test_the_grasp_choices_are_named_planner_fields_and_their_bounds_are_checked(simple_env):
-    """``GRASP_CHOICES``: "nearest" is the experts' own rule (PlannerConfig's defaults), "steady" a valid
-    config; an unknown name and out-of-range fields are refused. ``side_weight`` prefers grasps whose
-    approach axis points away from the robot's base."""
+    """``GRASP_CHOICES``: "steady" is the experts' own rule since version 7 (PlannerConfig's defaults),
+    "nearest" (versions 1-6) a valid config; an unknown name and out-of-range fields are refused.
+    ``side_weight`` prefers grasps whose approach axis points away from the robot's base."""
     from genh2r_plugin.demos.planners import GRASP_CHOICES, away_from_hand, grasp_choice_fields, select_grasp
 
     defaults = PlannerConfig("landmark")
-    assert all(getattr(defaults, k) == v for k, v in GRASP_CHOICES["nearest"].items())
+    assert all(getattr(defaults, k) == v for k, v in GRASP_CHOICES[DEFAULT_GRASP_CHOICE].items())
+    assert DEFAULT_GRASP_CHOICE == "steady" and defaults.label_reach == DEFAULT_LABEL_REACH == "along"
     for name in GRASP_CHOICES:
         PlannerConfig("landmark", **grasp_choice_fields(name))
     with pytest.raises(ValueError, match="unknown grasp choice 'sticky'"):

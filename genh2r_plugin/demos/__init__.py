@@ -11,4 +11,12 @@
 # and ``label_reach``; version 4's planning experts: ``act_by_label=False``, ``label_reach="path"``).
 # 6: the hand guard of a straight reach label checks the arm where the step would take it, with a 2.5 cm
 # clearance (``guard_step``, ``step_clearance``; version 5: ``guard_step=False, step_clearance=0.01``).
-EXPERT_VERSION = 6
+# 7: the reach label turns in proportion to its step, across the whole approach ("along"), and the grasp is
+# chosen by its stand-off, turn and approach side ("steady"); version 6: ``label_reach="straight"``,
+# ``grasp_choice="nearest"``. On t0_test 0-199 the landmark expert's S 72.5 -> 83.0, AS 42.0 -> 49.6
+# (docs/experts.md).
+EXPERT_VERSION = 7
+# the experts' own reach label and grasp rule (planners.LABEL_REACH, planners.GRASP_CHOICES): the defaults of
+# PlannerConfig, genh2r-generate, genh2r-dagger's recipes and the diagnostics, defined here once
+DEFAULT_LABEL_REACH = "along"
+DEFAULT_GRASP_CHOICE = "steady"

@@ -98,7 +98,7 @@ def card_kwargs(config: dict, report: dict) -> dict:
     if config.get("planner") != "scripted":
         cmd += " --act-by-label" if acts else " --no-act-by-label"
     choice = config.get("grasp_choice", "nearest")  # a dataset made before grasp_choice existed: nearest
-    if choice != "nearest":
+    if config.get("planner") != "scripted":  # its grasp rule, always named (the default changed in version 7)
         cmd += f" --grasp-choice {choice}"
     step = {
         "straight": "stepping straight toward the grasp's stand-off (`--label-reach straight`)",

@@ -29,6 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from ..constants import ENV_ID
+from . import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
 
 log = logging.getLogger("genh2r.generate")
 
@@ -91,9 +92,10 @@ class GenerateConfig:
     # 2 is about the step the planning expert executes, 1 the first waypoint of a fresh plan)
     label_lead: int = 1
     # how the state-based label steps toward the grasp's stand-off (PlannerConfig.label_reach: "straight",
-    # a bounded straight step from the TCP; "clear", that step turned around the hand; "path", along the
-    # optimised joint path). None: "straight" wherever a label is computed (--act-by-label or --labels
-    # replan), else "path" (no label: nothing to shape)
+    # a bounded straight step from the TCP; "clear", that step turned around the hand; "along", the straight
+    # step turning in proportion to it; "path", along the optimised joint path). None: the experts' own
+    # (planners.DEFAULT_LABEL_REACH) wherever a label is computed (--act-by-label or --labels replan), else
+    # "path" (no label: nothing to shape)
     label_reach: str | None = None
     # the planner executes its own state-based label each step instead of its plan
     # (PlannerConfig.act_by_label: the memoryless, reactive experts of version 5; their demonstrations are
@@ -103,8 +105,8 @@ class GenerateConfig:
     # a folder of the user's own meshes (OBJ/GLB/GLTF/STL/PLY) instead of the procedural objects, as the
     # env's object_source; unusable files are skipped with their reason logged and recorded in the card
     object_source: str | None = None
-    # the planners' grasp rule (planners.GRASP_CHOICES): "nearest" (the experts' own), or "steady"
-    grasp_choice: str = "nearest"
+    # the planners' grasp rule (planners.GRASP_CHOICES; the experts' own: planners.DEFAULT_GRASP_CHOICE)
+    grasp_choice: str = DEFAULT_GRASP_CHOICE
     # DAgger (genh2r-dagger): who drives the episodes instead of the expert (a picklable spec with
     # ``make(env)``, see ``EpisodeDriver``), and the round number recorded in ``dagger_round``
     driver: object | None = None
@@ -117,7 +119,7 @@ class GenerateConfig:
             object.__setattr__(self, "act_by_label", self.planner != "scripted")
         if self.label_reach is None:
             labelled = self.act_by_label or self.labels == "replan"
-            object.__setattr__(self, "label_reach", "straight" if labelled else "path")
+            object.__setattr__(self, "label_reach", DEFAULT_LABEL_REACH if labelled else "path")
 
     def validate(self) -> None:
         """Every option is checked before any work starts."""
@@ -266,9 +268,9 @@ def run_episode(
     dagger_round: int = 0,
     label_lead: int = 1,
     object_source: str | None = None,
-    label_reach: str = "straight",
+    label_reach: str = DEFAULT_LABEL_REACH,
     act_by_label: bool = True,
-    grasp_choice: str = "nearest",
+    grasp_choice: str = DEFAULT_GRASP_CHOICE,
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
     (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back). With
@@ -772,16 +774,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument(
         "--label-reach",
         default=None,
-        help="the state-based label's reach: straight (default: a bounded straight step toward the grasp's "
-        "stand-off, which the wrist cloud shows) | clear (that step turned smoothly around the hand) | along "
-        "(the straight step turning in proportion to it, across the whole approach) | path (along the "
-        "optimised joint path, version 4's)",
+        help="the state-based label's reach: along (the default since experts version 7: a bounded straight "
+        "step toward the grasp's stand-off, which the wrist cloud shows, turning in proportion to it across "
+        "the whole approach) | straight (that step with the whole turn at once: versions 5-6) | clear (the "
+        "straight step turned smoothly around the hand) | path (along the optimised joint path, version 4's)",
     )
     p.add_argument(
         "--grasp-choice",
-        default="nearest",
-        help="the planners' grasp rule: nearest (the experts' own) | steady (by the stand-off, turn and "
-        "approach side weighed, so the target rarely switches between neighbouring states)",
+        default=DEFAULT_GRASP_CHOICE,
+        help="the planners' grasp rule: steady (the default since experts version 7: by the stand-off, turn "
+        "and approach side weighed, so the target rarely switches between neighbouring states) | nearest "
+        "(versions 1-6: nearly by position) | steady_wide | away (planners.GRASP_CHOICES)",
     )
     p.add_argument(
         "--act-by-label",

@@ -41,6 +41,7 @@ from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
 from ..sim.agent import READY_QPOS
 from ..sim.rules import GOAL_CENTER
+from . import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
 from .ik import ArmIK
 from .optimizer import Obstacle, RobotPoints, clearance, mesh_obstacle, optimize_path, resample_path
 
@@ -67,10 +68,11 @@ STRAIGHT_REACH = ("straight", "clear", "along")  # the reach labels that step in
 # reach step heads for: a straight step toward the nearest stand-off keeps it the nearest while the object
 # is still, so the choice does not switch between neighbouring states; docs/results_dagger.md, section 16)
 GRASP_SCORES = ("grasp", "standoff")
-# named grasp rules (PlannerConfig fields), the recipe field ``grasp_choice``: "nearest", the experts' since
-# version 1 (by the grasp pose, nearly by position, any candidate approaching from the robot's side);
-# "steady", chosen so that the target grasp rarely changes between consecutive reach steps (21.5 -> 11.4 %
-# on simple_train 9000-9023, the expert's S the same 19 of 24; docs/results_dagger.md, section 16)
+# named grasp rules (PlannerConfig fields), the recipe field ``grasp_choice``: "nearest", the experts' from
+# version 1 to 6 (by the grasp pose, nearly by position, any candidate approaching from the robot's side);
+# "steady", the experts' since version 7, chosen so that the target grasp rarely changes between
+# consecutive reach steps (21.5 -> 11.4 % on simple_train 9000-9023, the expert's S the same 19 of 24;
+# docs/results_dagger.md, section 16)
 _STEADY = {
     "grasp_score": "standoff",
     "grasp_turn_weight": 1.0,
@@ -108,21 +110,23 @@ class PlannerConfig:
     kind: str = "landmark"
     period: int = 5  # control steps between replans (0.65 s), landmark only
     standoff: float = 0.1  # pre-grasp distance behind the grasp along the approach axis, metres
-    # metres a radian of turn weighs against distance when the nearest candidate grasp is chosen: at 0.1 the
-    # choice is nearly by position, so neighbouring states can aim for grasps that differ by tens of
-    # degrees (the target changes at 21.5 % of consecutive reach steps: docs/results_dagger.md, section 15)
-    grasp_turn_weight: float = 0.1
-    grasp_score: str = "grasp"  # GRASP_SCORES: the nearest grasp by its grasp pose or by its stand-off
-    # a candidate approaches from the robot's side: the cosine between its approach axis and the direction
-    # from the robot's base to it is above ``side_min``; ``side_weight`` metres per unit of (1 - cosine) are
-    # added to its distance, so a grasp turning away from the robot loses to a neighbour before the cut
-    # drops it (the cut alone was the largest cause of target switches: docs/results_dagger.md, section 16)
-    side_min: float = 0.2
-    side_weight: float = 0.0
-    # metres per unit of (1 - the cosine between a candidate's approach axis and the object-to-palm
-    # direction) added to its distance: a preference for coming in from the side opposite the hand
-    # (``away_from_hand``); 0: none, the experts' since version 1
-    away_weight: float = 0.0
+    # the grasp rule's fields default to DEFAULT_GRASP_CHOICE's (GRASP_CHOICES names the others).
+    # grasp_turn_weight: metres a radian of turn weighs against distance when the nearest candidate grasp
+    # is chosen (at the nearest rule's 0.1 the choice is nearly by position, so neighbouring states can aim
+    # for grasps that differ by tens of degrees: docs/results_dagger.md, section 15).
+    # grasp_score: GRASP_SCORES, the nearest grasp by its grasp pose or by its stand-off.
+    # side_min, side_weight: a candidate approaches from the robot's side: the cosine between its approach
+    # axis and the direction from the robot's base to it is above ``side_min``; ``side_weight`` metres per
+    # unit of (1 - cosine) are added to its distance, so a grasp turning away from the robot loses to a
+    # neighbour before the cut drops it (the cut alone was the largest cause of target switches: section 16).
+    # away_weight: metres per unit of (1 - the cosine between a candidate's approach axis and the
+    # object-to-palm direction) added to its distance, a preference for coming in from the side opposite
+    # the hand (``away_from_hand``); 0: none.
+    grasp_turn_weight: float = GRASP_CHOICES[DEFAULT_GRASP_CHOICE]["grasp_turn_weight"]
+    grasp_score: str = GRASP_CHOICES[DEFAULT_GRASP_CHOICE]["grasp_score"]
+    side_min: float = GRASP_CHOICES[DEFAULT_GRASP_CHOICE]["side_min"]
+    side_weight: float = GRASP_CHOICES[DEFAULT_GRASP_CHOICE]["side_weight"]
+    away_weight: float = GRASP_CHOICES[DEFAULT_GRASP_CHOICE]["away_weight"]
     limit_margin: float = 0.2  # radians an IK solution keeps from every joint limit
     # metres the arm keeps from the person's hand at the stand-off and (less the fingers) at the grasp;
     # 0: not checked
@@ -145,7 +149,7 @@ class PlannerConfig:
     # just after a replan); 2 is about the step the planning expert executes, whose plan runs ahead of the
     # arm (its commands are twice a fresh first step: docs/results_dagger.md, section 5)
     label_lead: int = 1
-    label_reach: str = "straight"  # LABEL_REACH; "path": version 4's labels
+    label_reach: str = DEFAULT_LABEL_REACH  # LABEL_REACH; "straight": versions 5-6; "path": version 4
     straight_step: float = 0.03  # metres a straight reach label commands (the lead-2 labels' median)
     # label_reach "clear": within ``clear_radius`` of the hand the straight step loses its component
     # toward the hand and gains up to ``clear_push`` away from it, both growing smoothly as (1 - d / r)^2

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..constants import ENV_ID
+from ..demos import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
 from ..demos.planners import (
     GRASP_CHOICES,
     GRASP_SCORES,
@@ -167,9 +168,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     )
     ap.add_argument(
         "--label-reach",
-        default="straight",
+        default=DEFAULT_LABEL_REACH,
         choices=LABEL_REACH,
-        help="the reach label: straight (the version-5 experts'), clear, or along the path",
+        help="the reach label: along (the experts' since version 7), straight (versions 5-6), clear, or path",
     )
     ap.add_argument(
         "--guard-step",
@@ -187,7 +188,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     )
     ap.add_argument(
         "--grasp-choice",
-        default="nearest",
+        default=DEFAULT_GRASP_CHOICE,
         choices=list(GRASP_CHOICES),
         help="the named grasp rule (planners.GRASP_CHOICES); the five flags below replace its fields",
     )
