@@ -264,11 +264,15 @@ def test_a_driven_round_labels_every_frame_with_the_expert_and_is_deterministic(
 def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     """Round 0 (expert), one driven round, each trained with lerobot-train and evaluated with lerobot-eval
     (real processes); run again, nothing is redone; a changed recipe is refused."""
-    too_few = DaggerRecipe(expert_scenes=2, train=TrainSettings(batch_size=4, first_steps=2, num_workers=0))
+    # the version-6 expert (straight labels, nearest grasps) fails on scenes 0 and 1; version 7's takes one
+    v6 = {"label_reach": "straight", "grasp_choice": "nearest"}
+    too_few = DaggerRecipe(
+        expert_scenes=2, train=TrainSettings(batch_size=4, first_steps=2, num_workers=0), **v6
+    )
     with pytest.raises(
         RuntimeError, match=r"no episode to train on: .* simple_train scenes 0-1 .* expert_scenes"
     ):
-        DaggerRun(too_few, tmp_path / "few").run()  # the expert (versions 5 and 6) fails on scenes 0 and 1
+        DaggerRun(too_few, tmp_path / "few").run()
     recipe = DaggerRecipe(
         expert_scenes=3,
         rounds=(DaggerRound(scenes=1, beta=0.5, steps=2),),

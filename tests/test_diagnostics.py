@@ -197,6 +197,25 @@ def test_grasp_switches_ask_why_at_each_switch_and_count_the_causes():
     assert counts == {c: int(c == "off_side") for c in SWITCH_CAUSES}
 
 
+def test_the_memoryless_probe_counts_its_failures_by_the_phase_they_ended_in():
+    from genh2r_plugin.diagnostics.memoryless import failures_by_phase
+
+    episodes = [
+        {"outcome": "success", "final_phase": "post_grasp"},
+        {"outcome": "hand_contact", "final_phase": "insert"},
+        {"outcome": "hand_contact", "final_phase": "insert"},
+        {"outcome": "hand_contact", "final_phase": "reach"},
+        {"outcome": "drop", "final_phase": "post_grasp"},
+        {"outcome": "timeout"},  # a record made before final_phase existed
+    ]
+    assert failures_by_phase(episodes) == {
+        "drop/post_grasp": 1,
+        "hand_contact/insert": 2,
+        "hand_contact/reach": 1,
+        "timeout/?": 1,
+    }
+
+
 def test_the_memoryless_probe_refuses_a_negative_guard_clearance():
     with pytest.raises(SystemExit, match=r"--step-clearance must be >= 0 metres .* got -0\.01"):
         main(["memoryless", "--scenes", "0", "1", "--step-clearance", "-0.01"])

@@ -17,7 +17,7 @@ from genh2r_plugin.scenes.trajectories import object_pose_at
 from genh2r_plugin.sim.rules import Outcome
 
 # version 4's planning expert (it follows its optimised plan; its labels step along the path): the tests of
-# the plan, the replanning and the path labels name it; the default is the reactive expert (versions 5 and 6)
+# the plan, the replanning and the path labels name it; the default is the reactive expert (versions 5 to 7)
 PLANNING = {"act_by_label": False, "label_reach": "path"}
 
 
@@ -310,6 +310,27 @@ def test_an_along_reach_label_turns_in_proportion_to_its_step(simple_env):
     near = make_pose(axis_angle_to_matrix(np.array([0.0, 0.0, 0.2])), [0.0, 0.0, 0.02])
     within = bounded_action(tcp, near, 1.0, max_pos=0.03, turn_with_step=True)
     np.testing.assert_allclose(within, bounded_action(tcp, near, 1.0, max_pos=0.03))
+
+
+def test_an_axis_insert_label_comes_onto_the_approach_axis_as_it_goes_in(simple_env):
+    """``insert_path="axis"``: an insert label heads for the approach axis one insert step deeper than the
+    TCP (so a TCP 1 cm off the axis comes onto it as it goes in), and for the grasp once that is past it;
+    ``"straight"`` heads for the grasp itself."""
+    from genh2r_plugin.demos.planners import INSERT_STEP
+    from genh2r_plugin.geometry import axis_angle_to_matrix
+
+    simple_env.reset(options={"scene_index": 0})
+    grasp = make_pose(axis_angle_to_matrix(np.array([0.3, -0.2, 0.5])), [0.5, 0.1, 0.3])
+    off_axis = grasp @ make_pose(axis_angle_to_matrix(np.array([0.0, 0.1, 0.0])), [0.01, 0.0, -0.08])
+    axis = HandoverPlanner(simple_env, PlannerConfig("landmark", insert_path="axis"))
+    deeper = grasp @ make_pose(translation=[0.0, 0.0, -0.08 + INSERT_STEP])
+    np.testing.assert_allclose(axis._insert_target(off_axis, grasp), deeper, atol=1e-9)
+    near = grasp @ make_pose(translation=[0.005, 0.0, -0.02])
+    np.testing.assert_allclose(axis._insert_target(near, grasp), grasp, atol=1e-9)
+    straight = HandoverPlanner(simple_env, PlannerConfig("landmark"))
+    np.testing.assert_allclose(straight._insert_target(off_axis, grasp), grasp)
+    with pytest.raises(ValueError, match=r"unknown insert_path 'curved'; allowed: \['straight', 'axis'\]"):
+        PlannerConfig("landmark", insert_path="curved")
 
 
 def test_passed_over_names_why_a_grasp_is_no_longer_the_labels_choice(simple_env):

@@ -26,6 +26,7 @@ from ..demos import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
 from ..demos.planners import (
     GRASP_CHOICES,
     GRASP_SCORES,
+    INSERT_PATHS,
     LABEL_REACH,
     PLANNERS,
     SWITCH_CAUSES,
@@ -123,8 +124,20 @@ def run_episode(env, scene: int, cfg: PlannerConfig) -> dict:
         "outcome": Outcome(int(info["outcome"])).label,
         "time": float(info["outcome_time"]),
         "label_phases": phases,
+        # the phase the episode ended in (reach, insert or post_grasp): where a hand contact happened
+        "final_phase": expert.phase,
         "grasp_switches": switches.summary(),
     }
+
+
+def failures_by_phase(episodes: list[dict]) -> dict[str, int]:
+    """The failed episodes counted by outcome and the phase they ended in, e.g. ``hand_contact/insert``."""
+    counts: dict[str, int] = {}
+    for e in episodes:
+        if e["outcome"] != Outcome.SUCCESS.label:
+            key = f"{e['outcome']}/{e.get('final_phase', '?')}"
+            counts[key] = counts.get(key, 0) + 1
+    return dict(sorted(counts.items()))
 
 
 def switch_summary(episodes: list[dict]) -> dict:
@@ -218,6 +231,12 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         help="metres per unit of (1 - the cosine between a candidate's approach axis and the object-to-palm "
         "direction) added to its distance: come in from the side opposite the hand (PlannerConfig)",
     )
+    ap.add_argument(
+        "--insert-path",
+        default="straight",
+        choices=INSERT_PATHS,
+        help="the insert label: straight at the grasp (the experts') or onto its approach axis as it goes in",
+    )
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/memoryless.json"))
 
 
@@ -247,6 +266,7 @@ def run(a: argparse.Namespace) -> dict:
         label_reach=a.label_reach,
         guard_step=a.guard_step,
         step_clearance=a.step_clearance,
+        insert_path=a.insert_path,
         **grasp_rule(a),
     )
     torch.set_num_threads(1)
@@ -256,6 +276,10 @@ def run(a: argparse.Namespace) -> dict:
     env.close()
     metrics = compute_metrics([EpisodeResult(e["outcome"], e["time"]) for e in episodes])
     print(metrics.summary())
+    print(
+        "failures by the phase they ended in: "
+        + ", ".join(f"{k} {n}" for k, n in failures_by_phase(episodes).items())
+    )
     switches = switch_summary(episodes)
     print(
         f"reach labels: the target grasp changed {switches['switches']} times in "
@@ -279,9 +303,11 @@ def run(a: argparse.Namespace) -> dict:
         "label_reach": a.label_reach,
         "guard_step": a.guard_step,
         "step_clearance": a.step_clearance,
+        "insert_path": a.insert_path,
         "grasp_choice": a.grasp_choice,
         **grasp_rule(a),
         "metrics": metrics.to_dict(),
+        "failures_by_phase": failures_by_phase(episodes),
         "grasp_switches": switches,
         "episodes": episodes,
     }
