@@ -312,27 +312,6 @@ def test_an_along_reach_label_turns_in_proportion_to_its_step(simple_env):
     np.testing.assert_allclose(within, bounded_action(tcp, near, 1.0, max_pos=0.03))
 
 
-def test_an_axis_insert_label_comes_onto_the_approach_axis_as_it_goes_in(simple_env):
-    """``insert_path="axis"``: an insert label heads for the approach axis one insert step deeper than the
-    TCP (so a TCP 1 cm off the axis comes onto it as it goes in), and for the grasp once that is past it;
-    ``"straight"`` heads for the grasp itself."""
-    from genh2r_plugin.demos.planners import INSERT_STEP
-    from genh2r_plugin.geometry import axis_angle_to_matrix
-
-    simple_env.reset(options={"scene_index": 0})
-    grasp = make_pose(axis_angle_to_matrix(np.array([0.3, -0.2, 0.5])), [0.5, 0.1, 0.3])
-    off_axis = grasp @ make_pose(axis_angle_to_matrix(np.array([0.0, 0.1, 0.0])), [0.01, 0.0, -0.08])
-    axis = HandoverPlanner(simple_env, PlannerConfig("landmark", insert_path="axis"))
-    deeper = grasp @ make_pose(translation=[0.0, 0.0, -0.08 + INSERT_STEP])
-    np.testing.assert_allclose(axis._insert_target(off_axis, grasp), deeper, atol=1e-9)
-    near = grasp @ make_pose(translation=[0.005, 0.0, -0.02])
-    np.testing.assert_allclose(axis._insert_target(near, grasp), grasp, atol=1e-9)
-    straight = HandoverPlanner(simple_env, PlannerConfig("landmark"))
-    np.testing.assert_allclose(straight._insert_target(off_axis, grasp), grasp)
-    with pytest.raises(ValueError, match=r"unknown insert_path 'curved'; allowed: \['straight', 'axis'\]"):
-        PlannerConfig("landmark", insert_path="curved")
-
-
 def test_passed_over_names_why_a_grasp_is_no_longer_the_labels_choice(simple_env):
     """``HandoverPlanner.passed_over``: the label's own grasp is still valid (it only ranks, "scores_worse"
     where another is chosen); turned to approach from beyond the robot's side it is "off_side"; moved out

@@ -63,11 +63,6 @@ ENDPOINTS = ("forecast", "true", "none")
 # label turns by the 30 degree bound while the step is still 3 cm of 40 and a policy hardly turns at all:
 # docs/results_dagger.md, section 18)
 LABEL_REACH = ("path", "straight", "clear", "along")
-# how the state-based label inserts from the corridor into the grasp: "straight", a bounded step straight at
-# the grasp pose (the experts' since version 5); "axis", a bounded step to the approach axis one insert step
-# deeper, so a TCP that entered the corridor off the axis comes onto it while it goes in, instead of cutting
-# diagonally across the region the open fingers sweep beside the person's hand
-INSERT_PATHS = ("straight", "axis")
 STRAIGHT_REACH = ("straight", "clear", "along")  # the reach labels that step in the TCP's space
 # where the nearest candidate grasp is measured from the TCP: its grasp pose, or its stand-off (the pose a
 # reach step heads for: a straight step toward the nearest stand-off keeps it the nearest while the object
@@ -148,7 +143,6 @@ class PlannerConfig:
     # the state-based label's insertion corridor: (lateral metres, metres past the stand-off, radians) a
     # TCP may be off a grasp's approach axis and still insert, as ``act`` does from 2 cm of the stand-off
     insert_corridor: tuple[float, float, float] = (0.02, 0.02, 0.3)
-    insert_path: str = "straight"  # INSERT_PATHS
     # where no grasp is reachable from the state, the label steps this far toward the ready pose's TCP
     ready_step: float = 0.03
     # the waypoint of the fresh path that the reach label steps to: 1, its first (what ``act`` commands
@@ -183,8 +177,6 @@ class PlannerConfig:
             raise ValueError(f"unknown endpoints {self.endpoints!r}; allowed: {list(ENDPOINTS)}")
         if self.label_reach not in LABEL_REACH:
             raise ValueError(f"unknown label_reach {self.label_reach!r}; allowed: {list(LABEL_REACH)}")
-        if self.insert_path not in INSERT_PATHS:
-            raise ValueError(f"unknown insert_path {self.insert_path!r}; allowed: {list(INSERT_PATHS)}")
         if self.label_lead < 1:
             raise ValueError(f"label_lead must be >= 1 (the first waypoint is 1), got {self.label_lead}")
         if self.grasp_score not in GRASP_SCORES:
@@ -637,9 +629,8 @@ class HandoverPlanner:
             grasp_in_object, at_grasp = inside
             if at_grasp:
                 return ExpertLabel(self.cfg.post_grasp.action(tcp, 0), "close", grasp_in_object)
-            action = bounded_action(
-                tcp, self._insert_target(tcp, obj_now @ grasp_in_object), 1.0, max_pos=INSERT_STEP
-            )
+            grasp = obj_now @ grasp_in_object
+            action = bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
             return ExpertLabel(action, "insert", grasp_in_object)
         q_now = self._joints()
         found = self._fallback_choice(q_now, tcp)
@@ -669,14 +660,6 @@ class HandoverPlanner:
         lead = min(self.cfg.label_lead, len(waypoints)) - 1
         target = self.ik.fk(waypoints[lead]) if waypoints else pre
         return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object, found.stage)
-
-    def _insert_target(self, tcp: np.ndarray, grasp: np.ndarray) -> np.ndarray:
-        """Where an insert label steps toward (``insert_path``): the grasp itself, or the point of its
-        approach axis one insert step deeper than the TCP (the grasp once that is past it)."""
-        if self.cfg.insert_path == "straight":
-            return grasp
-        depth = float((np.linalg.inv(grasp) @ tcp)[2, 3])  # < 0: behind the grasp along its approach axis
-        return grasp @ make_pose(translation=[0.0, 0.0, min(depth + INSERT_STEP, 0.0)])
 
     def _stepped_joints(self, tcp: np.ndarray, action: np.ndarray, q_now: np.ndarray) -> np.ndarray | None:
         """The arm's joints once ``action`` is taken from ``tcp`` (IK seeded here; None where it fails)."""

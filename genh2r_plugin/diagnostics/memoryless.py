@@ -26,7 +26,6 @@ from ..demos import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
 from ..demos.planners import (
     GRASP_CHOICES,
     GRASP_SCORES,
-    INSERT_PATHS,
     LABEL_REACH,
     PLANNERS,
     SWITCH_CAUSES,
@@ -231,12 +230,6 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         help="metres per unit of (1 - the cosine between a candidate's approach axis and the object-to-palm "
         "direction) added to its distance: come in from the side opposite the hand (PlannerConfig)",
     )
-    ap.add_argument(
-        "--insert-path",
-        default="straight",
-        choices=INSERT_PATHS,
-        help="the insert label: straight at the grasp (the experts') or onto its approach axis as it goes in",
-    )
     ap.add_argument("--out", type=Path, default=Path("outputs/diagnose/memoryless.json"))
 
 
@@ -266,7 +259,6 @@ def run(a: argparse.Namespace) -> dict:
         label_reach=a.label_reach,
         guard_step=a.guard_step,
         step_clearance=a.step_clearance,
-        insert_path=a.insert_path,
         **grasp_rule(a),
     )
     torch.set_num_threads(1)
@@ -303,7 +295,6 @@ def run(a: argparse.Namespace) -> dict:
         "label_reach": a.label_reach,
         "guard_step": a.guard_step,
         "step_clearance": a.step_clearance,
-        "insert_path": a.insert_path,
         "grasp_choice": a.grasp_choice,
         **grasp_rule(a),
         "metrics": metrics.to_dict(),
