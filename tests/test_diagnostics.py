@@ -198,22 +198,32 @@ def test_grasp_switches_ask_why_at_each_switch_and_count_the_causes():
 
 
 def test_the_memoryless_probe_counts_its_failures_by_the_phase_they_ended_in():
-    from genh2r_plugin.diagnostics.memoryless import failures_by_phase
+    from genh2r_plugin.diagnostics.memoryless import failures_by_phase, post_grasp_stage
+    from genh2r_plugin.post_grasp import PostGrasp
 
     episodes = [
-        {"outcome": "success", "final_phase": "post_grasp"},
+        {"outcome": "success", "final_phase": "post_grasp", "post_grasp_stage": "carry"},
         {"outcome": "hand_contact", "final_phase": "insert"},
         {"outcome": "hand_contact", "final_phase": "insert"},
         {"outcome": "hand_contact", "final_phase": "reach"},
-        {"outcome": "drop", "final_phase": "post_grasp"},
+        {"outcome": "drop", "final_phase": "post_grasp", "post_grasp_stage": "retreat"},
         {"outcome": "timeout"},  # a record made before final_phase existed
     ]
     assert failures_by_phase(episodes) == {
-        "drop/post_grasp": 1,
+        "drop/post_grasp:retreat": 1,
         "hand_contact/insert": 2,
         "hand_contact/reach": 1,
         "timeout/?": 1,
     }
+    script = PostGrasp(close_steps=4, retreat_steps=3)
+    assert [post_grasp_stage(script, k) for k in (0, 3, 4, 6, 7, 40)] == [
+        "close",
+        "close",
+        "retreat",
+        "retreat",
+        "carry",
+        "carry",
+    ]
 
 
 def test_the_memoryless_probe_refuses_a_negative_guard_clearance():

@@ -34,6 +34,7 @@ from ..demos.planners import (
     grasp_choice_fields,
 )
 from ..geometry import make_pose, matrix_to_axis_angle
+from ..post_grasp import PostGrasp
 from ..sim.metrics import EpisodeResult, compute_metrics
 from ..sim.rules import Outcome
 
@@ -125,16 +126,28 @@ def run_episode(env, scene: int, cfg: PlannerConfig) -> dict:
         "label_phases": phases,
         # the phase the episode ended in (reach, insert or post_grasp): where a hand contact happened
         "final_phase": expert.phase,
+        "post_grasp_stage": post_grasp_stage(cfg.post_grasp, expert.counter - 1)
+        if expert.phase == "post_grasp"
+        else None,
         "grasp_switches": switches.summary(),
     }
 
 
+def post_grasp_stage(script: PostGrasp, k: int) -> str:
+    """Which part of the post-grasp script its ``k``-th step (from 0) is: close, retreat or carry."""
+    if k < script.close_steps:
+        return "close"
+    return "retreat" if k < script.close_steps + script.retreat_steps else "carry"
+
+
 def failures_by_phase(episodes: list[dict]) -> dict[str, int]:
-    """The failed episodes counted by outcome and the phase they ended in, e.g. ``hand_contact/insert``."""
+    """The failed episodes counted by outcome and the phase they ended in, e.g. ``hand_contact/insert`` or
+    ``drop/post_grasp:carry``."""
     counts: dict[str, int] = {}
     for e in episodes:
         if e["outcome"] != Outcome.SUCCESS.label:
-            key = f"{e['outcome']}/{e.get('final_phase', '?')}"
+            stage = e.get("post_grasp_stage")
+            key = f"{e['outcome']}/{e.get('final_phase', '?')}" + (f":{stage}" if stage else "")
             counts[key] = counts.get(key, 0) + 1
     return dict(sorted(counts.items()))
 
