@@ -407,6 +407,36 @@ def test_the_guard_with_guard_step_checks_where_the_step_takes_the_arm(simple_en
     assert (tcp[:3, :3] @ back[:3])[2] == pytest.approx(expert.cfg.back_away, abs=1e-3)
 
 
+def test_the_carry_guard_backs_away_from_the_hand_with_the_gripper_closed(simple_env):
+    """``carry_guard``: in the carry (after the close and the retreat) a step whose arm would come within the
+    clearance of the hand becomes the guard's back-away, gripper closed; a clear step is the script's."""
+    from genh2r_plugin.post_grasp import GRIPPER_CLOSE
+
+    class Hand:  # every robot point at ``d`` metres from the hand, its outward normal up
+        def __init__(self, d):
+            self.d = d
+
+        def distance_and_gradient(self, pts, cutoff):
+            return np.full(len(pts), self.d), np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+
+    simple_env.reset(options={"scene_index": 0})
+    tcp = simple_env.unwrapped.tcp_world_pose(0)
+    actions = {}
+    for guarded, d in ((True, 0.01), (True, 1.0), (False, 0.01)):
+        expert = HandoverPlanner(simple_env, PlannerConfig("landmark", carry_guard=guarded))
+        script = expert.cfg.post_grasp
+        expert.phase, expert.counter = "post_grasp", script.close_steps + script.retreat_steps
+        expert.hand_center = None
+        expert._hand_next_step = lambda d=d: Hand(d)
+        actions[guarded, d] = expert.act()
+    carry = script.action(tcp, script.close_steps + script.retreat_steps)
+    np.testing.assert_allclose(actions[True, 1.0], carry)
+    np.testing.assert_allclose(actions[False, 0.01], carry)
+    back = actions[True, 0.01]
+    assert back[6] == GRIPPER_CLOSE
+    assert (tcp[:3, :3] @ back[:3])[2] == pytest.approx(expert.cfg.back_away, abs=1e-3)  # up, off the hand
+
+
 def test_a_planner_acting_by_label_executes_its_state_based_label(simple_env):
     """``act_by_label``: each step before the close the action is the label of the state (computed by
     the planner, or handed in), and the planner's phase and grasp follow the label's."""

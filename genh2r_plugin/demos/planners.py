@@ -35,7 +35,7 @@ import numpy as np
 
 from ..constants import CONTROL_DT
 from ..geometry import axis_angle_to_matrix, bounded_action, make_pose
-from ..post_grasp import PostGrasp
+from ..post_grasp import GRIPPER_CLOSE, PostGrasp
 from ..scenes.hand import hand_mesh, scene_grasps
 from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
@@ -161,6 +161,10 @@ class PlannerConfig:
     # close, back out 9 cm, carry to the goal at 5 cm a step (the policy's script carries at 3): a third of
     # the version-3 landmark expert's t0 timeouts were still carrying at 13 s (docs/expert_table.md)
     post_grasp: PostGrasp = PostGrasp(goal=tuple(map(float, GOAL_CENTER)), carry_step=0.05, retreat_step=0.03)
+    # the carry (after the close and the retreat) checks the arm where each step would take it against the
+    # hand, as the reach's guard does, and backs away from the hand instead, gripper closed; False: the
+    # script alone, whose detour checks only the TCP's way against the hand's centre seen at the grasp
+    carry_guard: bool = False
     # where no grasp is reachable and hand-clear for the planned pose, try as the label does: seeded also
     # from the ready pose, then the object's pose now, then a quarter of the joint-limit margin (on t0_val
     # 0-23: S 12 -> 18 of 24, hand contact 8 -> 2; scripts/expert_variants.py)
@@ -760,7 +764,14 @@ class HandoverPlanner:
             else:
                 return bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
         self.counter += 1
-        return self.cfg.post_grasp.action(tcp, self.counter - 1, self.hand_center)
+        action = self.cfg.post_grasp.action(tcp, self.counter - 1, self.hand_center)
+        script = self.cfg.post_grasp
+        if self.cfg.carry_guard and self.counter - 1 >= script.close_steps + script.retreat_steps:
+            guard = self._guard_action(tcp, self._stepped_joints(tcp, action, self._joints()))
+            if guard is not None:
+                guard[6] = GRIPPER_CLOSE
+                return guard
+        return action
 
     def hand_center_now(self) -> np.ndarray:
         """The centre of the person's hand now (world; privileged: the policy uses the hand points it saw)."""
