@@ -36,12 +36,19 @@ class PostGrasp:
     detour_radius: float = 0.15
     retreat_step: float | None = None  # metres per retreat step; None: carry_step (the policy's script)
 
+    def stage(self, k: int) -> str:
+        """Which part of the script its ``k``-th step (from 0) is: "close", "retreat" or "carry"."""
+        if k < self.close_steps:
+            return "close"
+        return "retreat" if k < self.close_steps + self.retreat_steps else "carry"
+
     def action(self, tcp_pose: np.ndarray, k: int, hand_center: np.ndarray | None = None) -> np.ndarray:
         """The 7D action for the ``k``-th control step (from 0) after the grasp was reached; ``hand_center``:
         where the person's hand was seen at the grasp (world frame), if it was."""
-        if k < self.close_steps:
+        stage = self.stage(k)
+        if stage == "close":
             return np.array([0, 0, 0, 0, 0, 0, GRIPPER_CLOSE], np.float32)
-        if k < self.close_steps + self.retreat_steps:
+        if stage == "retreat":
             back = self.carry_step if self.retreat_step is None else self.retreat_step
             return np.array([0, 0, -back, 0, 0, 0, GRIPPER_CLOSE], np.float32)
         target, sideways = np.asarray(self.goal, float), None

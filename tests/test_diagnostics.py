@@ -198,7 +198,7 @@ def test_grasp_switches_ask_why_at_each_switch_and_count_the_causes():
 
 
 def test_the_memoryless_probe_counts_its_failures_by_the_phase_they_ended_in():
-    from genh2r_plugin.diagnostics.memoryless import failures_by_phase, post_grasp_stage
+    from genh2r_plugin.diagnostics.memoryless import failures_by_phase
     from genh2r_plugin.post_grasp import PostGrasp
 
     episodes = [
@@ -216,7 +216,7 @@ def test_the_memoryless_probe_counts_its_failures_by_the_phase_they_ended_in():
         "timeout/?": 1,
     }
     script = PostGrasp(close_steps=4, retreat_steps=3)
-    assert [post_grasp_stage(script, k) for k in (0, 3, 4, 6, 7, 40)] == [
+    assert [script.stage(k) for k in (0, 3, 4, 6, 7, 40)] == [
         "close",
         "close",
         "retreat",

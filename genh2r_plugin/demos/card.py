@@ -95,11 +95,9 @@ def card_kwargs(config: dict, report: dict) -> dict:
         cmd += " --labels replan" + (f" --label-lead {lead}" if lead != 1 else "")
     if replan or acts:  # a label is computed: its reach, always named (the default changed in version 5)
         cmd += f" --label-reach {reach}"
-    if config.get("planner") != "scripted":
-        cmd += " --act-by-label" if acts else " --no-act-by-label"
     choice = config.get("grasp_choice", "nearest")  # a dataset made before grasp_choice existed: nearest
     if config.get("planner") != "scripted":  # its grasp rule, always named (the default changed in version 7)
-        cmd += f" --grasp-choice {choice}"
+        cmd += (" --act-by-label" if acts else " --no-act-by-label") + f" --grasp-choice {choice}"
     step = {
         "straight": "stepping straight toward the grasp's stand-off (`--label-reach straight`)",
         "clear": "stepping straight toward the grasp's stand-off, deflected smoothly around the person's "

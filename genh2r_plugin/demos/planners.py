@@ -765,8 +765,7 @@ class HandoverPlanner:
                 return bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
         self.counter += 1
         action = self.cfg.post_grasp.action(tcp, self.counter - 1, self.hand_center)
-        script = self.cfg.post_grasp
-        if self.cfg.carry_guard and self.counter - 1 >= script.close_steps + script.retreat_steps:
+        if self.cfg.carry_guard and self.cfg.post_grasp.stage(self.counter - 1) == "carry":
             guard = self._guard_action(tcp, self._stepped_joints(tcp, action, self._joints()))
             if guard is not None:
                 guard[6] = GRIPPER_CLOSE

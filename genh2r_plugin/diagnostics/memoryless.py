@@ -34,7 +34,6 @@ from ..demos.planners import (
     grasp_choice_fields,
 )
 from ..geometry import make_pose, matrix_to_axis_angle
-from ..post_grasp import PostGrasp
 from ..sim.metrics import EpisodeResult, compute_metrics
 from ..sim.rules import Outcome
 
@@ -126,18 +125,11 @@ def run_episode(env, scene: int, cfg: PlannerConfig) -> dict:
         "label_phases": phases,
         # the phase the episode ended in (reach, insert or post_grasp): where a hand contact happened
         "final_phase": expert.phase,
-        "post_grasp_stage": post_grasp_stage(cfg.post_grasp, expert.counter - 1)
+        "post_grasp_stage": cfg.post_grasp.stage(expert.counter - 1)
         if expert.phase == "post_grasp"
         else None,
         "grasp_switches": switches.summary(),
     }
-
-
-def post_grasp_stage(script: PostGrasp, k: int) -> str:
-    """Which part of the post-grasp script its ``k``-th step (from 0) is: close, retreat or carry."""
-    if k < script.close_steps:
-        return "close"
-    return "retreat" if k < script.close_steps + script.retreat_steps else "carry"
 
 
 def failures_by_phase(episodes: list[dict]) -> dict[str, int]:
