@@ -55,6 +55,7 @@ ROUND0_FIELDS = (
     "label_lead",
     "label_reach",
     "grasp_choice",
+    "carry_guard",
     "act_by_label",
 )
 # the rates of a genh2r_metrics.json that each curve point keeps
@@ -109,6 +110,8 @@ class DaggerRecipe:
     # by default (experts version 7: along, steady; a recipe written for versions 5-6 names straight, nearest)
     label_reach: str = DEFAULT_LABEL_REACH
     grasp_choice: str = DEFAULT_GRASP_CHOICE
+    # the expert's carry checks the arm against the hand (genh2r-generate --carry-guard; not the default)
+    carry_guard: bool = False
     # round 0's expert executes its own labels (genh2r-generate --act-by-label, experts version 5): its
     # demonstrations are the labels the rounds give the learner's states, from one labeller; False: it
     # follows its plan (version 4)
@@ -182,8 +185,9 @@ class DaggerRecipe:
         from .demos.planners import GRASP_CHOICES, LABEL_REACH
         from .policies.genh2r.configuration_genh2r import GenH2RConfig
 
-        if not isinstance(self.act_by_label, bool):
-            raise ValueError(f"{path}: act_by_label must be true or false, got {self.act_by_label!r}")
+        for name in ("act_by_label", "carry_guard"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{path}: {name} must be true or false, got {getattr(self, name)!r}")
         if self.label_reach not in LABEL_REACH:
             raise ValueError(
                 f"{path}: label_reach must be one of {list(LABEL_REACH)}, got {self.label_reach!r}"
@@ -415,6 +419,7 @@ class DaggerRun:
             label_lead=r.label_lead,
             label_reach=r.label_reach,
             grasp_choice=r.grasp_choice,
+            carry_guard=r.carry_guard,
             act_by_label=r.act_by_label,  # one dataset, one recipe (a driven round's expert only labels)
             driver=driver,
             dagger_round=k,

@@ -59,6 +59,11 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="the grasp rule: steady (default) | nearest | steady_wide | away (genh2r-generate's option)",
     )
+    ap.add_argument(
+        "--carry-guard",
+        action="store_true",
+        help="the carry checks the arm against the hand (genh2r-generate's option; not the default)",
+    )
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--root", type=Path, default=None, help="default outputs/expert_table")
     ap.add_argument("--out", type=Path, default=None, help="default docs/expert_table.md")
@@ -103,6 +108,7 @@ def main(argv: list[str] | None = None) -> None:
             act_by_label=args.act_by_label,
             label_reach=args.label_reach,
             **({} if args.grasp_choice is None else {"grasp_choice": args.grasp_choice}),
+            carry_guard=args.carry_guard,
         )
         try:
             cfg.validate()
@@ -132,6 +138,8 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
     choice = config.get("grasp_choice", "nearest")  # a dataset made before grasp_choice existed: nearest
     if choice != DEFAULT_GRASP_CHOICE:  # the default grasp rule goes unnamed
         planner = f"{planner}, {choice} grasp choice"
+    if recorded_flag(config, "carry_guard"):
+        planner = f"{planner}, carry guard"
     if not attempts:
         return None
     m = compute_metrics([EpisodeResult(v["outcome"], v["time"]) for _, v in sorted(attempts.items())])

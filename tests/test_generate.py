@@ -111,6 +111,7 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
         (["--label-reach", "straight"], "--label-reach straight needs --labels replan"),
         (["--label-reach", "curved"], "unknown --label-reach 'curved'"),
         (["--grasp-choice", "sticky"], "unknown --grasp-choice 'sticky'"),
+        (["--carry-guard", None], "--carry-guard needs a planner"),  # None: a flag without a value
         (["--object-source", "no_such_folder"], "object_source='no_such_folder' is not a folder"),
     ],
 )
@@ -124,7 +125,7 @@ def test_bad_options_fail_before_any_work(tmp_path, capsys, args, message):
     }
     for flag, value in zip(args[::2], args[1::2]):
         base[flag] = value
-    argv = [x for kv in base.items() for x in kv]
+    argv = [x for kv in base.items() for x in kv if x is not None]
     from genh2r_plugin.demos.generate import main
 
     with pytest.raises(SystemExit) as exit_:
@@ -153,10 +154,27 @@ def test_the_card_gives_the_label_lead_and_the_users_mesh_folder():
     assert "--grasp-choice nearest" in text
     steady = card_kwargs({**config, "grasp_choice": "steady"}, {})["dataset_description"]
     assert "--grasp-choice steady" in steady and "rarely changes between neighbouring states" in steady
+    assert "--carry-guard" not in text  # an option: named only where it was on
+    guarded = card_kwargs({**config, "carry_guard": "True"}, {})["dataset_description"]
+    assert "--grasp-choice nearest --carry-guard" in guarded and "backs away, gripper closed" in guarded
     record = {"folder": "my", "meshes": 3, "skipped": [{"path": "my/x.obj", "reason": "empty file"}]}
     text = card_kwargs({**config, "object_source": "my", "object_source_record": record}, {})
     assert "--object-source my" in text["dataset_description"]
     assert "3 usable; 1 skipped: `my/x.obj` (empty file)" in text["dataset_description"]
+
+
+def test_every_option_of_a_run_reaches_the_episode_workers():
+    """A worker is sent ``run_episode``'s keyword arguments, all of them, from the run's config: an option
+    added to GenerateConfig and run_episode but not passed would silently run the default expert."""
+    import inspect
+
+    from genh2r_plugin.demos.generate import GenerateConfig, _episode_kwargs, run_episode
+
+    cfg = GenerateConfig("simple_train", "landmark", 2, Path("r"), "local/r", carry_guard=True, label_lead=2)
+    kwargs = _episode_kwargs(cfg, 7)
+    assert list(kwargs) == list(inspect.signature(run_episode).parameters)
+    assert (kwargs["index"], kwargs["carry_guard"], kwargs["label_lead"]) == (7, True, 2)
+    assert kwargs["grasp_choice"] == cfg.grasp_choice and kwargs["label_reach"] == "along"
 
 
 def test_scene_ranges_name_every_attempted_scene_once():

@@ -98,6 +98,9 @@ def card_kwargs(config: dict, report: dict) -> dict:
     choice = config.get("grasp_choice", "nearest")  # a dataset made before grasp_choice existed: nearest
     if config.get("planner") != "scripted":  # its grasp rule, always named (the default changed in version 7)
         cmd += (" --act-by-label" if acts else " --no-act-by-label") + f" --grasp-choice {choice}"
+    guarded = recorded_flag(config, "carry_guard")
+    if guarded:
+        cmd += " --carry-guard"
     step = {
         "straight": "stepping straight toward the grasp's stand-off (`--label-reach straight`)",
         "clear": "stepping straight toward the grasp's stand-off, deflected smoothly around the person's "
@@ -119,6 +122,11 @@ def card_kwargs(config: dict, report: dict) -> dict:
         labels += (
             "; the grasp aimed for is the nearest by its stand-off, turn and approach side weighed "
             "(`--grasp-choice steady`), so it rarely changes between neighbouring states"
+        )
+    if guarded:
+        labels += (
+            "; in the carry the expert checks its arm's next step against the person's hand and backs "
+            "away, gripper closed (`--carry-guard`)"
         )
     if acts and replan:
         labels += (

@@ -58,6 +58,7 @@ RECIPE_FIELDS = (
     "act_by_label",
     "object_source",
     "grasp_choice",
+    "carry_guard",
 )
 # What the ``action`` column holds: "plan", the action the expert executed from its current plan (the
 # paper's); "replan", the expert's state-based label (``HandoverPlanner.label``: planned afresh from the
@@ -107,6 +108,9 @@ class GenerateConfig:
     object_source: str | None = None
     # the planners' grasp rule (planners.GRASP_CHOICES; the experts' own: planners.DEFAULT_GRASP_CHOICE)
     grasp_choice: str = DEFAULT_GRASP_CHOICE
+    # the planners' carry checks the stepped arm against the hand and backs away, gripper closed
+    # (PlannerConfig.carry_guard; an option, not the experts' default)
+    carry_guard: bool = False
     # DAgger (genh2r-dagger): who drives the episodes instead of the expert (a picklable spec with
     # ``make(env)``, see ``EpisodeDriver``), and the round number recorded in ``dagger_round``
     driver: object | None = None
@@ -166,6 +170,8 @@ class GenerateConfig:
 
         if self.grasp_choice not in GRASP_CHOICES:
             raise ValueError(f"unknown --grasp-choice {self.grasp_choice!r}; allowed: {list(GRASP_CHOICES)}")
+        if self.carry_guard and self.planner == "scripted":
+            raise ValueError("--carry-guard needs a planner (destination, dense, landmark), not 'scripted'")
         if self.act_by_label and self.planner == "scripted":
             raise ValueError("--act-by-label needs a planner (destination, dense, landmark), not 'scripted'")
         if self.driver is not None and self.labels != "replan":
@@ -271,6 +277,7 @@ def run_episode(
     label_reach: str = DEFAULT_LABEL_REACH,
     act_by_label: bool = True,
     grasp_choice: str = DEFAULT_GRASP_CHOICE,
+    carry_guard: bool = False,
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
     (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back). With
@@ -312,6 +319,7 @@ def run_episode(
                 label_lead=label_lead,
                 label_reach=label_reach,
                 act_by_label=act_by_label,
+                carry_guard=carry_guard,
                 **grasp_choice_fields(grasp_choice),
             ),
         )
@@ -362,8 +370,8 @@ def run_episode(
     )
 
 
-def _run_episode_args(args: tuple) -> EpisodeRecord:
-    return run_episode(*args)
+def _run_episode_args(kwargs: dict) -> EpisodeRecord:
+    return run_episode(**kwargs)
 
 
 @contextlib.contextmanager
@@ -517,29 +525,32 @@ def _write_state(root: Path, state: dict) -> None:
     os.replace(tmp, sidecar(root) / STATE_FILE)  # atomic: never a half-written state
 
 
+def _episode_kwargs(cfg: GenerateConfig, index: int) -> dict:
+    """``run_episode``'s keyword arguments for one scene of this run (what a worker is sent)."""
+    return {
+        "split": cfg.split,
+        "index": index,
+        "planner": cfg.planner,
+        "camera": cfg.camera,
+        "num_points": cfg.num_points,
+        "dart": dart_for_scene(cfg, index),
+        "endpoints": cfg.endpoints,
+        "keep_failures": cfg.keep_failures,
+        "wrist_rgb": cfg.wrist_rgb,
+        "labels": cfg.labels,
+        "driver_spec": cfg.driver,
+        "dagger_round": cfg.dagger_round,
+        "label_lead": cfg.label_lead,
+        "object_source": cfg.object_source,
+        "label_reach": cfg.label_reach,
+        "act_by_label": cfg.act_by_label,
+        "grasp_choice": cfg.grasp_choice,
+        "carry_guard": cfg.carry_guard,
+    }
+
+
 def _episode_results(cfg: GenerateConfig, todo: list[int]):
-    args = [
-        (
-            cfg.split,
-            i,
-            cfg.planner,
-            cfg.camera,
-            cfg.num_points,
-            dart_for_scene(cfg, i),
-            cfg.endpoints,
-            cfg.keep_failures,
-            cfg.wrist_rgb,
-            cfg.labels,
-            cfg.driver,
-            cfg.dagger_round,
-            cfg.label_lead,
-            cfg.object_source,
-            cfg.label_reach,
-            cfg.act_by_label,
-            cfg.grasp_choice,
-        )
-        for i in todo
-    ]
+    args = [_episode_kwargs(cfg, i) for i in todo]
     if cfg.ray_address:
         import ray
 
@@ -550,7 +561,7 @@ def _episode_results(cfg: GenerateConfig, todo: list[int]):
             log_to_driver=False,
         )
         remote = ray.remote(num_cpus=1)(run_episode)
-        refs = [remote.remote(*a) for a in args]
+        refs = [remote.remote(**a) for a in args]
         try:
             for ref in refs:  # in scene order
                 yield ray.get(ref)
@@ -558,7 +569,7 @@ def _episode_results(cfg: GenerateConfig, todo: list[int]):
             ray.shutdown()
     elif cfg.workers == 1:
         for a in args:
-            yield run_episode(*a)
+            yield run_episode(**a)
     else:
         with one_thread_per_worker():
             pool = mp.get_context("spawn").Pool(cfg.workers)  # the workers start here
@@ -787,6 +798,13 @@ def main(argv: list[str] | None = None) -> None:
         "(versions 1-6: nearly by position) | steady_wide | away (planners.GRASP_CHOICES)",
     )
     p.add_argument(
+        "--carry-guard",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="in the carry (after the close and the retreat) the planner checks the stepped arm against the "
+        "person's hand and backs away, gripper closed (PlannerConfig.carry_guard; not the experts' default)",
+    )
+    p.add_argument(
         "--act-by-label",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -843,6 +861,7 @@ def main(argv: list[str] | None = None) -> None:
         act_by_label=a.act_by_label,
         object_source=a.object_source,
         grasp_choice=a.grasp_choice,
+        carry_guard=a.carry_guard,
     )
     try:
         cfg.validate()

@@ -204,6 +204,13 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         help="metres from where the hand will be at which the guard backs the arm away",
     )
     ap.add_argument(
+        "--carry-guard",
+        action=argparse.BooleanOptionalAction,
+        default=PlannerConfig.carry_guard,
+        help="in the carry the arm's next step is checked against the hand, backing away with the gripper "
+        "closed (PlannerConfig.carry_guard; genh2r-generate --carry-guard)",
+    )
+    ap.add_argument(
         "--grasp-choice",
         default=DEFAULT_GRASP_CHOICE,
         choices=list(GRASP_CHOICES),
@@ -247,6 +254,19 @@ def grasp_rule(a: argparse.Namespace) -> dict:
     return rule
 
 
+def planner_config(a: argparse.Namespace) -> PlannerConfig:
+    """The expert the probe runs, from its flags."""
+    return PlannerConfig(
+        a.planner,
+        label_lead=a.label_lead,
+        label_reach=a.label_reach,
+        guard_step=a.guard_step,
+        step_clearance=a.step_clearance,
+        carry_guard=a.carry_guard,
+        **grasp_rule(a),
+    )
+
+
 def run(a: argparse.Namespace) -> dict:
     import gymnasium as gym
     import torch
@@ -257,15 +277,7 @@ def run(a: argparse.Namespace) -> dict:
         raise ValueError(f"--scenes START STOP must satisfy 0 <= START < STOP, got {start} {stop}")
     if a.step_clearance < 0:
         raise ValueError(f"--step-clearance must be >= 0 metres (0: no guard), got {a.step_clearance}")
-    # a bad value fails before the env starts
-    cfg = PlannerConfig(
-        a.planner,
-        label_lead=a.label_lead,
-        label_reach=a.label_reach,
-        guard_step=a.guard_step,
-        step_clearance=a.step_clearance,
-        **grasp_rule(a),
-    )
+    cfg = planner_config(a)  # a bad value fails before the env starts
     torch.set_num_threads(1)
     env = gym.make(ENV_ID, split=a.split, camera="raycast")
     scenes = tqdm(range(start, stop), desc=f"memoryless {a.planner} on {a.split}", unit="scene")
@@ -300,6 +312,7 @@ def run(a: argparse.Namespace) -> dict:
         "label_reach": a.label_reach,
         "guard_step": a.guard_step,
         "step_clearance": a.step_clearance,
+        "carry_guard": a.carry_guard,
         "grasp_choice": a.grasp_choice,
         **grasp_rule(a),
         "metrics": metrics.to_dict(),
