@@ -245,6 +245,7 @@ def test_the_memoryless_probes_grasp_rule_is_the_named_choice_with_each_given_fl
     # the carry guard: off as in the experts, on by its flag
     assert not memoryless.planner_config(ap.parse_args([])).carry_guard
     assert memoryless.planner_config(ap.parse_args(["--carry-guard"])).carry_guard
+    assert memoryless.planner_config(ap.parse_args(["--hand-margin", "0.012"])).hand_margin == 0.012
 
 
 def test_the_label_twin_holds_the_plan_labels(replan_dataset, tmp_path):

@@ -578,3 +578,39 @@ def test_away_from_hand_is_the_cosine_to_the_palm_direction_in_the_world():
 
     grasps = np.stack([grasp(palm_dir, side), grasp(-palm_dir, side), grasp(up, side)])
     np.testing.assert_allclose(away_from_hand(grasps, obj, hand), [1.0, -1.0, 0.0], atol=1e-12)
+
+
+def test_a_hand_margin_ranks_the_grasps_that_keep_it_first():
+    """``hand_margin``: the candidates whose gripper keeps less than it from the hand rank after every one
+    that keeps it; the margins are what the scene's hand filter tests (its 6 mm cut, reproduced)."""
+    from types import SimpleNamespace
+
+    from genh2r_plugin.demos.planners import (
+        HAND_MARGIN_WEIGHT,
+        candidate_grasps,
+        candidate_margins,
+        ranked_candidates,
+    )
+    from genh2r_plugin.scenes import make_scene
+    from genh2r_plugin.scenes.grasps import object_grasps
+    from genh2r_plugin.scenes.hand import filter_against_hand, hand_margins
+
+    spec = make_scene("t0_val", 23)  # a scene whose version-7 expert touched the hand while inserting
+    grasps = object_grasps(spec.object_id)
+    np.testing.assert_array_equal(
+        filter_against_hand(grasps, spec.hand), grasps[hand_margins(grasps, spec.hand) > 0.006]
+    )
+    margins = candidate_margins(spec.object_id, spec.hand)
+    assert len(margins) == len(candidate_grasps(spec.object_id, spec.hand)) and margins.min() > 0.006
+    assert ((margins > 0.006) & (margins < 0.012)).any() and (margins >= 0.012).any()
+    ik = SimpleNamespace(base_position=np.zeros(3))  # all ranked_candidates reads of the arm
+    tcp, obj = make_pose(translation=[0.4, 0.0, 0.4]), make_pose(translation=[0.6, 0.1, 0.3])
+    rule = {"standoff": 0.1, "turn_weight": 0.3, "score": "standoff", "side_min": -1.0, "side_weight": 0.0}
+    world, plain = ranked_candidates(obj, spec.object_id, spec.hand, tcp, ik, **rule)
+    _, kept = ranked_candidates(obj, spec.object_id, spec.hand, tcp, ik, hand_margin=0.012, **rule)
+    short = margins < 0.012
+    np.testing.assert_allclose(kept[~short], plain[~short])
+    np.testing.assert_allclose(kept[short] - plain[short], HAND_MARGIN_WEIGHT * (0.012 - margins[short]))
+    assert np.argmin(kept) in np.flatnonzero(~short) and len(world) == len(margins)
+    with pytest.raises(ValueError, match="hand_margin must be >= 0"):
+        PlannerConfig("landmark", hand_margin=-0.01)

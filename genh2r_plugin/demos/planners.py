@@ -27,6 +27,7 @@ planning expert described above (version 4).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import NamedTuple
@@ -36,7 +37,7 @@ import numpy as np
 from ..constants import CONTROL_DT
 from ..geometry import axis_angle_to_matrix, bounded_action, make_pose
 from ..post_grasp import GRIPPER_CLOSE, PostGrasp
-from ..scenes.hand import hand_mesh, scene_grasps
+from ..scenes.hand import hand_margins, hand_mesh, scene_grasps
 from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
 from ..sim.agent import READY_QPOS
@@ -165,6 +166,12 @@ class PlannerConfig:
     # hand, as the reach's guard does, and backs away from the hand instead, gripper closed; False: the
     # script alone, whose detour checks only the TCP's way against the hand's centre seen at the grasp
     carry_guard: bool = False
+    # metres the open gripper (and its closing sweep) should keep from the hand at a grasp, beyond the 6 mm
+    # every candidate keeps: the reach's choice ranks the candidates short of it after those that keep it
+    # (``HAND_MARGIN_WEIGHT``) and the insert takes a corridor's candidate that keeps it where one holds
+    # the TCP; 0: off (the experts' default; docs/experts.md: on t0_val 0-143 at 0.012, with the carry
+    # guard, S 117 -> 119 of 144 and hand contact 11 -> 7)
+    hand_margin: float = 0.0
     # where no grasp is reachable and hand-clear for the planned pose, try as the label does: seeded also
     # from the ready pose, then the object's pose now, then a quarter of the joint-limit margin (on t0_val
     # 0-23: S 12 -> 18 of 24, hand contact 8 -> 2; scripts/expert_variants.py)
@@ -191,6 +198,8 @@ class PlannerConfig:
             raise ValueError(f"side_weight must be >= 0 (m per unit of 1 - cosine), got {self.side_weight}")
         if self.away_weight < 0:
             raise ValueError(f"away_weight must be >= 0 (m per unit of 1 - cosine), got {self.away_weight}")
+        if self.hand_margin < 0:
+            raise ValueError(f"hand_margin must be >= 0 metres (0: off), got {self.hand_margin}")
         if self.grasp_turn_weight < 0:
             raise ValueError(f"grasp_turn_weight must be >= 0 (m a radian), got {self.grasp_turn_weight}")
 
@@ -206,6 +215,18 @@ def candidate_grasps(object_id: int, hand_grasp) -> np.ndarray:
     approach axis (the same grasp for a parallel gripper); empty where the scene has none."""
     grasps = scene_grasps(object_id, hand_grasp)
     return np.concatenate([grasps, grasps @ _FLIP]) if len(grasps) else grasps
+
+
+@functools.lru_cache(maxsize=64)
+def candidate_margins(object_id: int, hand_grasp) -> np.ndarray:
+    """(2N,) metres each of ``candidate_grasps`` keeps from the hand (``scenes.hand.hand_margins``)."""
+    return hand_margins(candidate_grasps(object_id, hand_grasp), hand_grasp)
+
+
+# metres added to a candidate's distance per metre its gripper falls short of ``PlannerConfig.hand_margin``
+# from the hand: over a few millimetres, more than any distance between candidates, so a reachable grasp that
+# keeps the margin is taken first
+HAND_MARGIN_WEIGHT = 100.0
 
 
 @dataclass(frozen=True)
@@ -246,21 +267,27 @@ def ranked_candidates(
     side_min: float,
     side_weight: float,
     away_weight: float = 0.0,
+    hand_margin: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """((N, 4, 4) world poses, (N,) distances) of the scene's candidate grasps for the object at
     ``obj_pose`` that approach from the robot's side (the cosine between the approach axis and the
     direction from the robot's base above ``side_min``), each at ``grasp_distances`` from the TCP plus
     ``side_weight`` metres per unit of (1 - that cosine) and ``away_weight`` metres per unit of (1 - the
-    cosine between the approach axis and the direction from the object to the person's palm)."""
+    cosine between the approach axis and the direction from the object to the person's palm), and
+    ``HAND_MARGIN_WEIGHT`` metres per metre its gripper keeps less than ``hand_margin`` from the hand."""
     in_object = candidate_grasps(object_id, hand_grasp)
     if len(in_object) == 0:
         return np.zeros((0, 4, 4)), np.zeros(0)
     world = obj_pose @ in_object
     side = approach_side(world, ik.base_position)
-    world, side = world[side > side_min], side[side > side_min]
+    keep = side > side_min
+    world, side = world[keep], side[keep]
     dist = grasp_distances(world, tcp_pose, standoff, turn_weight, score) + side_weight * (1 - side)
     if away_weight > 0 and len(world):
         dist = dist + away_weight * (1 - away_from_hand(world, obj_pose, hand_grasp))
+    if hand_margin > 0 and len(world):
+        short = np.maximum(0.0, hand_margin - candidate_margins(object_id, hand_grasp)[keep])
+        dist = dist + HAND_MARGIN_WEIGHT * short
     return world, dist
 
 
@@ -321,6 +348,7 @@ def select_grasp(
     side_min: float = 0.2,
     side_weight: float = 0.0,
     away_weight: float = 0.0,
+    hand_margin: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """(grasp pose, IK solution) of the nearest reachable candidate grasp for the object at ``obj_pose``.
 
@@ -344,6 +372,7 @@ def select_grasp(
         side_min=side_min,
         side_weight=side_weight,
         away_weight=away_weight,
+        hand_margin=hand_margin,
     )
     if len(world) == 0:
         return None
@@ -523,6 +552,7 @@ class HandoverPlanner:
             side_min=self.cfg.side_min,
             side_weight=self.cfg.side_weight,
             away_weight=self.cfg.away_weight,
+            hand_margin=self.cfg.hand_margin,
         )
 
     def _fallback_choice(self, q_now: np.ndarray, tcp: np.ndarray) -> GraspPick | None:
@@ -718,6 +748,9 @@ class HandoverPlanner:
         ok = (lateral < width) & (depth > -(self.cfg.standoff + reach)) & (depth < width) & (angle < turn)
         if not ok.any():
             return None
+        if self.cfg.hand_margin > 0:  # a corridor whose grasp keeps the margin first, where one holds the TCP
+            clear = ok & (candidate_margins(spec.object_id, spec.hand) >= self.cfg.hand_margin)
+            ok = clear if clear.any() else ok
         k = np.flatnonzero(ok)[np.argmax(depth[ok])]
         at_grasp = float(np.linalg.norm(rel[k, :3, 3])) < AT_GRASP
         return in_object[k], at_grasp

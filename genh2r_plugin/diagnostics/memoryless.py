@@ -211,6 +211,13 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         "closed (PlannerConfig.carry_guard; genh2r-generate --carry-guard)",
     )
     ap.add_argument(
+        "--hand-margin",
+        type=float,
+        default=PlannerConfig.hand_margin,
+        help="metres a grasp's gripper should keep from the hand: the reach ranks and the insert passes over "
+        "the candidates short of it where others qualify (PlannerConfig.hand_margin; 0: off)",
+    )
+    ap.add_argument(
         "--grasp-choice",
         default=DEFAULT_GRASP_CHOICE,
         choices=list(GRASP_CHOICES),
@@ -263,6 +270,7 @@ def planner_config(a: argparse.Namespace) -> PlannerConfig:
         guard_step=a.guard_step,
         step_clearance=a.step_clearance,
         carry_guard=a.carry_guard,
+        hand_margin=a.hand_margin,
         **grasp_rule(a),
     )
 
@@ -313,6 +321,7 @@ def run(a: argparse.Namespace) -> dict:
         "guard_step": a.guard_step,
         "step_clearance": a.step_clearance,
         "carry_guard": a.carry_guard,
+        "hand_margin": a.hand_margin,
         "grasp_choice": a.grasp_choice,
         **grasp_rule(a),
         "metrics": metrics.to_dict(),

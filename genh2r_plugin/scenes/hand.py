@@ -324,6 +324,20 @@ def filter_against_hand(grasps: np.ndarray, hand_grasp, clearance: float = 0.006
     return grasps[alive]
 
 
+def hand_margins(grasps: np.ndarray, hand_grasp) -> np.ndarray:
+    """(N,) metres each grasp's open gripper and the region its fingers sweep when closing keep from the
+    person's hand (grasps and hand in the object frame): what ``filter_against_hand`` tests, measured
+    whole, so ``filter_against_hand(g, h, c)`` is ``g[hand_margins(g, h) > c]``."""
+    if len(grasps) == 0:
+        return np.zeros(0)
+    T = hand_grasp.T_obj_hand
+    gpts = np.concatenate([closing_region_points(), gripper_points()])
+    world = np.einsum("nij,pj->npi", grasps[:, :3, :3], gpts) + grasps[:, None, :3, 3]
+    local = (world - T[:3, 3]) @ T[:3, :3]
+    d = hand_distance(hand_grasp, local.reshape(-1, 3), hand_primitives(hand_grasp))
+    return d.reshape(len(grasps), -1).min(axis=1)
+
+
 @functools.lru_cache(maxsize=1024)
 def scene_grasps(object_id: int, hand_grasp) -> np.ndarray:
     """Candidate grasps for one scene: the object's grasps that stay clear of the person's hand."""
