@@ -56,6 +56,7 @@ ROUND0_FIELDS = (
     "label_reach",
     "grasp_choice",
     "carry_guard",
+    "hand_margin",
     "act_by_label",
 )
 # the rates of a genh2r_metrics.json that each curve point keeps
@@ -112,6 +113,7 @@ class DaggerRecipe:
     grasp_choice: str = DEFAULT_GRASP_CHOICE
     # the expert's carry checks the arm against the hand (genh2r-generate --carry-guard; not the default)
     carry_guard: bool = False
+    hand_margin: float = 0.0  # metres (genh2r-generate --hand-margin; 0: off, the default)
     # round 0's expert executes its own labels (genh2r-generate --act-by-label, experts version 5): its
     # demonstrations are the labels the rounds give the learner's states, from one labeller; False: it
     # follows its plan (version 4)
@@ -182,9 +184,14 @@ class DaggerRecipe:
             )
         from lerobot.policies.act.configuration_act import ACTConfig
 
-        from .demos.planners import GRASP_CHOICES, LABEL_REACH
+        from .demos.planners import GRASP_CHOICES, LABEL_REACH, MAX_HAND_MARGIN
         from .policies.genh2r.configuration_genh2r import GenH2RConfig
 
+        if not isinstance(self.hand_margin, (int, float)) or not 0.0 <= self.hand_margin <= MAX_HAND_MARGIN:
+            raise ValueError(
+                f"{path}: hand_margin must be in [0, {MAX_HAND_MARGIN}] metres (0: off), "
+                f"got {self.hand_margin!r}"
+            )
         for name in ("act_by_label", "carry_guard"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{path}: {name} must be true or false, got {getattr(self, name)!r}")
@@ -420,6 +427,7 @@ class DaggerRun:
             label_reach=r.label_reach,
             grasp_choice=r.grasp_choice,
             carry_guard=r.carry_guard,
+            hand_margin=r.hand_margin,
             act_by_label=r.act_by_label,  # one dataset, one recipe (a driven round's expert only labels)
             driver=driver,
             dagger_round=k,

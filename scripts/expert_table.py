@@ -64,6 +64,12 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="the carry checks the arm against the hand (genh2r-generate's option; not the default)",
     )
+    ap.add_argument(
+        "--hand-margin",
+        type=float,
+        default=0.0,
+        help="metres a grasp's gripper should keep from the hand (genh2r-generate's option; 0: off)",
+    )
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--root", type=Path, default=None, help="default outputs/expert_table")
     ap.add_argument("--out", type=Path, default=None, help="default docs/expert_table.md")
@@ -109,6 +115,7 @@ def main(argv: list[str] | None = None) -> None:
             label_reach=args.label_reach,
             **({} if args.grasp_choice is None else {"grasp_choice": args.grasp_choice}),
             carry_guard=args.carry_guard,
+            hand_margin=args.hand_margin,
         )
         try:
             cfg.validate()
@@ -140,6 +147,8 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
         planner = f"{planner}, {choice} grasp choice"
     if recorded_flag(config, "carry_guard"):
         planner = f"{planner}, carry guard"
+    if float(config.get("hand_margin", 0.0)) > 0:
+        planner = f"{planner}, hand margin {1000 * float(config['hand_margin']):.0f} mm"
     if not attempts:
         return None
     m = compute_metrics([EpisodeResult(v["outcome"], v["time"]) for _, v in sorted(attempts.items())])

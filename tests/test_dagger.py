@@ -71,6 +71,9 @@ def test_a_bad_recipe_names_the_file_and_the_field(tmp_path):
     with pytest.raises(ValueError, match=r"recipe\.json: carry_guard must be true or false, got 1"):
         DaggerRecipe.load(_write(tmp_path, carry_guard=1))
     assert DaggerRecipe.load(_write(tmp_path, carry_guard=True)).carry_guard
+    with pytest.raises(ValueError, match=r"recipe\.json: hand_margin must be in \[0, 0.05\] metres"):
+        DaggerRecipe.load(_write(tmp_path, hand_margin=0.2))
+    assert DaggerRecipe.load(_write(tmp_path, hand_margin=0.012)).hand_margin == 0.012
     with pytest.raises(
         ValueError, match=r"recipe\.json: policy must be one of \['genh2r', 'act'\], got 'pi0'"
     ):

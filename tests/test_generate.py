@@ -112,6 +112,8 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
         (["--label-reach", "curved"], "unknown --label-reach 'curved'"),
         (["--grasp-choice", "sticky"], "unknown --grasp-choice 'sticky'"),
         (["--carry-guard", None], "--carry-guard needs a planner"),  # None: a flag without a value
+        (["--hand-margin", "0.01"], "--hand-margin needs a planner"),
+        (["--planner", "landmark", "--hand-margin", "-0.01"], "--hand-margin must be in [0, 0.05]"),
         (["--object-source", "no_such_folder"], "object_source='no_such_folder' is not a folder"),
     ],
 )
@@ -157,6 +159,12 @@ def test_the_card_gives_the_label_lead_and_the_users_mesh_folder():
     assert "--carry-guard" not in text  # an option: named only where it was on
     guarded = card_kwargs({**config, "carry_guard": "True"}, {})["dataset_description"]
     assert "--grasp-choice nearest --carry-guard" in guarded and "backs away, gripper closed" in guarded
+    margin = card_kwargs({**config, "hand_margin": "0.012"}, {})["dataset_description"]
+    assert (
+        "--grasp-choice nearest --hand-margin 0.012" in margin
+        and "keeps 12 mm from the person's hand" in margin
+    )
+    assert "--hand-margin" not in card_kwargs({**config, "hand_margin": "0.0"}, {})["dataset_description"]
     record = {"folder": "my", "meshes": 3, "skipped": [{"path": "my/x.obj", "reason": "empty file"}]}
     text = card_kwargs({**config, "object_source": "my", "object_source_record": record}, {})
     assert "--object-source my" in text["dataset_description"]
@@ -170,10 +178,13 @@ def test_every_option_of_a_run_reaches_the_episode_workers():
 
     from genh2r_plugin.demos.generate import GenerateConfig, _episode_kwargs, run_episode
 
-    cfg = GenerateConfig("simple_train", "landmark", 2, Path("r"), "local/r", carry_guard=True, label_lead=2)
+    cfg = GenerateConfig(
+        "simple_train", "landmark", 2, Path("r"), "local/r", carry_guard=True, hand_margin=0.012, label_lead=2
+    )
     kwargs = _episode_kwargs(cfg, 7)
     assert list(kwargs) == list(inspect.signature(run_episode).parameters)
     assert (kwargs["index"], kwargs["carry_guard"], kwargs["label_lead"]) == (7, True, 2)
+    assert kwargs["hand_margin"] == 0.012
     assert kwargs["grasp_choice"] == cfg.grasp_choice and kwargs["label_reach"] == "along"
 
 

@@ -612,5 +612,5 @@ def test_a_hand_margin_ranks_the_grasps_that_keep_it_first():
     np.testing.assert_allclose(kept[~short], plain[~short])
     np.testing.assert_allclose(kept[short] - plain[short], HAND_MARGIN_WEIGHT * (0.012 - margins[short]))
     assert np.argmin(kept) in np.flatnonzero(~short) and len(world) == len(margins)
-    with pytest.raises(ValueError, match="hand_margin must be >= 0"):
+    with pytest.raises(ValueError, match=r"hand_margin must be in \[0, 0.05\] metres"):
         PlannerConfig("landmark", hand_margin=-0.01)

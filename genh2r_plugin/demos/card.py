@@ -101,6 +101,9 @@ def card_kwargs(config: dict, report: dict) -> dict:
     guarded = recorded_flag(config, "carry_guard")
     if guarded:
         cmd += " --carry-guard"
+    margin = float(config.get("hand_margin", 0.0))  # a dataset made before hand_margin existed: 0 (off)
+    if margin > 0:
+        cmd += f" --hand-margin {margin:g}"
     step = {
         "straight": "stepping straight toward the grasp's stand-off (`--label-reach straight`)",
         "clear": "stepping straight toward the grasp's stand-off, deflected smoothly around the person's "
@@ -127,6 +130,11 @@ def card_kwargs(config: dict, report: dict) -> dict:
         labels += (
             "; in the carry the expert checks its arm's next step against the person's hand and backs "
             "away, gripper closed (`--carry-guard`)"
+        )
+    if margin > 0:
+        labels += (
+            f"; it prefers grasps whose open gripper keeps {1000 * margin:.0f} mm from the person's hand, in "
+            f"the reach's choice and the insert's (`--hand-margin {margin:g}`)"
         )
     if acts and replan:
         labels += (

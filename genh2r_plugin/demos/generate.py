@@ -59,6 +59,7 @@ RECIPE_FIELDS = (
     "object_source",
     "grasp_choice",
     "carry_guard",
+    "hand_margin",
 )
 # What the ``action`` column holds: "plan", the action the expert executed from its current plan (the
 # paper's); "replan", the expert's state-based label (``HandoverPlanner.label``: planned afresh from the
@@ -111,6 +112,8 @@ class GenerateConfig:
     # the planners' carry checks the stepped arm against the hand and backs away, gripper closed
     # (PlannerConfig.carry_guard; an option, not the experts' default)
     carry_guard: bool = False
+    # metres a grasp's gripper should keep from the hand (PlannerConfig.hand_margin; 0: off, the default)
+    hand_margin: float = 0.0
     # DAgger (genh2r-dagger): who drives the episodes instead of the expert (a picklable spec with
     # ``make(env)``, see ``EpisodeDriver``), and the round number recorded in ``dagger_round``
     driver: object | None = None
@@ -172,6 +175,14 @@ class GenerateConfig:
             raise ValueError(f"unknown --grasp-choice {self.grasp_choice!r}; allowed: {list(GRASP_CHOICES)}")
         if self.carry_guard and self.planner == "scripted":
             raise ValueError("--carry-guard needs a planner (destination, dense, landmark), not 'scripted'")
+        if self.hand_margin and self.planner == "scripted":
+            raise ValueError("--hand-margin needs a planner (destination, dense, landmark), not 'scripted'")
+        from .planners import MAX_HAND_MARGIN
+
+        if not 0.0 <= self.hand_margin <= MAX_HAND_MARGIN:
+            raise ValueError(
+                f"--hand-margin must be in [0, {MAX_HAND_MARGIN}] metres (0: off), got {self.hand_margin}"
+            )
         if self.act_by_label and self.planner == "scripted":
             raise ValueError("--act-by-label needs a planner (destination, dense, landmark), not 'scripted'")
         if self.driver is not None and self.labels != "replan":
@@ -278,6 +289,7 @@ def run_episode(
     act_by_label: bool = True,
     grasp_choice: str = DEFAULT_GRASP_CHOICE,
     carry_guard: bool = False,
+    hand_margin: float = 0.0,
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
     (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back). With
@@ -320,6 +332,7 @@ def run_episode(
                 label_reach=label_reach,
                 act_by_label=act_by_label,
                 carry_guard=carry_guard,
+                hand_margin=hand_margin,
                 **grasp_choice_fields(grasp_choice),
             ),
         )
@@ -546,6 +559,7 @@ def _episode_kwargs(cfg: GenerateConfig, index: int) -> dict:
         "act_by_label": cfg.act_by_label,
         "grasp_choice": cfg.grasp_choice,
         "carry_guard": cfg.carry_guard,
+        "hand_margin": cfg.hand_margin,
     }
 
 
@@ -805,6 +819,14 @@ def main(argv: list[str] | None = None) -> None:
         "person's hand and backs away, gripper closed (PlannerConfig.carry_guard; not the experts' default)",
     )
     p.add_argument(
+        "--hand-margin",
+        type=float,
+        default=0.0,
+        help="metres a grasp's open gripper should keep from the person's hand: the reach ranks the "
+        "candidates short of it after the others and the insert passes them over where another qualifies "
+        "(PlannerConfig.hand_margin; 0: off, the experts' default; every candidate keeps 6 mm)",
+    )
+    p.add_argument(
         "--act-by-label",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -862,6 +884,7 @@ def main(argv: list[str] | None = None) -> None:
         object_source=a.object_source,
         grasp_choice=a.grasp_choice,
         carry_guard=a.carry_guard,
+        hand_margin=a.hand_margin,
     )
     try:
         cfg.validate()

@@ -198,8 +198,10 @@ class PlannerConfig:
             raise ValueError(f"side_weight must be >= 0 (m per unit of 1 - cosine), got {self.side_weight}")
         if self.away_weight < 0:
             raise ValueError(f"away_weight must be >= 0 (m per unit of 1 - cosine), got {self.away_weight}")
-        if self.hand_margin < 0:
-            raise ValueError(f"hand_margin must be >= 0 metres (0: off), got {self.hand_margin}")
+        if not 0.0 <= self.hand_margin <= MAX_HAND_MARGIN:
+            raise ValueError(
+                f"hand_margin must be in [0, {MAX_HAND_MARGIN}] metres (0: off), got {self.hand_margin}"
+            )
         if self.grasp_turn_weight < 0:
             raise ValueError(f"grasp_turn_weight must be >= 0 (m a radian), got {self.grasp_turn_weight}")
 
@@ -227,6 +229,9 @@ def candidate_margins(object_id: int, hand_grasp) -> np.ndarray:
 # from the hand: over a few millimetres, more than any distance between candidates, so a reachable grasp that
 # keeps the margin is taken first
 HAND_MARGIN_WEIGHT = 100.0
+# metres: the largest ``PlannerConfig.hand_margin`` (at 25 mm no candidate keeps it in 59 of t0_val's first
+# 144 scenes; beyond 5 cm it would rank nearly every grasp by its margin alone)
+MAX_HAND_MARGIN = 0.05
 
 
 @dataclass(frozen=True)
