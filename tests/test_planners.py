@@ -580,17 +580,13 @@ def test_away_from_hand_is_the_cosine_to_the_palm_direction_in_the_world():
     np.testing.assert_allclose(away_from_hand(grasps, obj, hand), [1.0, -1.0, 0.0], atol=1e-12)
 
 
-def test_a_hand_margin_ranks_the_grasps_that_keep_it_first():
-    """``hand_margin``: the candidates whose gripper keeps less than it from the hand rank after every one
-    that keeps it; the margins are what the scene's hand filter tests (its 6 mm cut, reproduced)."""
+def test_a_hand_margin_makes_the_insert_prefer_a_grasp_that_keeps_it():
+    """``hand_margin``: of the grasps whose insertion corridor holds the TCP, the insert goes for one whose
+    gripper keeps the margin from the hand where any does, else as without it; the margins are what the
+    scene's hand filter tests (its 6 mm cut, reproduced)."""
     from types import SimpleNamespace
 
-    from genh2r_plugin.demos.planners import (
-        HAND_MARGIN_WEIGHT,
-        candidate_grasps,
-        candidate_margins,
-        ranked_candidates,
-    )
+    from genh2r_plugin.demos.planners import candidate_grasps, candidate_margins
     from genh2r_plugin.scenes import make_scene
     from genh2r_plugin.scenes.grasps import object_grasps
     from genh2r_plugin.scenes.hand import filter_against_hand, hand_margins
@@ -600,17 +596,32 @@ def test_a_hand_margin_ranks_the_grasps_that_keep_it_first():
     np.testing.assert_array_equal(
         filter_against_hand(grasps, spec.hand), grasps[hand_margins(grasps, spec.hand) > 0.006]
     )
-    margins = candidate_margins(spec.object_id, spec.hand)
-    assert len(margins) == len(candidate_grasps(spec.object_id, spec.hand)) and margins.min() > 0.006
-    assert ((margins > 0.006) & (margins < 0.012)).any() and (margins >= 0.012).any()
-    ik = SimpleNamespace(base_position=np.zeros(3))  # all ranked_candidates reads of the arm
-    tcp, obj = make_pose(translation=[0.4, 0.0, 0.4]), make_pose(translation=[0.6, 0.1, 0.3])
-    rule = {"standoff": 0.1, "turn_weight": 0.3, "score": "standoff", "side_min": -1.0, "side_weight": 0.0}
-    world, plain = ranked_candidates(obj, spec.object_id, spec.hand, tcp, ik, **rule)
-    _, kept = ranked_candidates(obj, spec.object_id, spec.hand, tcp, ik, hand_margin=0.012, **rule)
-    short = margins < 0.012
-    np.testing.assert_allclose(kept[~short], plain[~short])
-    np.testing.assert_allclose(kept[short] - plain[short], HAND_MARGIN_WEIGHT * (0.012 - margins[short]))
-    assert np.argmin(kept) in np.flatnonzero(~short) and len(world) == len(margins)
+    in_object, margins = (
+        candidate_grasps(spec.object_id, spec.hand),
+        candidate_margins(spec.object_id, spec.hand),
+    )
+    assert len(margins) == len(in_object) and margins.min() > 0.006
+    short = np.flatnonzero(margins < 0.012)
+    assert len(short) and (margins >= 0.012).any()
+
+    def around(margin: float, tcp: np.ndarray):
+        planner = SimpleNamespace(
+            env=SimpleNamespace(scene_specs=[spec]), cfg=PlannerConfig("landmark", hand_margin=margin)
+        )
+        return HandoverPlanner._grasp_around(planner, tcp, np.eye(4))
+
+    def margin_of(grasp: np.ndarray) -> float:
+        return float(margins[np.flatnonzero((in_object == grasp).all(axis=(1, 2)))[0]])
+
+    preferred = 0
+    for k in short:  # the TCP 5 cm behind a grasp short of the margin, on its approach axis
+        tcp = in_object[k] @ make_pose(translation=[0.0, 0.0, -0.05])
+        plain, kept = around(0.0, tcp), around(0.012, tcp)
+        assert plain is not None and kept is not None
+        if margin_of(kept[0]) < 0.012:  # none in reach keeps it: as without the margin
+            np.testing.assert_array_equal(kept[0], plain[0])
+        else:
+            preferred += margin_of(plain[0]) < 0.012
+    assert preferred > 0
     with pytest.raises(ValueError, match=r"hand_margin must be in \[0, 0.05\] metres"):
         PlannerConfig("landmark", hand_margin=-0.01)

@@ -133,8 +133,8 @@ def card_kwargs(config: dict, report: dict) -> dict:
         )
     if margin > 0:
         labels += (
-            f"; it prefers grasps whose open gripper keeps {1000 * margin:.0f} mm from the person's hand, in "
-            f"the reach's choice and the insert's (`--hand-margin {margin:g}`)"
+            f"; its insert prefers a grasp whose open gripper keeps {1000 * margin:.0f} mm from the person's "
+            f"hand (`--hand-margin {margin:g}`)"
         )
     if acts and replan:
         labels += (

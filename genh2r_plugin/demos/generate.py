@@ -822,8 +822,8 @@ def main(argv: list[str] | None = None) -> None:
         "--hand-margin",
         type=float,
         default=0.0,
-        help="metres a grasp's open gripper should keep from the person's hand: the reach ranks the "
-        "candidates short of it after the others and the insert passes them over where another qualifies "
+        help="metres the open gripper should keep from the person's hand at the grasp the insert goes for: "
+        "of the grasps whose insertion corridor holds the TCP, one that keeps it where any does "
         "(PlannerConfig.hand_margin; 0: off, the experts' default; every candidate keeps 6 mm)",
     )
     p.add_argument(

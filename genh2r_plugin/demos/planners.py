@@ -166,11 +166,10 @@ class PlannerConfig:
     # hand, as the reach's guard does, and backs away from the hand instead, gripper closed; False: the
     # script alone, whose detour checks only the TCP's way against the hand's centre seen at the grasp
     carry_guard: bool = False
-    # metres the open gripper (and its closing sweep) should keep from the hand at a grasp, beyond the 6 mm
-    # every candidate keeps: the reach's choice ranks the candidates short of it after those that keep it
-    # (``HAND_MARGIN_WEIGHT``) and the insert takes a corridor's candidate that keeps it where one holds
-    # the TCP; 0: off (the experts' default; docs/experts.md: on t0_val 0-143 at 0.012, with the carry
-    # guard, S 117 -> 119 of 144 and hand contact 11 -> 7)
+    # metres the open gripper (and its closing sweep) should keep from the hand at the grasp the insert
+    # goes for, beyond the 6 mm every candidate keeps: of the candidates whose corridor holds the TCP, those
+    # that keep it first, where any does; 0: off (the experts' default). The reach's choice is left as it
+    # is: ranking its candidates by the margin too cost more than it saved on t0_test (docs/experts.md)
     hand_margin: float = 0.0
     # where no grasp is reachable and hand-clear for the planned pose, try as the label does: seeded also
     # from the ready pose, then the object's pose now, then a quarter of the joint-limit margin (on t0_val
@@ -225,10 +224,6 @@ def candidate_margins(object_id: int, hand_grasp) -> np.ndarray:
     return hand_margins(candidate_grasps(object_id, hand_grasp), hand_grasp)
 
 
-# metres added to a candidate's distance per metre its gripper falls short of ``PlannerConfig.hand_margin``
-# from the hand: over a few millimetres, more than any distance between candidates, so a reachable grasp that
-# keeps the margin is taken first
-HAND_MARGIN_WEIGHT = 100.0
 # metres: the largest ``PlannerConfig.hand_margin`` (at 25 mm no candidate keeps it in 59 of t0_val's first
 # 144 scenes; beyond 5 cm it would rank nearly every grasp by its margin alone)
 MAX_HAND_MARGIN = 0.05
@@ -272,27 +267,21 @@ def ranked_candidates(
     side_min: float,
     side_weight: float,
     away_weight: float = 0.0,
-    hand_margin: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """((N, 4, 4) world poses, (N,) distances) of the scene's candidate grasps for the object at
     ``obj_pose`` that approach from the robot's side (the cosine between the approach axis and the
     direction from the robot's base above ``side_min``), each at ``grasp_distances`` from the TCP plus
     ``side_weight`` metres per unit of (1 - that cosine) and ``away_weight`` metres per unit of (1 - the
-    cosine between the approach axis and the direction from the object to the person's palm), and
-    ``HAND_MARGIN_WEIGHT`` metres per metre its gripper keeps less than ``hand_margin`` from the hand."""
+    cosine between the approach axis and the direction from the object to the person's palm)."""
     in_object = candidate_grasps(object_id, hand_grasp)
     if len(in_object) == 0:
         return np.zeros((0, 4, 4)), np.zeros(0)
     world = obj_pose @ in_object
     side = approach_side(world, ik.base_position)
-    keep = side > side_min
-    world, side = world[keep], side[keep]
+    world, side = world[side > side_min], side[side > side_min]
     dist = grasp_distances(world, tcp_pose, standoff, turn_weight, score) + side_weight * (1 - side)
     if away_weight > 0 and len(world):
         dist = dist + away_weight * (1 - away_from_hand(world, obj_pose, hand_grasp))
-    if hand_margin > 0 and len(world):
-        short = np.maximum(0.0, hand_margin - candidate_margins(object_id, hand_grasp)[keep])
-        dist = dist + HAND_MARGIN_WEIGHT * short
     return world, dist
 
 
@@ -353,7 +342,6 @@ def select_grasp(
     side_min: float = 0.2,
     side_weight: float = 0.0,
     away_weight: float = 0.0,
-    hand_margin: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """(grasp pose, IK solution) of the nearest reachable candidate grasp for the object at ``obj_pose``.
 
@@ -377,7 +365,6 @@ def select_grasp(
         side_min=side_min,
         side_weight=side_weight,
         away_weight=away_weight,
-        hand_margin=hand_margin,
     )
     if len(world) == 0:
         return None
@@ -557,7 +544,6 @@ class HandoverPlanner:
             side_min=self.cfg.side_min,
             side_weight=self.cfg.side_weight,
             away_weight=self.cfg.away_weight,
-            hand_margin=self.cfg.hand_margin,
         )
 
     def _fallback_choice(self, q_now: np.ndarray, tcp: np.ndarray) -> GraspPick | None:

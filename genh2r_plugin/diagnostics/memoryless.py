@@ -214,8 +214,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         "--hand-margin",
         type=float,
         default=PlannerConfig.hand_margin,
-        help="metres a grasp's gripper should keep from the hand: the reach ranks and the insert passes over "
-        "the candidates short of it where others qualify (PlannerConfig.hand_margin; 0: off)",
+        help="metres the gripper should keep from the hand at the grasp the insert goes for, where a grasp "
+        "whose corridor holds the TCP keeps it (PlannerConfig.hand_margin; 0: off)",
     )
     ap.add_argument(
         "--grasp-choice",
