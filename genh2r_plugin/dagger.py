@@ -727,7 +727,8 @@ lerobot-eval --policy.path=policies/genh2r/{name} --env.type=genh2r --env.split=
 
 ## How it was made
 
-`genh2r-dagger --recipe {recipe_path} --out DIR` (commit `{commit}`), {wall_min:.0f} min on 2 CPU cores:
+`genh2r-dagger --recipe {recipe_path} --seed {seed} --out DIR` (commit `{commit}`), {wall_min:.0f} min on 2
+CPU cores:
 
 ```json
 {recipe}
@@ -744,19 +745,36 @@ lerobot-eval --policy.path=policies/genh2r/{name} --env.type=genh2r --env.split=
 
 
 def report_rows(run_dir: Path) -> str:
-    """The card's table: each ``lerobot-eval --output_dir=RUN/eval_NAME`` of the run's last checkpoint."""
-    rows = []
+    """The card's table: each ``lerobot-eval --output_dir=RUN/eval_NAME`` of the run's last checkpoint, then,
+    for a split evaluated in several parts (halves run side by side), the parts pooled episode by episode."""
+    from .sim.metrics import EpisodeResult, compute_metrics
+
+    rows, parts = [], {}  # parts: split -> the episodes of each of its evaluations
     for path in sorted(Path(run_dir).glob(f"eval_*/{METRICS_FILE}")):
         m = json.loads(path.read_text())
         env, n = m["env"], m["num_episodes"]
         first = int(env.get("scene_start", 0))
-        time_s = "" if m["mean_success_time"] is None else f"{m['mean_success_time']:.2f}"
-        rows.append(
-            f"| {path.parent.name} | {env['split']} | {first}-{first + n - 1} | {m['success_rate']:.1f} | "
-            f"{time_s} | {m['average_success']:.1f} | {m['hand_contact_rate']:.1f} | {m['drop_rate']:.1f} | "
-            f"{m['timeout_rate']:.1f} |"
-        )
+        rows.append(_report_row(path.parent.name, env["split"], f"{first}-{first + n - 1}", m))
+        parts.setdefault(env["split"], []).append(m["episodes"])
+    for split, evaluations in parts.items():
+        if len(evaluations) < 2:
+            continue
+        episodes = [e for part in evaluations for e in part]
+        scenes = sorted(e["scene_index"] for e in episodes)
+        contiguous = scenes == list(range(scenes[0], scenes[-1] + 1))
+        pooled = compute_metrics([EpisodeResult.from_record(e) for e in episodes]).to_dict()
+        span = f"{scenes[0]}-{scenes[-1]}" if contiguous else f"{len(scenes)} episodes"
+        rows.append(_report_row(f"**all of {split}**", split, span, pooled))
     return "\n".join(rows) or "| not evaluated yet | | | | | | | | |"
+
+
+def _report_row(name: str, split: str, scenes: str, m: dict) -> str:
+    t = m["mean_success_time"]
+    time_s = "" if t is None or np.isnan(t) else f"{t:.2f}"  # no successes: null in the file, nan pooled
+    return (
+        f"| {name} | {split} | {scenes} | {m['success_rate']:.1f} | {time_s} | {m['average_success']:.1f} | "
+        f"{m['hand_contact_rate']:.1f} | {m['drop_rate']:.1f} | {m['timeout_rate']:.1f} |"
+    )
 
 
 def _experts_version(dataset: Path) -> str:
@@ -814,6 +832,7 @@ def ship(run_dir: Path, dest: Path, recipe_path: str, run_time: dict | None = No
             report_rows=report_rows(run_dir),
             split=recipe["split"],
             recipe_path=recipe_path,
+            seed=recipe["seed"],  # the run's, which --seed may have set over the recipe file's
             commit=commit or "unknown",
             wall_min=sum(s["wall_s"] for s in state["stages"].values()) / 60,
             recipe=json.dumps(recipe, indent=1),

@@ -20,6 +20,7 @@ from genh2r_plugin.dagger import (
     PolicyDriverSpec,
     TrainSettings,
     last_train_values,
+    report_rows,
     ship,
 )
 from genh2r_plugin.demos.generate import GenerateConfig, generate
@@ -137,6 +138,33 @@ def test_the_curve_keeps_the_training_logs_last_values(tmp_path):
         "updt_s": 0.904,
         "data_s": 0.003,
     }
+
+
+def _eval_folder(run, name: str, split: str, start: int, outcomes: list[str]) -> None:
+    """A ``lerobot-eval --output_dir=RUN/eval_NAME`` metrics file as the genh2r env writes it."""
+    from genh2r_plugin.constants import METRICS_FILE
+    from genh2r_plugin.sim.metrics import EpisodeResult, compute_metrics
+
+    episodes = [{"scene_index": start + i, "outcome": o, "time": 4.0} for i, o in enumerate(outcomes)]
+    metrics = compute_metrics([EpisodeResult.from_record(e) for e in episodes]).to_dict()
+    env = {"split": split, "scene_start": start, "num_scenes": len(outcomes)}
+    (run / name).mkdir(parents=True)
+    (run / name / METRICS_FILE).write_text(json.dumps(metrics | {"env": env, "episodes": episodes}))
+
+
+def test_the_cards_table_pools_a_split_evaluated_in_parts(tmp_path):
+    _eval_folder(tmp_path, "eval_simple_test_0", "simple_test", 0, ["success", "drop"])
+    _eval_folder(tmp_path, "eval_simple_test_2", "simple_test", 2, ["success", "hand_contact"])
+    _eval_folder(tmp_path, "eval_t0_test_0", "t0_test", 0, ["timeout"])
+    rows = report_rows(tmp_path).splitlines()
+    assert rows[:3] == [
+        "| eval_simple_test_0 | simple_test | 0-1 | 50.0 | 4.00 | 34.6 | 0.0 | 50.0 | 0.0 |",
+        "| eval_simple_test_2 | simple_test | 2-3 | 50.0 | 4.00 | 34.6 | 50.0 | 0.0 | 0.0 |",
+        "| eval_t0_test_0 | t0_test | 0-0 | 0.0 |  | 0.0 | 0.0 | 0.0 | 100.0 |",
+    ]
+    # the halves pooled episode by episode; a split evaluated once gets no pooled row
+    pooled = "| **all of simple_test** | simple_test | 0-3 | 50.0 | 4.00 | 34.6 | 25.0 | 25.0 | 0.0 |"
+    assert rows[3:] == [pooled]
 
 
 def test_the_shipped_recipes_load():
@@ -338,7 +366,8 @@ def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     assert {"config.json", "model.safetensors", "README.md"} <= {f.name for f in shipped.iterdir()}
     assert not (shipped / "train_config.json").exists()
     card = (shipped / "README.md").read_text()
-    assert "after 1 DAgger rounds" in card and "`genh2r-dagger --recipe a_recipe.json" in card
+    assert "after 1 DAgger rounds" in card
+    assert f"`genh2r-dagger --recipe a_recipe.json --seed {recipe.seed} --out DIR`" in card
     from genh2r_plugin.demos import EXPERT_VERSION
 
     assert f"state-based labels (experts version {EXPERT_VERSION})" in card
