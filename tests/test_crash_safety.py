@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -56,23 +55,40 @@ def _frames(root, repo_id) -> dict[int, dict[str, np.ndarray]]:
     return out
 
 
+def _attempts(root) -> int:
+    """Scenes the generator has recorded as attempted (its state file is replaced atomically)."""
+    path = sidecar(root) / "generation_state.json"
+    return len(json.loads(path.read_text())["attempts"]) if path.exists() else 0
+
+
+def _kill_after_progress(root, env, episodes: int, delay: float) -> bool:
+    """Start a run, wait until it has recorded ``episodes`` more attempts, then ``delay`` s more, and SIGKILL
+    it. Tied to the run's progress, not to wall time, so a fast machine cannot finish before the kill.
+    Returns whether the run was still going when killed."""
+    before = _attempts(root)
+    proc = subprocess.Popen(_command(root), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 300
+    while _attempts(root) < before + episodes and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(delay)
+    alive = proc.poll() is None
+    proc.kill()
+    proc.wait()
+    return alive
+
+
 @pytest.mark.slow
 def test_sigkill_at_random_moments_then_resume_gives_the_uninterrupted_dataset(tmp_path):
     root = tmp_path / "crash"
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    rng = np.random.default_rng(3)  # 6.6, 7.7, 11.6 and 10.1 s: two in start-up, two later
-    kills = 0
-    # start-up takes ~8 s, a scripted episode ~1.5 s, a checkpoint ~0.2 s: kills land in start-up, in
-    # an episode and in the writer; these 4 runs make about 4 episodes (at most 13 if each lasted 13 s),
-    # so the last run finishes the rest
-    for delay in rng.uniform(6.0, 13.0, size=KILLS):
-        proc = subprocess.Popen(_command(root), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(delay)
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGKILL)
-            kills += 1
-        proc.wait()
-    assert kills == KILLS
+    rng = np.random.default_rng(3)
+    # two kills in start-up or the first episode (a random moment of the first 0.5-4 s), two after one or
+    # two recorded episodes plus a random part of the next one or of the writer's checkpoint (every 2):
+    # at most ~6 of the 14 scenes are done before the last run, which finishes the rest
+    schedule = [(0, rng.uniform(0.5, 4.0)), (0, rng.uniform(0.5, 4.0))]
+    schedule += [(int(rng.integers(1, 3)), rng.uniform(0.0, 1.0)) for _ in range(KILLS - 2)]
+    kills = sum(_kill_after_progress(root, env, episodes, delay) for episodes, delay in schedule)
+    assert kills == KILLS, f"{KILLS - kills} of {KILLS} runs ended before their kill"
     done = subprocess.run(_command(root), env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
 
