@@ -747,7 +747,7 @@ CPU cores:
 def report_rows(run_dir: Path) -> str:
     """The card's table: each ``lerobot-eval --output_dir=RUN/eval_NAME`` of the run's last checkpoint, then,
     for a split evaluated in several parts (halves run side by side), the parts pooled episode by episode."""
-    from .sim.metrics import EpisodeResult, compute_metrics
+    from .sim.metrics import metrics_of_records
 
     rows, parts = [], {}  # parts: split -> the episodes of each of its evaluations
     for path in sorted(Path(run_dir).glob(f"eval_*/{METRICS_FILE}")):
@@ -762,7 +762,7 @@ def report_rows(run_dir: Path) -> str:
         episodes = [e for part in evaluations for e in part]
         scenes = sorted(e["scene_index"] for e in episodes)
         contiguous = scenes == list(range(scenes[0], scenes[-1] + 1))
-        pooled = compute_metrics([EpisodeResult.from_record(e) for e in episodes]).to_dict()
+        pooled = metrics_of_records(episodes).to_dict()
         span = f"{scenes[0]}-{scenes[-1]}" if contiguous else f"{len(scenes)} episodes"
         rows.append(_report_row(f"**all of {split}**", split, span, pooled))
     return "\n".join(rows) or "| not evaluated yet | | | | | | | | |"

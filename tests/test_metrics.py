@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from genh2r_plugin.sim.metrics import EpisodeResult, compute_metrics, failure_phases, success_curve
+from genh2r_plugin.sim.metrics import (
+    EpisodeResult,
+    compute_metrics,
+    failure_phases,
+    metrics_of_records,
+    success_curve,
+)
 from genh2r_plugin.sim.rules import GOAL_CENTER, HandoverRules, Outcome, Reading
 
 
@@ -24,6 +30,18 @@ def test_spec_example():
     assert m.hand_contact_rate == pytest.approx(25.0) and m.timeout_rate == pytest.approx(25.0)
     assert m.drop_rate == 0.0
     assert "50.00 (2/4)" in m.summary()
+
+
+def test_metrics_of_records_pools_two_parts_as_one_evaluation():
+    """Two halves of a split, as two metrics files list their episodes, pool to the whole's metrics."""
+    first = [{"outcome": "success", "time": 2.6, "close_time": 2.0, "release_time": None}]
+    second = [{"outcome": "hand_contact", "time": 1.0}, {"outcome": "success", "time": 6.5}]
+    pooled = metrics_of_records(first + second)
+    whole = compute_metrics(
+        [EpisodeResult("success", 2.6), EpisodeResult("hand_contact", 1.0), EpisodeResult("success", 6.5)]
+    )
+    assert pooled.to_dict() == whole.to_dict()
+    assert pooled.counts == {"success": 2, "hand_contact": 1, "drop": 0, "timeout": 0}
 
 
 def test_success_curve_integrates_to_as():

@@ -81,10 +81,9 @@ def all_evaluated(out: Path, scale: Scale) -> bool:
 
 
 def _metrics(episodes: list[dict]) -> dict:
-    from ..sim.metrics import EpisodeResult, compute_metrics
+    from ..sim.metrics import metrics_of_records
 
-    m = compute_metrics([EpisodeResult.from_record(e) for e in episodes])
-    return m.to_dict()
+    return metrics_of_records(episodes).to_dict()
 
 
 KEYS = (

@@ -89,6 +89,12 @@ def compute_metrics(results: Sequence[EpisodeResult], t_max: float = T_MAX) -> H
     )
 
 
+def metrics_of_records(records: Sequence[dict], t_max: float = T_MAX) -> HandoverMetrics:
+    """``compute_metrics`` of episodes as a metrics file lists them (``genh2r_metrics.json``'s ``episodes``):
+    one way to pool evaluations made in parts."""
+    return compute_metrics([EpisodeResult.from_record(r) for r in records], t_max)
+
+
 def success_curve(
     results: Sequence[EpisodeResult], t_max: float = T_MAX, num: int = 101
 ) -> tuple[np.ndarray, np.ndarray]:
