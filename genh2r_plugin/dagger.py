@@ -480,6 +480,13 @@ class DaggerRun:
             _check_version(source, generation, "label_version", LABEL_VERSION, "state-based labels")
         except ExpertVersionError as exc:
             raise ValueError(f"--data-from {other}: {exc}") from exc
+        driven = sorted({v["dagger_round"] for v in generation["attempts"].values() if v.get("dagger_round")})
+        if driven:  # the dataset is copied whole: it would bring another run's driven episodes along
+            raise ValueError(
+                f"--data-from {other}: its dataset holds the episodes of driven round(s) {driven} beside "
+                "round 0's; take round 0 from a run that has not begun its rounds (a recipe with the same "
+                "round 0 and no rounds), or generate it again: it is a function of the recipe"
+            )
         log.info("round 0's demonstrations from %s", source)
         shutil.copytree(source, self.dataset)
         shutil.copytree(sidecar(source), sidecar(self.dataset))

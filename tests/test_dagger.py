@@ -451,8 +451,11 @@ def test_a_recipe_that_appends_rounds_goes_on_from_the_finished_run(tmp_path):
         DaggerRun(replace(longer, rounds=(*longer.rounds, first), seed=5), tmp_path / "run")
 
 
-def _finished_round0(run_dir: Path, recipe: DaggerRecipe, expert_version: int | None = None) -> None:
-    """A run's folder as genh2r-dagger leaves it after round 0's demonstrations (its files, no episodes)."""
+def _finished_round0(
+    run_dir: Path, recipe: DaggerRecipe, expert_version: int | None = None, driven: bool = False
+) -> None:
+    """A run's folder as genh2r-dagger leaves it after round 0's demonstrations (its files, no episodes);
+    ``driven``: with a driven round's episode recorded beside them."""
     from genh2r_plugin.demos import EXPERT_VERSION
     from genh2r_plugin.demos.planners import LABEL_VERSION
 
@@ -460,7 +463,11 @@ def _finished_round0(run_dir: Path, recipe: DaggerRecipe, expert_version: int | 
     (run.dataset / "meta").mkdir(parents=True)
     (run.dataset / "meta" / "info.json").write_text("{}")
     version = EXPERT_VERSION if expert_version is None else expert_version
-    generation = {"attempts": {"0": "success"}, "expert_version": version, "label_version": LABEL_VERSION}
+    attempts = {
+        "0": {"outcome": "success"},
+        **({"5": {"outcome": "drop", "dagger_round": 1}} if driven else {}),
+    }
+    generation = {"attempts": attempts, "expert_version": version, "label_version": LABEL_VERSION}
     (run_dir / "dataset.genh2r").mkdir()
     (run_dir / "dataset.genh2r" / "generation_state.json").write_text(json.dumps(generation))
     (run_dir / "data").mkdir()
@@ -502,3 +509,6 @@ def test_data_from_takes_round_0_from_a_run_that_makes_the_same_and_refuses_one_
         DaggerRun(base, tmp_path / "d").take_round0_data(tmp_path / "old")
     with pytest.raises(ValueError, match="not a genh2r-dagger --out"):
         DaggerRun(base, tmp_path / "e").take_round0_data(tmp_path / "nowhere")
+    _finished_round0(tmp_path / "rounds", base, driven=True)  # the dataset is copied whole
+    with pytest.raises(ValueError, match=r"holds the episodes of driven round\(s\) \[1\]"):
+        DaggerRun(base, tmp_path / "f").take_round0_data(tmp_path / "rounds")
