@@ -5,7 +5,8 @@ arm's row gives the mean and the spread (sample standard deviation) over them. A
 comparison must hold equal: the expert-labelled frames (every frame of the dataset, rounds included) and
 the training steps. ``--report NAME`` also reads ``DIR/NAME/genh2r_metrics.json``, a ``lerobot-eval`` of
 the run's last checkpoint on a report split (``--output_dir=DIR/NAME``), where the curve's own
-evaluation is on tuning scenes.
+evaluation is on tuning scenes; several ``--report`` (a split evaluated in parts, e.g. two halves run side
+by side) are pooled episode by episode.
 
     python scripts/dagger_table.py --run DAgger=outputs/dagger_a --run DART=outputs/dart_a \\
         --report eval_simple_test --out docs/dagger_table
@@ -24,6 +25,7 @@ from pathlib import Path
 from genh2r_plugin.constants import METRICS_FILE
 from genh2r_plugin.dagger import CURVE_FILE, STATE_FILE
 from genh2r_plugin.dagger import CURVE_RATES as RATES
+from genh2r_plugin.sim.metrics import metrics_of_records
 
 
 @dataclass(frozen=True)
@@ -58,7 +60,7 @@ def _dataset_counts(dataset: Path) -> tuple[int, int, int]:
     return episodes, len(table), int((rounds >= 1).sum())
 
 
-def read_run(label: str, run_dir: Path, report: str | None) -> RunRow:
+def read_run(label: str, run_dir: Path, report: list[str] | None) -> RunRow:
     state_path = run_dir / STATE_FILE
     curve_path = run_dir / CURVE_FILE
     for path in (state_path, curve_path):
@@ -71,12 +73,19 @@ def read_run(label: str, run_dir: Path, report: str | None) -> RunRow:
         raise ValueError(f"{curve_path}: {len(curve)} rounds evaluated of {len(recipe['rounds']) + 1}")
     episodes, frames, driven = _dataset_counts(run_dir / "dataset")
     report_rates = None
-    if report is not None:
-        path = run_dir / report / METRICS_FILE
-        if not path.exists():
-            raise ValueError(f"--report {report}: no {path} (lerobot-eval --output_dir={run_dir / report})")
-        m = json.loads(path.read_text())
-        report_rates = {k: m[k] for k in RATES} | {"episodes": len(m["episodes"]), "split": m["env"]["split"]}
+    if report:
+        episodes_, splits = [], set()
+        for name in report:
+            path = run_dir / name / METRICS_FILE
+            if not path.exists():
+                raise ValueError(f"--report {name}: no {path} (lerobot-eval --output_dir={run_dir / name})")
+            m = json.loads(path.read_text())
+            episodes_ += m["episodes"]
+            splits.add(m["env"]["split"])
+        if len(splits) > 1:
+            raise ValueError(f"--report {report}: the parts are of different splits {sorted(splits)}")
+        pooled = metrics_of_records(episodes_).to_dict()
+        report_rates = {k: pooled[k] for k in RATES} | {"episodes": len(episodes_), "split": splits.pop()}
     return RunRow(
         label=label,
         run=str(run_dir),
@@ -162,7 +171,12 @@ def plot(rows: list[RunRow], path: Path, tuning_name: str) -> None:
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", action="append", required=True, metavar="LABEL=DIR")
-    p.add_argument("--report", default=None, help="each run's lerobot-eval folder on a report split")
+    p.add_argument(
+        "--report",
+        action="append",
+        default=None,
+        help="each run's lerobot-eval folder on a report split (repeated: its parts, pooled)",
+    )
     p.add_argument("--out", type=Path, required=True, help="writes OUT.md, OUT.json and OUT.png")
     a = p.parse_args(argv)
     rows = []

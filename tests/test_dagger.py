@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from genh2r_plugin.constants import METRICS_FILE
 from genh2r_plugin.dagger import (
     DaggerRecipe,
     DaggerRound,
@@ -142,11 +143,10 @@ def test_the_curve_keeps_the_training_logs_last_values(tmp_path):
 
 def _eval_folder(run, name: str, split: str, start: int, outcomes: list[str]) -> None:
     """A ``lerobot-eval --output_dir=RUN/eval_NAME`` metrics file as the genh2r env writes it."""
-    from genh2r_plugin.constants import METRICS_FILE
-    from genh2r_plugin.sim.metrics import EpisodeResult, compute_metrics
+    from genh2r_plugin.sim.metrics import metrics_of_records
 
     episodes = [{"scene_index": start + i, "outcome": o, "time": 4.0} for i, o in enumerate(outcomes)]
-    metrics = compute_metrics([EpisodeResult.from_record(e) for e in episodes]).to_dict()
+    metrics = metrics_of_records(episodes).to_dict()
     env = {"split": split, "scene_start": start, "num_scenes": len(outcomes)}
     (run / name).mkdir(parents=True)
     (run / name / METRICS_FILE).write_text(json.dumps(metrics | {"env": env, "episodes": episodes}))
@@ -347,10 +347,22 @@ def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     # the comparison table reads the finished run: its frames, the driven round's share, the steps
     table = tmp_path / "table"
     script = Path(__file__).parents[1] / "scripts" / "dagger_table.py"
+    parts = ["eval/round_0", "eval/round_1"]  # two evaluations of one split, pooled as its parts
     subprocess.run(
-        [sys.executable, str(script), "--run", f"DAgger={tmp_path / 'run'}", "--out", str(table)], check=True
+        [sys.executable, str(script), "--run", f"DAgger={tmp_path / 'run'}", "--out", str(table)]
+        + [arg for part in parts for arg in ("--report", part)],
+        check=True,
     )
     (row,) = json.loads(table.with_suffix(".json").read_text())
+    episodes = [
+        e
+        for part in parts
+        for e in json.loads((tmp_path / "run" / part / METRICS_FILE).read_text())["episodes"]
+    ]
+    assert row["report"]["episodes"] == len(episodes) == 2
+    assert row["report"]["success_rate"] == pytest.approx(
+        100 * sum(e["outcome"] == "success" for e in episodes) / 2
+    )
     frames = json.loads((tmp_path / "run" / "dataset" / "meta" / "info.json").read_text())["total_frames"]
     assert (row["labelled_frames"], row["train_steps"]) == (frames, 4)
     assert 0 < row["driven_frames"] < frames and row["tuning"]["success_rate"] == curve[-1]["success_rate"]
