@@ -74,18 +74,18 @@ def read_run(label: str, run_dir: Path, report: list[str] | None) -> RunRow:
     episodes, frames, driven = _dataset_counts(run_dir / "dataset")
     report_rates = None
     if report:
-        episodes_, splits = [], set()
+        reported, splits = [], set()
         for name in report:
             path = run_dir / name / METRICS_FILE
             if not path.exists():
                 raise ValueError(f"--report {name}: no {path} (lerobot-eval --output_dir={run_dir / name})")
             m = json.loads(path.read_text())
-            episodes_ += m["episodes"]
+            reported += m["episodes"]
             splits.add(m["env"]["split"])
         if len(splits) > 1:
             raise ValueError(f"--report {report}: the parts are of different splits {sorted(splits)}")
-        pooled = metrics_of_records(episodes_).to_dict()
-        report_rates = {k: pooled[k] for k in RATES} | {"episodes": len(episodes_), "split": splits.pop()}
+        pooled = metrics_of_records(reported).to_dict()
+        report_rates = {k: pooled[k] for k in RATES} | {"episodes": len(reported), "split": splits.pop()}
     return RunRow(
         label=label,
         run=str(run_dir),

@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from genh2r_plugin.demos.generate import GenerateConfig, generate, sidecar
+from genh2r_plugin.demos.generate import STATE_FILE, GenerateConfig, generate, sidecar
 from genh2r_plugin.demos.writer import episode_and_scene_indices
 
 SCENES = list(range(3, 17))  # enough work that every one of the KILLS runs is still going when killed
@@ -57,7 +57,7 @@ def _frames(root, repo_id) -> dict[int, dict[str, np.ndarray]]:
 
 def _attempts(root) -> int:
     """Scenes the generator has recorded as attempted (its state file is replaced atomically)."""
-    path = sidecar(root) / "generation_state.json"
+    path = sidecar(root) / STATE_FILE
     return len(json.loads(path.read_text())["attempts"]) if path.exists() else 0
 
 
@@ -130,6 +130,6 @@ def test_a_dataset_killed_before_its_first_checkpoint_is_started_again(tmp_path,
     (root / "data" / "chunk-000" / "file-000.parquet").write_bytes(b"PAR1 half written")
     side = sidecar(root)
     side.mkdir()
-    (side / "generation_state.json").write_text(json.dumps(state))
+    (side / STATE_FILE).write_text(json.dumps(state))
     generate(GenerateConfig("simple_test", "scripted", 1, start=4, root=root, repo_id="local/d"))
     assert LeRobotDataset("local/d", root=root).num_episodes == 1
