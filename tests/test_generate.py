@@ -473,3 +473,38 @@ def test_a_generation_worker_decomposes_meshes_on_one_thread(tmp_path):
         pytest.skip("OMP_NUM_THREADS is set here: the workers keep the user's value")
     assert threads(one_thread_per_worker()) < threads(contextlib.nullcontext())
     assert "OMP_NUM_THREADS" not in os.environ
+
+
+def _built_env_keys(_=None) -> list:
+    from genh2r_plugin.demos.generate import _WORKER_ENV
+
+    return list(_WORKER_ENV)
+
+
+@pytest.mark.slow  # two spawned workers, each importing SAPIEN and ManiSkill and building its env
+def test_the_workers_build_their_env_as_they_start_the_one_each_episode_uses(tmp_path):
+    """The pool starts before the main process imports LeRobot, and each worker builds its env in the
+    initializer, so the workers' start-up overlaps the main process's: the env it built must be the one
+    ``run_episode`` looks up for the run's scenes, or every worker would build a second one."""
+    from dataclasses import fields as dataclass_fields
+
+    from genh2r_plugin.demos.generate import WorkerEnvKey, _episode_kwargs, start_workers
+
+    cfg = GenerateConfig("simple_test", "scripted", 2, tmp_path / "r", "local/r", workers=2)
+    kwargs = _episode_kwargs(cfg, 0)
+    episode_key = WorkerEnvKey(**{f.name: kwargs[f.name] for f in dataclass_fields(WorkerEnvKey)})
+    with start_workers(cfg) as pool:
+        assert pool.apply(_built_env_keys) == [episode_key]
+    assert start_workers(replace(cfg, workers=1)) is None
+
+
+def test_an_env_that_fails_to_build_at_a_workers_start_is_left_to_the_first_episode(tmp_path):
+    """A pool initializer that raises makes the pool restart its workers forever: the warm-up swallows the
+    error, builds nothing, and the first episode raises it with its own message."""
+    from genh2r_plugin.demos.generate import _WORKER_ENV, WorkerEnvKey, _warm_worker
+    from genh2r_plugin.scenes.objects.user_meshes import MeshFolderError
+
+    _warm_worker(WorkerEnvKey("simple_test", "raycast", 1024, object_source=str(tmp_path / "missing")))
+    assert not _WORKER_ENV
+    with pytest.raises(MeshFolderError, match="missing'? is not a folder"):
+        run_episode("simple_test", 0, "scripted", "raycast", 1024, object_source=str(tmp_path / "missing"))

@@ -298,10 +298,7 @@ def run_episode(
     With ``labels="replan"`` each frame's label is the expert's state-based one until the expert (or the
     driver) closes the gripper; with a ``driver_spec`` (DAgger) the driver's actions are executed, no
     DART noise is added, and the episode is kept whatever its outcome (its failures are the point)."""
-    import gymnasium as gym
     import torch
-
-    import genh2r_plugin  # noqa: F401
 
     from ..sim.rules import Outcome
     from .failures import TraceRecorder
@@ -310,14 +307,7 @@ def run_episode(
     from .writer import add_object_motions, frame_from_step
 
     torch.set_num_threads(1)
-    key = (split, camera, num_points, wrist_rgb, object_source)
-    if key not in _WORKER_ENV:
-        _WORKER_ENV.clear()
-        size = {"camera_size": wrist_rgb} if wrist_rgb else {}  # as GenH2RGymEnv does for --env.wrist_pixels
-        _WORKER_ENV[key] = gym.make(
-            ENV_ID, split=split, camera=camera, num_points=num_points, object_source=object_source, **size
-        )
-    env = _WORKER_ENV[key]
+    env = worker_env(WorkerEnvKey(split, camera, num_points, wrist_rgb, object_source))
     t0 = time.perf_counter()
     obs, info = env.reset(options={"scene_index": index})
     expert = (
@@ -381,6 +371,50 @@ def run_episode(
         dart is not None,
         recorder.trace(expert).to_dict() if recorder is not None else None,
     )
+
+
+@dataclass(frozen=True)
+class WorkerEnvKey:
+    """What a worker's env is built from: one env per worker, rebuilt only when this changes."""
+
+    split: str
+    camera: str
+    num_points: int
+    wrist_rgb: int = 0
+    object_source: str | None = None
+
+
+def worker_env(key: WorkerEnvKey):
+    """This process's env for ``key``, built on first use (SAPIEN's scene, the robot, the camera)."""
+    if key not in _WORKER_ENV:
+        import gymnasium as gym
+
+        import genh2r_plugin  # noqa: F401  (registers the task)
+
+        _WORKER_ENV.clear()
+        size = {"camera_size": key.wrist_rgb} if key.wrist_rgb else {}  # as --env.wrist_pixels does
+        _WORKER_ENV[key] = gym.make(
+            ENV_ID,
+            split=key.split,
+            camera=key.camera,
+            num_points=key.num_points,
+            object_source=key.object_source,
+            **size,
+        )
+    return _WORKER_ENV[key]
+
+
+def _warm_worker(key: WorkerEnvKey) -> None:
+    """Pool initializer: import the simulator and build the env while the main process is still importing
+    LeRobot and reading the run's state, so the workers' start-up overlaps the main process's instead of
+    following it (the fixed part of 1 -> 2 worker scaling: docs/benchmarks.md)."""
+    import torch
+
+    torch.set_num_threads(1)
+    try:
+        worker_env(key)
+    except Exception:  # a failing initializer would make the pool restart workers forever;
+        _WORKER_ENV.clear()  # the first episode builds the env again and raises with its own message
 
 
 def _run_episode_args(kwargs: dict) -> EpisodeRecord:
@@ -563,7 +597,7 @@ def _episode_kwargs(cfg: GenerateConfig, index: int) -> dict:
     }
 
 
-def _episode_results(cfg: GenerateConfig, todo: list[int]):
+def _episode_results(cfg: GenerateConfig, todo: list[int], pool: mp.pool.Pool | None):
     args = [_episode_kwargs(cfg, i) for i in todo]
     if cfg.ray_address:
         import ray
@@ -581,18 +615,31 @@ def _episode_results(cfg: GenerateConfig, todo: list[int]):
                 yield ray.get(ref)
         finally:
             ray.shutdown()
-    elif cfg.workers == 1:
+    elif pool is None:
         for a in args:
             yield run_episode(**a)
     else:
-        with one_thread_per_worker():
-            pool = mp.get_context("spawn").Pool(cfg.workers)  # the workers start here
-        with pool:
-            yield from pool.imap(_run_episode_args, args)
+        yield from pool.imap(_run_episode_args, args)
+
+
+def start_workers(cfg: GenerateConfig) -> mp.pool.Pool | None:
+    """The ``--workers`` pool (None for one worker or Ray), each worker building its env as it starts."""
+    if cfg.ray_address or cfg.workers == 1:
+        return None
+    key = WorkerEnvKey(cfg.split, cfg.camera, cfg.num_points, cfg.wrist_rgb, cfg.object_source)
+    with one_thread_per_worker():
+        return mp.get_context("spawn").Pool(cfg.workers, initializer=_warm_worker, initargs=(key,))
 
 
 def generate(cfg: GenerateConfig) -> dict:
     """Generate (or resume) the dataset; returns the report, also written as ``generation_report.json``."""
+    cfg.validate()
+    pool = start_workers(cfg)  # first: the workers build their envs while this process imports LeRobot
+    with pool or contextlib.nullcontext():
+        return _generate(cfg, pool)
+
+
+def _generate(cfg: GenerateConfig, pool: mp.pool.Pool | None) -> dict:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
@@ -600,7 +647,6 @@ def generate(cfg: GenerateConfig) -> dict:
     from ..lerobot_compat import skip_image_embedding_without_images
     from .writer import dataset_features
 
-    cfg.validate()
     skip_image_embedding_without_images()
     cfg.root.parent.mkdir(parents=True, exist_ok=True)
     sidecar(cfg.root).mkdir(exist_ok=True)
@@ -644,7 +690,7 @@ def generate(cfg: GenerateConfig) -> dict:
     ds, since_checkpoint, t0 = None, 0, time.perf_counter()
     bar = tqdm(total=len(todo), desc=f"{cfg.planner} on {cfg.split}", unit="scene")
     try:
-        for rec in _episode_results(cfg, todo):
+        for rec in _episode_results(cfg, todo, pool):
             if rec.frames:  # kept (a driven episode always is)
                 ds = ds or open_dataset()
                 for frame in rec.frames:
