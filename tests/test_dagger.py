@@ -25,6 +25,7 @@ from genh2r_plugin.dagger import (
     ship,
 )
 from genh2r_plugin.demos.generate import GenerateConfig, generate
+from genh2r_plugin.diagnostics.rounds import round_rows
 from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy
 
 
@@ -290,6 +291,12 @@ def test_a_driven_round_labels_every_frame_with_the_expert_and_is_deterministic(
     assert same.any() and not same.all()
     meta = json.loads((tmp_path / "a" / "ds" / "meta" / "genh2r_episodes.json").read_text())
     assert [e["dagger_round"] for e in meta] == [0, 1]
+    # genh2r-diagnose rounds: the expert's round executes its labels, the driven one only beta's share
+    expert_round, driven_round = round_rows(tmp_path / "a" / "ds")
+    assert (expert_round.round, driven_round.round, driven_round.episodes) == (0, 1, 1)
+    assert expert_round.label_executed_share == 1.0 and expert_round.step_ratio == 1.0
+    assert 0 < driven_round.label_executed_share < 1
+    assert sum(driven_round.outcomes.values()) == 1 and driven_round.outcomes[meta[1]["outcome"]] == 1
     card = (tmp_path / "a" / "ds" / "README.md").read_text()
     assert "round 1: scenes 1..1" in card and "probability 0.5" in card
 

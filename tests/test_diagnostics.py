@@ -421,3 +421,18 @@ def test_rollout_grasp_rule_and_memoryless_probes(replan_dataset, tmp_path):
     assert memoryless["metrics"]["num_episodes"] == 1
     switches = memoryless["grasp_switches"]
     assert 0 <= switches["switches"] <= switches["reach_steps"] and 0 <= switches["switch_share"] <= 1
+
+
+def test_the_rounds_probe_gives_each_rounds_outcomes_and_how_the_driver_moved(replan_dataset, tmp_path):
+    """An expert dataset is one round, 0; its DART episodes executed a noisy action in their first steps,
+    the others their labels, so the share of executed labels is that of the frames without noise."""
+    main(["rounds", str(replan_dataset), "--out", str(tmp_path / "rounds.json")])
+    (row,) = json.loads((tmp_path / "rounds.json").read_text())["rounds"]
+    frames = read_frames(replan_dataset, ["action", "executed_action"])
+    meta = json.loads((replan_dataset / "meta" / "genh2r_episodes.json").read_text())
+    assert row["round"] == 0 and row["episodes"] == 3 and sum(row["outcomes"].values()) == 3
+    assert row["frames_per_episode"] == len(frames["action"]) / 3
+    moving = gripper_open(frames["action"]) & (np.linalg.norm(frames["action"][:, :3], axis=1) > 1e-6)
+    same = np.abs(frames["action"][:, :3] - frames["executed_action"][:, :3]).max(1) < 1e-6
+    assert row["label_executed_share"] == pytest.approx(same[moving].mean())
+    assert (row["label_executed_share"] < 1) == any(e["dart"] for e in meta)

@@ -8,6 +8,7 @@
     genh2r-diagnose label-twin ROOT TWIN
     genh2r-diagnose fit ROOT [--episodes 20] [--steps 300] [--lr 1e-3 1e-4] [--cosine]
     genh2r-diagnose error-map CHECKPOINT ROOT [--episodes 40]
+    genh2r-diagnose rounds ROOT
 
 Each prints a table and writes its result as JSON (``--out``, under ``outputs/diagnose/`` by default).
 """
@@ -18,7 +19,7 @@ import argparse
 import json
 import sys
 
-from . import error_map, fit, grasp_rule, label_twin, labels, memoryless, predictability, rollout
+from . import error_map, fit, grasp_rule, label_twin, labels, memoryless, predictability, rollout, rounds
 
 PROBES = {
     "predictability": predictability,
@@ -29,6 +30,7 @@ PROBES = {
     "label-twin": label_twin,
     "fit": fit,
     "error-map": error_map,
+    "rounds": rounds,
 }
 
 
