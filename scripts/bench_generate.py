@@ -5,6 +5,7 @@
     .venv/bin/python scripts/bench_generate.py [--split simple_test] [--scenes 16] [--planners landmark]
         [--scaling-scenes 24] [--no-act-by-label --label-reach path]   # the last two: version 4's experts
         [--object-cache fresh] [--label-reach straight --grasp-choice nearest]   # the version-6 experts
+        [--planners --scaling-baseline ../old]   # only the scaling, against another checkout's
 
 A scene's object gets its collision shapes (CoACD's convex parts), its robot grasps and the hand's grasp
 the first time a machine loads it, and from the on-disk cache after (``$GENH2R_CACHE``).
@@ -129,14 +130,18 @@ def time_split(split: str, planner: str, scenes: list[int], options: dict | None
     }
 
 
-def scaling(split: str, planner: str, scenes: int, options: dict | None = None) -> dict:
+def scaling(
+    split: str, planner: str, scenes: int, options: dict | None = None, checkout: Path | None = None
+) -> dict:
     """Wall time of the ``genh2r-generate`` command with 1 and with 2 worker processes, each on the first
     ``scenes // 3`` and on the first ``scenes`` scenes.
 
     Each run is a fresh process, as a user runs it, so every run pays the imports and the workers'
     start-up. ``speedup`` is the ratio of the walls on ``scenes``; ``marginal_speedup`` the ratio of the
     extra wall the last two thirds of the scenes cost, i.e. the speed-up of a long run once the start-up
-    is paid. ``busy_share`` = the workers' own time in episodes / (workers x wall).
+    is paid. ``busy_share`` = the workers' own time in episodes / (workers x wall). ``checkout``: run
+    another checkout's ``genh2r_plugin`` (its folder first on ``PYTHONPATH``), e.g. a ``git worktree`` of an
+    earlier commit, to compare a change to the start-up within one run.
     """
     import subprocess
     import sys
@@ -156,8 +161,9 @@ def scaling(split: str, planner: str, scenes: int, options: dict | None = None) 
             cmd += ["--label-reach", options["label_reach"]]
         if "grasp_choice" in options:
             cmd += ["--grasp-choice", options["grasp_choice"]]
+        env = dict(os.environ, PYTHONPATH=str(checkout)) if checkout is not None else None
         t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
         wall = time.perf_counter() - t0
         attempts = json.loads((sidecar(root) / STATE_FILE).read_text())["attempts"].values()
         episode_s = sum(a["wall_s"] for a in attempts)
@@ -168,6 +174,7 @@ def scaling(split: str, planner: str, scenes: int, options: dict | None = None) 
     out = {w: {"short": run(w, short), "long": run(w, scenes)} for w in (1, 2)}
     extra = {w: out[w]["long"]["wall_s"] - out[w]["short"]["wall_s"] for w in (1, 2)}
     return {
+        "checkout": str(checkout) if checkout is not None else None,
         "scenes": scenes,
         "short_scenes": short,
         "wall_s_1_worker": out[1]["long"]["wall_s"],
@@ -195,8 +202,17 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--split", default="simple_test")
     p.add_argument("--scenes", type=int, default=16)
-    p.add_argument("--planners", nargs="+", default=["destination", "landmark", "dense"])
+    p.add_argument(
+        "--planners", nargs="*", default=["destination", "landmark", "dense"], help="none: only the scaling"
+    )
     p.add_argument("--scaling-scenes", type=int, default=24, help="0 skips the 1 -> 2 worker run")
+    p.add_argument(
+        "--scaling-baseline",
+        type=Path,
+        default=None,
+        help="another checkout (e.g. a git worktree of an earlier commit): its 1 -> 2 worker runs first, "
+        "then this one's, in the same run",
+    )
     p.add_argument(
         "--act-by-label",
         action=argparse.BooleanOptionalAction,
@@ -242,6 +258,12 @@ def main() -> None:
         "expert_options": options,
         "planners": [time_split(a.split, pl, list(range(a.scenes)), options) for pl in a.planners],
     }
+    if a.scaling_scenes and a.scaling_baseline is not None:
+        if not (a.scaling_baseline / "genh2r_plugin" / "__init__.py").exists():
+            p.error(f"--scaling-baseline {a.scaling_baseline}: no genh2r_plugin/__init__.py there")
+        results["scaling_landmark_baseline"] = scaling(
+            a.split, "landmark", a.scaling_scenes, options, a.scaling_baseline
+        )
     if a.scaling_scenes:
         results["scaling_landmark"] = scaling(a.split, "landmark", a.scaling_scenes, options)
     a.out.parent.mkdir(parents=True, exist_ok=True)
@@ -260,10 +282,13 @@ def main() -> None:
             f"{r['demos_per_core_hour']:.0f} | "
             f"{r['bytes_per_frame']:.0f} | " + " | ".join(f"{t.get(k, 0.0):.1f}" for k in TIME_KEYS) + " |"
         )
-    if a.scaling_scenes:
-        s = results["scaling_landmark"]
+    for key in ("scaling_landmark_baseline", "scaling_landmark"):
+        if key not in results:
+            continue
+        s = results[key]
         print(
-            f"\nlandmark, {a.scaling_scenes} scenes: 1 worker {s['wall_s_1_worker']:.1f} s, 2 workers "
+            f"\nlandmark, {a.scaling_scenes} scenes ({s['checkout'] or 'this checkout'}): 1 worker "
+            f"{s['wall_s_1_worker']:.1f} s, 2 workers "
             f"{s['wall_s_2_workers']:.1f} s, speed-up {s['speedup']:.2f}x; share of the cores in episodes: "
             f"{s['runs'][1]['long']['busy_share']:.0%} (1 worker), "
             f"{s['runs'][2]['long']['busy_share']:.0%} (2 workers); the last "
