@@ -294,7 +294,7 @@ def test_a_driven_round_labels_every_frame_with_the_expert_and_is_deterministic(
     # genh2r-diagnose rounds: the expert's round executes its labels, the driven one only beta's share
     expert_round, driven_round = round_rows(tmp_path / "a" / "ds")
     assert (expert_round.round, driven_round.round, driven_round.episodes) == (0, 1, 1)
-    assert expert_round.label_executed_share == 1.0 and expert_round.step_ratio == 1.0
+    assert expert_round.label_executed_share == 1.0 and np.isnan(expert_round.step_ratio)  # nothing else
     assert 0 < driven_round.label_executed_share < 1
     assert sum(driven_round.outcomes.values()) == 1 and driven_round.outcomes[meta[1]["outcome"]] == 1
     card = (tmp_path / "a" / "ds" / "README.md").read_text()

@@ -8,8 +8,10 @@ the expert's full step. This table shows that before the closed loop does (timeo
 
 Per ``dagger_round``: episodes and their outcomes (the episodes' metadata), frames per episode, and over
 the frames before the label closes the gripper the median translation of the label and of the executed
-action, their ratio, the cosine between the two, and the share of frames where the expert's label itself
-was executed (beta's draws; round 0's expert episodes execute theirs, DART's noise aside).
+action, the share of frames where the expert's label itself was executed (beta's draws; round 0's expert
+episodes execute theirs, DART's noise aside), and over the other frames (the learner's own actions in a
+driven round, DART's noisy ones in the expert's) the median ratio of executed to label translation and
+the median cosine between the two.
 """
 
 from __future__ import annotations
@@ -35,9 +37,9 @@ class RoundRow:
     frames_per_episode: float
     label_step_mm: float  # median translation of the labels, before the close
     executed_step_mm: float  # median translation of what was executed, before the close
-    step_ratio: float  # median of executed / label translation, frame by frame
-    cosine: float  # median cosine between the executed and the label translation
     label_executed_share: float  # frames whose executed action was the label
+    step_ratio: float  # median of executed / label translation where the label was not executed
+    cosine: float  # median cosine between the executed and the label translation there
 
 
 def round_rows(root: Path) -> list[RoundRow]:
@@ -56,6 +58,7 @@ def round_rows(root: Path) -> list[RoundRow]:
         episodes = np.unique(frames["episode_index"][in_round])
         outcomes = Counter(meta[int(e)]["outcome"] for e in episodes if int(e) in meta)
         m = in_round & moving
+        off = m & ~same  # the frames the learner (or DART's noise) chose
         rows.append(
             RoundRow(
                 round=int(k),
@@ -64,9 +67,9 @@ def round_rows(root: Path) -> list[RoundRow]:
                 frames_per_episode=float(in_round.sum() / max(len(episodes), 1)),
                 label_step_mm=float(1000 * np.median(label_t[m])) if m.any() else float("nan"),
                 executed_step_mm=float(1000 * np.median(executed_t[m])) if m.any() else float("nan"),
-                step_ratio=float(np.median(executed_t[m] / label_t[m])) if m.any() else float("nan"),
-                cosine=float(np.median(cosine[m])) if m.any() else float("nan"),
                 label_executed_share=float(same[m].mean()) if m.any() else float("nan"),
+                step_ratio=float(np.median(executed_t[off] / label_t[off])) if off.any() else float("nan"),
+                cosine=float(np.median(cosine[off])) if off.any() else float("nan"),
             )
         )
     return rows
@@ -75,15 +78,15 @@ def round_rows(root: Path) -> list[RoundRow]:
 def table(rows: list[RoundRow]) -> str:
     head = (
         "| round | episodes | S / hand contact / drop / timeout (%) | frames an episode | label step (mm) "
-        "| executed step (mm) | executed / label | cosine | label executed |"
+        "| executed step (mm) | label executed | executed / label, elsewhere | cosine, elsewhere |"
     )
     lines = [head, "|" + "---|" * 9]
     for r in rows:
         share = "/".join(f"{100 * r.outcomes[o] / max(r.episodes, 1):.0f}" for o in OUTCOMES)
         lines.append(
             f"| {r.round} | {r.episodes} | {share} | {r.frames_per_episode:.1f} | {r.label_step_mm:.1f} "
-            f"| {r.executed_step_mm:.1f} | {r.step_ratio:.2f} | {r.cosine:.2f} "
-            f"| {100 * r.label_executed_share:.0f} % |"
+            f"| {r.executed_step_mm:.1f} | {100 * r.label_executed_share:.0f} % "
+            f"| {r.step_ratio:.2f} | {r.cosine:.2f} |"
         )
     return "\n".join(lines)
 
