@@ -62,6 +62,20 @@ def episode_metadata(root: Path) -> list[dict]:
     return json.loads(path.read_text())
 
 
+def episode_records(root: Path, episode_index: np.ndarray) -> dict[int, dict]:
+    """``episode_metadata`` by episode index, refusing a dataset whose frames (their ``episode_index``
+    column) hold episodes the metadata does not record: an interrupted ``genh2r-generate``."""
+    records = {int(r["episode_index"]): r for r in episode_metadata(root)}
+    missing = sorted(set(np.unique(episode_index).tolist()) - set(records))
+    if missing:
+        raise ValueError(
+            f"{root}/{EPISODES_FILE} records {len(records)} episodes, but the dataset's frames "
+            f"also hold episodes {missing[0]}..{missing[-1]}: episodes written after the metadata (an "
+            "interrupted genh2r-generate; run it again on this --root to recover the dataset)"
+        )
+    return records
+
+
 def gripper_open(action: np.ndarray) -> np.ndarray:
     """The frames whose label keeps the gripper open: before the close, what the network is trained on."""
     return np.asarray(action)[:, 6] > 0

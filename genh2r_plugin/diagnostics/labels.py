@@ -27,7 +27,7 @@ from ..motion import network_pointcloud
 from ..observation import STATE_TCP_XYZ
 from ..policies.genh2r.configuration_genh2r import GenH2RConfig, handover_config
 from ..policies.genh2r.modeling_genh2r import closing_region_count
-from .dataset import episode_metadata, first_close, gripper_open, read_frames
+from .dataset import episode_records, first_close, gripper_open, read_frames
 from .predictability import mean_action_error, point_error
 
 
@@ -161,15 +161,8 @@ def run(a: argparse.Namespace) -> dict:
         frames = read_frames(a.root, [*columns, "executed_action"])
     except KeyError:  # a dataset of the expert's plan labels: what it executed is its label
         frames = read_frames(a.root, columns)
-    dart_of = {int(r["episode_index"]): bool(r.get("dart", False)) for r in episode_metadata(a.root)}
-    missing = sorted(set(np.unique(frames["episode_index"]).tolist()) - set(dart_of))
-    if missing:
-        raise ValueError(
-            f"{a.root}/meta/genh2r_episodes.json records {len(dart_of)} episodes, but the dataset's frames "
-            f"also hold episodes {missing[0]}..{missing[-1]}: episodes written after the metadata (an "
-            "interrupted genh2r-generate; run it again on this --root to recover the dataset)"
-        )
-    dart = np.array([dart_of[int(e)] for e in frames["episode_index"]])
+    records = episode_records(a.root, frames["episode_index"])
+    dart = np.array([bool(records[int(e)].get("dart", False)) for e in frames["episode_index"]])
     noise = label_noise(frames["action"], frames["episode"], dart)
     rule = grasp_rule_offsets(frames["action"], frames[OBS_POINTCLOUD], frames["episode"], region_config(a))
     print(f"\n{a.root}: frames before the gripper closes (point-matching error, m)")

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import episode_metadata, gripper_open, read_frames
+from .dataset import episode_records, gripper_open, read_frames
 
 OUTCOMES = ("success", "hand_contact", "drop", "timeout")
 SAME_ACTION = 1e-6  # executed and label translations this close (metres) are the same action
@@ -45,7 +45,7 @@ class RoundRow:
 def round_rows(root: Path) -> list[RoundRow]:
     """One row per DAgger round of a ``--labels replan`` dataset (``genh2r-dagger``'s ``RUN/dataset``)."""
     frames = read_frames(root, ["action", "executed_action", "dagger_round", "episode_index"])
-    meta = {int(r["episode_index"]): r for r in episode_metadata(root)}
+    meta = episode_records(root, frames["episode_index"])
     rounds = frames["dagger_round"].reshape(len(frames["action"]), -1)[:, 0].astype(int)
     label, executed = frames["action"], frames["executed_action"]
     label_t, executed_t = np.linalg.norm(label[:, :3], axis=1), np.linalg.norm(executed[:, :3], axis=1)
@@ -56,7 +56,7 @@ def round_rows(root: Path) -> list[RoundRow]:
     for k in np.unique(rounds):
         in_round = rounds == k
         episodes = np.unique(frames["episode_index"][in_round])
-        outcomes = Counter(meta[int(e)]["outcome"] for e in episodes if int(e) in meta)
+        outcomes = Counter(meta[int(e)]["outcome"] for e in episodes)
         m = in_round & moving
         off = m & ~same  # the frames the learner (or DART's noise) chose
         rows.append(
