@@ -490,8 +490,8 @@ def test_the_workers_build_their_env_as_they_start_the_one_each_episode_uses(tmp
 
     from genh2r_plugin.demos.generate import WorkerEnvKey, _episode_kwargs, start_workers
 
-    cfg = GenerateConfig("simple_test", "scripted", 2, tmp_path / "r", "local/r", workers=2)
-    kwargs = _episode_kwargs(cfg, 0)
+    cfg = GenerateConfig("simple_test", "scripted", 2, tmp_path / "r", "local/r", workers=2, start=5)
+    kwargs = _episode_kwargs(cfg, 6)  # any scene's: the key holds no per-scene field
     episode_key = WorkerEnvKey(**{f.name: kwargs[f.name] for f in dataclass_fields(WorkerEnvKey)})
     with start_workers(cfg) as pool:
         assert pool.apply(_built_env_keys) == [episode_key]

@@ -383,6 +383,11 @@ class WorkerEnvKey:
     wrist_rgb: int = 0
     object_source: str | None = None
 
+    @classmethod
+    def of_episode(cls, kwargs: dict) -> WorkerEnvKey:
+        """The key of an episode's ``run_episode`` keyword arguments (``_episode_kwargs``)."""
+        return cls(**{f.name: kwargs[f.name] for f in fields(cls)})
+
 
 def worker_env(key: WorkerEnvKey):
     """This process's env for ``key``, built on first use (SAPIEN's scene, the robot, the camera)."""
@@ -626,7 +631,7 @@ def start_workers(cfg: GenerateConfig) -> mp.pool.Pool | None:
     """The ``--workers`` pool (None for one worker or Ray), each worker building its env as it starts."""
     if cfg.ray_address or cfg.workers == 1:
         return None
-    key = WorkerEnvKey(cfg.split, cfg.camera, cfg.num_points, cfg.wrist_rgb, cfg.object_source)
+    key = WorkerEnvKey.of_episode(_episode_kwargs(cfg, cfg.start))  # the env every episode looks up
     with one_thread_per_worker():
         return mp.get_context("spawn").Pool(cfg.workers, initializer=_warm_worker, initargs=(key,))
 
