@@ -498,6 +498,26 @@ def test_the_workers_build_their_env_as_they_start_the_one_each_episode_uses(tmp
     assert start_workers(replace(cfg, workers=1)) is None
 
 
+def test_a_worker_closes_its_env_when_the_next_episode_needs_another(monkeypatch):
+    import gymnasium
+
+    from genh2r_plugin.demos import generate
+    from genh2r_plugin.demos.generate import WorkerEnvKey, worker_env
+
+    class Env:
+        closed = False
+
+        def close(self):
+            self.closed = True
+
+    monkeypatch.setattr(gymnasium, "make", lambda *args, **kwargs: Env())
+    monkeypatch.setattr(generate, "_WORKER_ENV", {})
+    first = worker_env(WorkerEnvKey("simple_test", "raycast", 1024))
+    assert worker_env(WorkerEnvKey("simple_test", "raycast", 1024)) is first and not first.closed
+    second = worker_env(WorkerEnvKey("t0_test", "raycast", 1024))
+    assert first.closed and not second.closed and list(generate._WORKER_ENV.values()) == [second]
+
+
 def test_an_env_that_fails_to_build_at_a_workers_start_is_left_to_the_first_episode(tmp_path):
     """A pool initializer that raises makes the pool restart its workers forever: the warm-up swallows the
     error, builds nothing, and the first episode raises it with its own message."""

@@ -396,6 +396,8 @@ def worker_env(key: WorkerEnvKey):
 
         import genh2r_plugin  # noqa: F401  (registers the task)
 
+        for replaced in _WORKER_ENV.values():  # one env per worker: the last key's is closed
+            replaced.close()
         _WORKER_ENV.clear()
         size = {"camera_size": key.wrist_rgb} if key.wrist_rgb else {}  # as --env.wrist_pixels does
         _WORKER_ENV[key] = gym.make(
