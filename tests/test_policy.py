@@ -221,7 +221,7 @@ def test_the_stillness_gated_region_closes_only_a_policy_that_has_stopped(still)
     cfg = _config(closing_region_z=(-0.045, -0.005), still_region_z=(-0.045, 0.01), still_translation=0.005)
     policy = GenH2RPolicy(cfg)
     step = torch.tensor([[0.0, 0.0, 0.002 if still else 0.02, 0.0, 0.0, 0.0]])
-    policy.network_action = lambda *args: step
+    policy.network_action = lambda *args, **kwargs: step
     frame = _single_frame(_batch(b=1))
     frame["observation.pointcloud"][0, :60, :3] = torch.tensor([0.0, 0.0, 0.002])
     first = policy.select_action(frame)
@@ -229,7 +229,7 @@ def test_the_stillness_gated_region_closes_only_a_policy_that_has_stopped(still)
     if not still:
         torch.testing.assert_close(first[0, :6], step[0])  # it keeps moving in with an open gripper
     unset = GenH2RPolicy(_config(closing_region_z=(-0.045, -0.005)))
-    unset.network_action = lambda *args: torch.zeros(1, 6)
+    unset.network_action = lambda *args, **kwargs: torch.zeros(1, 6)
     assert unset.select_action(frame)[0, 6] == 1  # without the gated region: stopped or not, no close
 
 
@@ -643,3 +643,97 @@ def test_the_policys_numpy_steps_give_the_torch_actions(monkeypatch):
     monkeypatch.setattr(flow, "_icp_one_numpy", flow._icp_torch)
     monkeypatch.setattr(pointnet2, "_farthest_point_sample_one_numpy", pointnet2._farthest_point_sample_torch)
     assert torch.allclose(fast, actions(), atol=1e-5)
+
+
+def test_the_hypotheses_loss_moves_the_nearest_and_scores_it():
+    """The winner (the hypothesis nearest the label) takes 1 - relax of the action loss, the others share
+    relax; the scores' loss is the cross entropy against the winner."""
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import hypotheses_loss
+
+    distances = torch.tensor([[0.1, 0.02, 0.3], [0.05, 0.2, 0.01]])
+    scores = torch.tensor([[0.0, 2.0, 0.0], [1.0, 0.0, 0.0]])
+    parts = hypotheses_loss(distances, scores, relax=0.1)
+    assert parts.winner.tolist() == [1, 2]
+    torch.testing.assert_close(parts.action, torch.tensor([0.9 * 0.02 + 0.1 * 0.2, 0.9 * 0.01 + 0.1 * 0.125]))
+    torch.testing.assert_close(
+        parts.score, torch.nn.functional.cross_entropy(scores, parts.winner, reduction="none")
+    )
+    one = hypotheses_loss(distances[:, :1], scores[:, :1], relax=0.1)
+    torch.testing.assert_close(one.action, distances[:, 0])
+
+
+def _two_way_batch() -> dict:
+    """Four frames, each twice: labelled 3 cm along +x, then along -x (labels no frame can tell apart)."""
+    batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch().items()}
+    batch = {k: torch.cat([v, v]) for k, v in batch.items()}
+    batch["past_object_motion"] = _still(8)
+    batch["action"][:, :6] = 0
+    batch["action"][:4, 0], batch["action"][4:, 0] = 0.03, -0.03
+    return batch
+
+
+def test_action_hypotheses_keep_both_ways_where_one_action_cannot():
+    """Labels that point two ways from the same frames: with two hypotheses each way gets one, at the
+    label's full step, and the executed (best-scored) action is one of them; one action cannot fit both.
+    The policy saves and loads with its hypotheses; the count is checked."""
+    batch = _two_way_batch()
+    fitted = {}
+    for k in (1, 2):
+        torch.manual_seed(0)
+        policy = GenH2RPolicy(_config(use_prediction=False, action_hypotheses=k)).train()
+        optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)
+        for _ in range(60):
+            loss, logs = policy.forward(batch)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        fitted[k] = (policy, logs)
+    assert fitted[2][1]["loss_action"] < 0.3 * fitted[1][1]["loss_action"]
+    policy = fitted[2][0]
+    with torch.no_grad():
+        hypotheses, _ = policy._hypotheses(
+            batch["observation.pointcloud"],
+            flow.pose_to_matrix(batch["observation.state"][:, -7:]),
+            None,
+            None,
+            flow.pose_to_matrix(batch["past_object_motion"]),
+        )
+    x = hypotheses.actions[..., 0]  # (8, 2)
+    assert (x.amax(-1) > 0.025).all() and (x.amin(-1) < -0.025).all()
+    assert hypotheses.chosen()[:, 0].abs().min() > 0.025
+    assert "loss_action_chosen" in fitted[2][1] and 0 <= fitted[2][1]["hypothesis_accuracy"] <= 1
+    with pytest.raises(ValueError, match="action_hypotheses must be in"):
+        _config(action_hypotheses=0)
+
+
+def test_a_policy_with_hypotheses_saves_and_loads(tmp_path):
+    torch.manual_seed(0)
+    policy = GenH2RPolicy(_config(action_hypotheses=3)).eval()
+    policy.save_pretrained(tmp_path)
+    loaded = GenH2RPolicy.from_pretrained(tmp_path).eval()
+    assert loaded.config.action_hypotheses == 3
+    frame = _single_frame(_batch())
+    torch.testing.assert_close(loaded.select_action(frame), policy.select_action(frame))
+
+
+def test_nearest_last_keeps_to_the_way_the_policy_went():
+    """hypothesis_choice "nearest_last": the hypothesis nearest the last executed action, whatever the
+    scores say; "score" (and the first step, with no last action) the best-scored one."""
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import ActionHypotheses, choose_hypothesis
+
+    actions = torch.zeros(2, 2, 6)
+    actions[:, 0, 0], actions[:, 1, 0] = 0.03, -0.03
+    hypotheses = ActionHypotheses(actions, torch.tensor([[2.0, 0.0], [2.0, 0.0]]))
+    last = torch.zeros(2, 6)
+    last[0, 0], last[1, 0] = 0.02, -0.02
+    assert choose_hypothesis(hypotheses, last, "nearest_last")[:, 0].tolist() == pytest.approx([0.03, -0.03])
+    assert choose_hypothesis(hypotheses, last, "score")[:, 0].tolist() == pytest.approx([0.03, 0.03])
+    assert choose_hypothesis(hypotheses, None, "nearest_last")[:, 0].tolist() == pytest.approx([0.03, 0.03])
+    with pytest.raises(ValueError, match="hypothesis_choice must be one of"):
+        _config(hypothesis_choice="mean")
+    policy = GenH2RPolicy(_config(action_hypotheses=2, hypothesis_choice="nearest_last")).eval()
+    frame = _single_frame(_batch())
+    first = policy.select_action(frame)
+    assert policy._last_network_action is not None
+    policy.reset()
+    torch.testing.assert_close(policy.select_action(frame), first)

@@ -35,7 +35,7 @@ class ExpertDrivenPolicy(GenH2RPolicy):
 
     motion = torch.zeros(1, 6)
 
-    def network_action(self, pc, tcp, past=None, past_tcp=None, motion=None, state=None):
+    def network_action(self, pc, tcp, past=None, past_tcp=None, motion=None, state=None, previous=None):
         return self.motion
 
 

@@ -14,6 +14,8 @@ from ...motion import ICP_SETTINGS, MOTION_HISTORY
 from ...observation import ENV_STATE_DIM, STATE_DIM
 from .pointnet2 import NearField
 
+HYPOTHESIS_CHOICES = ("score", "nearest_last")
+
 
 @PreTrainedConfig.register_subclass("genh2r")
 @dataclass
@@ -72,6 +74,20 @@ class GenH2RConfig(PreTrainedConfig):
     state_input: bool = False
     fc_dims: tuple[int, ...] = (1024, 512)
     head_dim: int = 256
+    # Action hypotheses the head outputs (1: the paper's single action). With K > 1 the head proposes K
+    # actions and a score for each; training moves the hypothesis nearest the label (relaxed winner takes
+    # all: ``hypothesis_relax`` of the loss spread over the others, so none is left where no label lies)
+    # and teaches the scores which one that was (cross entropy, weight ``hypothesis_score_weight``); the
+    # policy executes the best-scored one. One regression head averages labels that point different ways
+    # from frames it cannot tell apart, and the mean is shorter than any of them: the learner slowed to
+    # 0.3 of its labels' step in its own states (docs/results_dagger.md, section 21).
+    action_hypotheses: int = 1
+    hypothesis_relax: float = 0.05
+    hypothesis_score_weight: float = 0.01
+    # Run time, with hypotheses: which one the policy executes. "score": the best-scored; "nearest_last":
+    # from the second step of an episode on, the one nearest (point matching) the action it executed last,
+    # so that it keeps to one way where the scores cannot tell the ways apart.
+    hypothesis_choice: str = "score"
 
     # ICP between the current and past object clouds (world frame)
     icp_iterations: int = 10
@@ -163,6 +179,18 @@ class GenH2RConfig(PreTrainedConfig):
             )
         if self.sa1_near_radius <= 0:
             raise ValueError(f"policy.sa1_near_radius must be > 0 (metres), got {self.sa1_near_radius}")
+        if not 1 <= self.action_hypotheses <= 16:
+            raise ValueError(f"policy.action_hypotheses must be in [1, 16], got {self.action_hypotheses}")
+        if not 0 <= self.hypothesis_relax < 1 or self.hypothesis_score_weight < 0:
+            raise ValueError(
+                "policy.hypothesis_relax must be in [0, 1) and policy.hypothesis_score_weight >= 0, got "
+                f"{self.hypothesis_relax} and {self.hypothesis_score_weight}"
+            )
+        if self.hypothesis_choice not in HYPOTHESIS_CHOICES:
+            raise ValueError(
+                f"policy.hypothesis_choice must be one of {HYPOTHESIS_CHOICES}, "
+                f"got {self.hypothesis_choice!r}"
+            )
         if self.prediction_weight < 0:
             raise ValueError(f"policy.prediction_weight must be >= 0, got {self.prediction_weight}")
 

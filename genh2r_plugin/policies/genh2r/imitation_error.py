@@ -93,7 +93,8 @@ def imitation_error(policy, pre, root: Path, episodes: list[int] | None = None, 
             continue
         _, logs = policy.forward(batch)
         n = int(counted.sum())
-        sums["action_error"] += logs["loss_action"] * n
+        # with action hypotheses, the executed (best-scored) one's distance, not the training loss's winner
+        sums["action_error"] += logs.get("loss_action_chosen", logs["loss_action"]) * n
         sums["prediction_error"] += logs.get("loss_prediction", float("nan")) * n
         actions.append(batch["action"][counted, :6])
     frames = sum(len(a) for a in actions)

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import NamedTuple
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor, nn
@@ -109,6 +111,51 @@ def point_matching_distance(a: Tensor, b: Tensor, points: Tensor | None = None) 
     return (moved_a - transform(b, pts.expand(*b.shape[:-2], -1, -1))).abs().sum(-1).mean(-1)
 
 
+class ActionHypotheses(NamedTuple):
+    """The action head's output: K proposed egocentric actions and, with K > 1, a score for each."""
+
+    actions: Tensor  # (B, K, 6), within the controller's bounds
+    scores: Tensor | None  # (B, K) logits; None for the single-action head
+
+    def chosen(self) -> Tensor:
+        """(B, 6): the best-scored hypothesis, what the policy executes (the only one with K = 1)."""
+        if self.scores is None:
+            return self.actions[:, 0]
+        best = self.scores.argmax(-1)
+        return self.actions[torch.arange(len(best), device=best.device), best]
+
+
+def choose_hypothesis(hypotheses: ActionHypotheses, previous: Tensor | None, rule: str) -> Tensor:
+    """(B, 6) the action to execute (``GenH2RConfig.hypothesis_choice``): the best-scored hypothesis, or
+    with "nearest_last" and the last executed actions ``previous`` (B, 6), the one nearest them."""
+    if rule == "score" or previous is None or hypotheses.scores is None:
+        return hypotheses.chosen()
+    moved = delta_to_matrix(hypotheses.actions)
+    nearest = point_matching_distance(moved, delta_to_matrix(previous)[:, None]).argmin(-1)
+    return hypotheses.actions[torch.arange(len(nearest), device=nearest.device), nearest]
+
+
+class HypothesesLoss(NamedTuple):
+    """Per frame: the relaxed winner-takes-all action loss, the scores' cross entropy against the
+    winner, and which hypothesis won (lay nearest the label)."""
+
+    action: Tensor  # (B,)
+    score: Tensor  # (B,)
+    winner: Tensor  # (B,) long
+
+
+def hypotheses_loss(distances: Tensor, scores: Tensor, relax: float) -> HypothesesLoss:
+    """distances (B, K): each hypothesis's point-matching distance to the label. The winner takes
+    ``1 - relax`` of the action loss and the others share ``relax``, so that a hypothesis no label is
+    nearest still drifts toward the labels instead of staying where it was initialised."""
+    k = distances.shape[-1]
+    winner = distances.argmin(-1)
+    best = distances.gather(-1, winner[:, None])[:, 0]
+    others = (distances.sum(-1) - best) / max(k - 1, 1)
+    action = (1 - relax) * best + relax * others if k > 1 else best
+    return HypothesesLoss(action, F.cross_entropy(scores, winner, reduction="none"), winner)
+
+
 def rotation_angle(a: Tensor, b: Tensor) -> Tensor:
     """The angle (radians) between the rotations of transforms ``a`` and ``b`` (..., 4, 4)."""
     r = a[..., :3, :3].transpose(-1, -2) @ b[..., :3, :3]
@@ -191,9 +238,11 @@ class GenH2RPolicy(PreTrainedPolicy):
         width_in = self.encoder.out_dim + (STATE_EMBEDDING_DIM if config.state_input else 0)
         self.fc = _mlp([width_in, *config.fc_dims], batch_norm=True)
         width = config.fc_dims[-1]
+        k = config.action_hypotheses
         self.action_head = nn.Sequential(
-            _mlp([width, config.head_dim, config.head_dim], False), nn.Linear(config.head_dim, 6)
+            _mlp([width, config.head_dim, config.head_dim], False), nn.Linear(config.head_dim, 6 * k)
         )
+        self.hypothesis_scores = nn.Linear(width, k) if k > 1 else None
         self.prediction_head = (
             nn.Sequential(
                 _mlp([width, config.head_dim, config.head_dim], False),
@@ -221,6 +270,7 @@ class GenH2RPolicy(PreTrainedPolicy):
         self._history: deque[tuple[Tensor, Tensor]] = deque(maxlen=self.config.history)  # frame stacking
         self._tracker = ObjectMotionTracker(self.config.history, **self.config.icp_settings)
         self._grasp_step: np.ndarray | None = None
+        self._last_network_action: Tensor | None = None  # (B, 6), for hypothesis_choice="nearest_last"
         self._hand_seen: list[np.ndarray | None] = []  # per env: the last seen hand points' centre, world
         if not hasattr(self, "_motion_cache"):
             self._motion_cache: dict[int, Tensor] = {}  # training: dataset frame index -> motions
@@ -252,7 +302,7 @@ class GenH2RPolicy(PreTrainedPolicy):
             if cfg.use_flow:  # the tracker's motions, stored with the demonstrations
                 flow = pose_to_matrix(batch[PAST_OBJECT_MOTION].to(cur.device, cur.dtype))
         now = state[:, -1] if cfg.uses_history else state
-        delta, motion = self._network(cur, cur_tcp, past, past_tcp, flow, batch.get("index"), now)
+        hypotheses, motion = self._hypotheses(cur, cur_tcp, past, past_tcp, flow, batch.get("index"), now)
 
         expert = batch[ACTION].reshape(len(cur), -1)
         mask = (
@@ -262,14 +312,28 @@ class GenH2RPolicy(PreTrainedPolicy):
             mask = mask * ~((expert[:, :6].abs().amax(-1) < STILL_LABEL) & (expert[:, 6] > 0))
         denom = mask.sum().clamp_min(1.0)
         pts = self.gripper_points
-        predicted, labelled = delta_to_matrix(delta), delta_to_matrix(expert[:, :6])
+        predicted, labelled = delta_to_matrix(hypotheses.chosen()), delta_to_matrix(expert[:, :6])
         weight = mask * near_object_weights(cur, cfg)
 
         def weighted(per_frame: Tensor) -> Tensor:
             return (per_frame * weight).sum() / weight.sum().clamp_min(1e-12)
 
-        loss = loss_action = weighted(point_matching_distance(predicted, labelled, pts))
-        logs = {"loss_action": loss_action.item(), **turn_logs(predicted, labelled, weighted)}
+        if hypotheses.scores is None:
+            loss = loss_action = weighted(point_matching_distance(predicted, labelled, pts))
+            logs = {"loss_action": loss_action.item()}
+        else:
+            distances = point_matching_distance(delta_to_matrix(hypotheses.actions), labelled[:, None], pts)
+            parts = hypotheses_loss(distances, hypotheses.scores, cfg.hypothesis_relax)
+            loss_action, loss_score = weighted(parts.action), weighted(parts.score)
+            loss = loss_action + cfg.hypothesis_score_weight * loss_score
+            chosen = hypotheses.scores.argmax(-1)
+            logs = {  # loss_action_chosen: the executed hypothesis's distance, the open-loop error
+                "loss_action": loss_action.item(),
+                "loss_action_chosen": weighted(distances.gather(-1, chosen[:, None])[:, 0]).item(),
+                "loss_hypothesis_score": loss_score.item(),
+                "hypothesis_accuracy": weighted((chosen == parts.winner).to(weight.dtype)).item(),
+            }
+        logs.update(turn_logs(predicted, labelled, weighted))
         if motion is not None:
             # the object's motion from now to each future frame, in the current end-effector frame
             obj_now = invert(cur_tcp) @ pose_to_matrix(env_state[:, ENV_OBJECT_POSE])
@@ -310,7 +374,10 @@ class GenH2RPolicy(PreTrainedPolicy):
             past = torch.stack([f[0] for f in frames], 1)
             past_tcp = torch.stack([f[1] for f in frames], 1)
             self._history.append((seen, tcp))
-        delta = self.network_action(seen, tcp, past, past_tcp, flow, batch[OBS_STATE])
+        previous = self._last_network_action
+        previous = previous if previous is not None and len(previous) == b else None
+        delta = self.network_action(seen, tcp, past, past_tcp, flow, batch[OBS_STATE], previous=previous)
+        self._last_network_action = delta
         if cfg.translation_gain != 1.0:
             bound = cfg.max_delta_pos
             delta = torch.cat([(delta[:, :3] * cfg.translation_gain).clamp(-bound, bound), delta[:, 3:]], -1)
@@ -336,16 +403,21 @@ class GenH2RPolicy(PreTrainedPolicy):
         past_tcp: Tensor | None = None,
         motion: Tensor | None = None,
         state: Tensor | None = None,
+        previous: Tensor | None = None,
     ) -> Tensor:
         """The network's (B, 6) egocentric action on network-layout clouds (B, N, 5) at TCP poses (B, 4, 4),
         with the flow's object motions (B, n, 4, 4) or the stacked past frames, and (``state_input``) the
         robot's ``observation.state`` (B, 16): what ``select_action`` drives with before the grasp rule
-        fires. Each env is computed alone, as the tracker's ICP is: an episode must not depend on how many
-        envs share the policy. A probe may override it (the expert drives, the rest stays the policy's:
+        fires; ``previous`` (B, 6): the network actions of the last step, for ``hypothesis_choice``. Each
+        env is computed alone, as the tracker's ICP is: an episode must not depend on how many envs share
+        the policy. A probe may override it (the expert drives, the rest stays the policy's:
         ``genh2r-diagnose grasp-rule``)."""
-        return one_env_at_a_time(
-            lambda *x, state: self._network(*x, state=state)[0], pc, tcp, past, past_tcp, motion, state=state
-        )
+        rule = self.config.hypothesis_choice
+
+        def one_env(*x, state, previous):
+            return choose_hypothesis(self._hypotheses(*x, state=state)[0], previous, rule)
+
+        return one_env_at_a_time(one_env, pc, tcp, past, past_tcp, motion, state=state, previous=previous)
 
     def grasp_started(self, i: int = 0) -> bool:
         """Whether env ``i``'s grasp rule has fired this episode (its actions are now the grasp script's)."""
@@ -428,6 +500,20 @@ class GenH2RPolicy(PreTrainedPolicy):
         index: Tensor | None = None,
         state: Tensor | None = None,
     ) -> tuple[Tensor, Tensor | None]:
+        """The executed (B, 6) action and the forecast object motions (``_hypotheses``' arguments)."""
+        hypotheses, forecast = self._hypotheses(pc, tcp, past, past_tcp, motion, index, state)
+        return hypotheses.chosen(), forecast
+
+    def _hypotheses(
+        self,
+        pc: Tensor,
+        tcp: Tensor,
+        past: Tensor | None,
+        past_tcp: Tensor | None,
+        motion: Tensor | None,
+        index: Tensor | None = None,
+        state: Tensor | None = None,
+    ) -> tuple[ActionHypotheses, Tensor | None]:
         """pc (B, N, 5) ego, tcp (B, 4, 4); past (B, n, N, 5), past_tcp (B, n, 4, 4), oldest first;
         motion (B, n, 4, 4) the object's world motion from each past frame to now (with the flow);
         ``index``: the batch's dataset frame indices, in training (SA1's centres are kept per frame);
@@ -458,11 +544,12 @@ class GenH2RPolicy(PreTrainedPolicy):
         if self.state_encoder is not None:
             h = torch.cat([h, self.state_encoder(state_features(state.to(h.dtype)))], -1)
         h = self.fc(h)
-        delta = torch.tanh(self.action_head(h)) * self.action_scale
+        actions = torch.tanh(self.action_head(h).reshape(len(pc), cfg.action_hypotheses, 6))
+        scores = self.hypothesis_scores(h) if self.hypothesis_scores is not None else None
         motion = None
         if self.prediction_head is not None:
             motion = self.prediction_head(h).reshape(len(pc), cfg.num_future, 6)
-        return delta, motion
+        return ActionHypotheses(actions * self.action_scale, scores), motion
 
     # ------------------------------------------------------------------ helpers
     def _remember_hand(self, pc: Tensor, tcp: Tensor) -> None:
