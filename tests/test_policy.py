@@ -701,7 +701,8 @@ def test_action_hypotheses_keep_both_ways_where_one_action_cannot():
     x = hypotheses.actions[..., 0]  # (8, 2)
     assert (x.amax(-1) > 0.025).all() and (x.amin(-1) < -0.025).all()
     assert hypotheses.chosen()[:, 0].abs().min() > 0.025
-    assert "loss_action_chosen" in fitted[2][1] and 0 <= fitted[2][1]["hypothesis_accuracy"] <= 1
+    logs = fitted[2][1]
+    assert logs["loss_action_best"] <= logs["loss_action_chosen"] and 0 <= logs["hypothesis_accuracy"] <= 1
     with pytest.raises(ValueError, match="action_hypotheses must be in"):
         _config(action_hypotheses=0)
 

@@ -84,7 +84,12 @@ def imitation_error(policy, pre, root: Path, episodes: list[int] | None = None, 
         repo_id, root=root, episodes=chosen, delta_timestamps=resolve_delta_timestamps(policy.config, meta)
     )
     loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=0)
-    sums = {"action_error": 0.0, "prediction_error": 0.0}
+    sums = {
+        "action_error": 0.0,
+        "prediction_error": 0.0,
+        "best_hypothesis_error": 0.0,
+        "hypothesis_accuracy": 0.0,
+    }
     actions = []
     for batch in tqdm(loader, desc=f"imitation error on {root.name}", leave=False):
         batch = pre(batch)
@@ -96,6 +101,9 @@ def imitation_error(policy, pre, root: Path, episodes: list[int] | None = None, 
         # with action hypotheses, the executed (best-scored) one's distance, not the training loss's winner
         sums["action_error"] += logs.get("loss_action_chosen", logs["loss_action"]) * n
         sums["prediction_error"] += logs.get("loss_prediction", float("nan")) * n
+        # with hypotheses: the nearest one's distance, and how often the scores pick it
+        sums["best_hypothesis_error"] += logs.get("loss_action_best", float("nan")) * n
+        sums["hypothesis_accuracy"] += logs.get("hypothesis_accuracy", float("nan")) * n
         actions.append(batch["action"][counted, :6])
     frames = sum(len(a) for a in actions)
     return {
@@ -173,12 +181,17 @@ def main(argv: list[str] | None = None) -> None:
         "forecast (mm)",
         f"mean action of {reference} (mm)",
     ]
+    hypotheses = policy.config.action_hypotheses > 1
+    if hypotheses:
+        head += ["best of the hypotheses (mm)", "scores pick it"]
     print(" | ".join(head))
     for name, r in scores.items():
         mm = [
             None if r[k] is None else f"{1000 * r[k]:.2f}"
             for k in ("action_error", "prediction_error", "mean_action_error")
         ]
+        if hypotheses:
+            mm += [f"{1000 * r['best_hypothesis_error']:.2f}", f"{r['hypothesis_accuracy']:.3f}"]
         print(" | ".join(str(x if x is not None else "-") for x in (name, r["episodes"], r["frames"], *mm)))
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)

@@ -330,6 +330,7 @@ class GenH2RPolicy(PreTrainedPolicy):
             logs = {  # loss_action_chosen: the executed hypothesis's distance, the open-loop error
                 "loss_action": loss_action.item(),
                 "loss_action_chosen": weighted(distances.gather(-1, chosen[:, None])[:, 0]).item(),
+                "loss_action_best": weighted(distances.amin(-1)).item(),  # had the scores picked the winner
                 "loss_hypothesis_score": loss_score.item(),
                 "hypothesis_accuracy": weighted((chosen == parts.winner).to(weight.dtype)).item(),
             }
