@@ -491,18 +491,9 @@ class GenH2RPolicy(PreTrainedPolicy):
 
         return _kept_per_frame(self._centre_cache, keys, centres, xyz.device)
 
-    def _network(
-        self,
-        pc: Tensor,
-        tcp: Tensor,
-        past: Tensor | None,
-        past_tcp: Tensor | None,
-        motion: Tensor | None,
-        index: Tensor | None = None,
-        state: Tensor | None = None,
-    ) -> tuple[Tensor, Tensor | None]:
-        """The executed (B, 6) action and the forecast object motions (``_hypotheses``' arguments)."""
-        hypotheses, forecast = self._hypotheses(pc, tcp, past, past_tcp, motion, index, state)
+    def _network(self, *args, **kwargs) -> tuple[Tensor, Tensor | None]:
+        """``_hypotheses`` (the same arguments) with the executed (B, 6) action in place of the hypotheses."""
+        hypotheses, forecast = self._hypotheses(*args, **kwargs)
         return hypotheses.chosen(), forecast
 
     def _hypotheses(
