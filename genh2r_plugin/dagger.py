@@ -811,15 +811,16 @@ def ship(run_dir: Path, dest: Path, recipe_path: str, run_time: dict | None = No
         shutil.rmtree(dest)
     shutil.copytree(source, dest, ignore=shutil.ignore_patterns("train_config.json"))
     run_time = dict(run_time or {})
-    if run_time:
-        from .policies.genh2r.configuration_genh2r import GenH2RConfig
+    from .policies.genh2r.configuration_genh2r import GenH2RConfig
 
-        unknown = sorted(set(run_time) - {f.name for f in fields(GenH2RConfig)})
-        if unknown:
-            raise ValueError(f"--ship-policy: unknown genh2r policy field(s) {unknown}")
-        config = json.loads((dest / "config.json").read_text())
-        (dest / "config.json").write_text(json.dumps(config | run_time, indent=4))
-        GenH2RConfig.from_pretrained(dest)  # the values are checked as lerobot-eval will read them
+    unknown = sorted(set(run_time) - {f.name for f in fields(GenH2RConfig)})
+    if unknown:
+        raise ValueError(f"--ship-policy: unknown genh2r policy field(s) {unknown}")
+    config = json.loads((dest / "config.json").read_text())
+    # a fine-tuned round records the checkpoint it started from, a path on the machine that ran it
+    config["pretrained_path"] = None
+    (dest / "config.json").write_text(json.dumps(config | run_time, indent=4))
+    GenH2RConfig.from_pretrained(dest)  # the values are checked as lerobot-eval will read them
     curve = json.loads((run_dir / CURVE_FILE).read_text())
     rows = "\n".join(
         f"| {p['round']} | {p['wall_min']:.0f} | {p['success_rate']:.1f} | {p['average_success']:.1f} | "

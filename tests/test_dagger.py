@@ -384,6 +384,7 @@ def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     shipped = ship(tmp_path / "run", tmp_path / "policies" / "tiny", "a_recipe.json", still)
     assert {"config.json", "model.safetensors", "README.md"} <= {f.name for f in shipped.iterdir()}
     assert not (shipped / "train_config.json").exists()
+    assert json.loads((shipped / "config.json").read_text())["pretrained_path"] is None  # round 1's: round 0
     card = (shipped / "README.md").read_text()
     assert "after 1 DAgger rounds" in card
     assert f"`genh2r-dagger --recipe a_recipe.json --seed {recipe.seed} --out DIR`" in card
