@@ -1,11 +1,12 @@
 """The forecast-aided 4D imitation policy of GenH2R (paper section 3.4, supplementary A.3).
 
 A PointNet++ encoder reads the segmented wrist cloud, each point carrying its coordinates in the past
-frames (the 4D flow from ICP, ``motion.py``); one head outputs the 6D egocentric action, another the
-object's motion over the next frames. Training minimises L_action + lambda * L_pred, both as L1
-distances between gripper control points moved by the predicted and the true transforms (DeepIM's
-point-matching loss). At run time the grasp rule takes over once enough object points lie in the
-gripper's closing region: close, back out and carry the object to the goal open-loop.
+frames (the 4D flow from ICP, ``motion.py``); one head outputs the 6D egocentric action (or K scored ones,
+``action_hypotheses``, not the paper's), another the object's motion over the next frames. Training
+minimises L_action + lambda * L_pred, both as L1 distances between gripper control points moved by the
+predicted and the true transforms (DeepIM's point-matching loss). At run time the grasp rule takes over
+once enough object points lie in the gripper's closing region: close, back out and carry the object to
+the goal open-loop.
 """
 
 from __future__ import annotations
