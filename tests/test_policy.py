@@ -631,7 +631,7 @@ def test_the_policys_numpy_steps_give_the_torch_actions(monkeypatch):
     clouds = torch.cat([f["observation.pointcloud"] for f in frames])
     tcp = flow.pose_to_matrix(torch.cat([f["observation.state"] for f in frames])[:, -7:])
     with torch.no_grad():
-        policy._network(clouds, tcp, None, None, torch.eye(4).expand(len(frames), 3, 4, 4))
+        policy._hypotheses(clouds, tcp, None, None, torch.eye(4).expand(len(frames), 3, 4, 4))
 
     def actions() -> torch.Tensor:
         policy.reset()

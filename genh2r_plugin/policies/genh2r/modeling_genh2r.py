@@ -118,12 +118,20 @@ class ActionHypotheses(NamedTuple):
     actions: Tensor  # (B, K, 6), within the controller's bounds
     scores: Tensor | None  # (B, K) logits; None for the single-action head
 
+    def best(self) -> Tensor:
+        """(B,) the best-scored hypothesis of each frame (0 with K = 1)."""
+        if self.scores is None:
+            return torch.zeros(len(self.actions), dtype=torch.long, device=self.actions.device)
+        return self.scores.argmax(-1)
+
     def chosen(self) -> Tensor:
         """(B, 6): the best-scored hypothesis, what the policy executes (the only one with K = 1)."""
-        if self.scores is None:
-            return self.actions[:, 0]
-        best = self.scores.argmax(-1)
-        return self.actions[torch.arange(len(best), device=best.device), best]
+        return pick(self.actions, self.best())
+
+
+def pick(per_hypothesis: Tensor, index: Tensor) -> Tensor:
+    """(B, K, ...) -> (B, ...): each frame's hypothesis ``index`` (B,)."""
+    return per_hypothesis[torch.arange(len(index), device=index.device), index]
 
 
 def choose_hypothesis(hypotheses: ActionHypotheses, previous: Tensor | None, rule: str) -> Tensor:
@@ -133,7 +141,7 @@ def choose_hypothesis(hypotheses: ActionHypotheses, previous: Tensor | None, rul
         return hypotheses.chosen()
     moved = delta_to_matrix(hypotheses.actions)
     nearest = point_matching_distance(moved, delta_to_matrix(previous)[:, None]).argmin(-1)
-    return hypotheses.actions[torch.arange(len(nearest), device=nearest.device), nearest]
+    return pick(hypotheses.actions, nearest)
 
 
 class HypothesesLoss(NamedTuple):
@@ -313,7 +321,9 @@ class GenH2RPolicy(PreTrainedPolicy):
             mask = mask * ~((expert[:, :6].abs().amax(-1) < STILL_LABEL) & (expert[:, 6] > 0))
         denom = mask.sum().clamp_min(1.0)
         pts = self.gripper_points
-        predicted, labelled = delta_to_matrix(hypotheses.chosen()), delta_to_matrix(expert[:, :6])
+        moved, labelled = delta_to_matrix(hypotheses.actions), delta_to_matrix(expert[:, :6])
+        chosen = hypotheses.best()
+        predicted = pick(moved, chosen)  # the executed hypothesis's transform
         weight = mask * near_object_weights(cur, cfg)
 
         def weighted(per_frame: Tensor) -> Tensor:
@@ -323,14 +333,13 @@ class GenH2RPolicy(PreTrainedPolicy):
             loss = loss_action = weighted(point_matching_distance(predicted, labelled, pts))
             logs = {"loss_action": loss_action.item()}
         else:
-            distances = point_matching_distance(delta_to_matrix(hypotheses.actions), labelled[:, None], pts)
+            distances = point_matching_distance(moved, labelled[:, None], pts)
             parts = hypotheses_loss(distances, hypotheses.scores, cfg.hypothesis_relax)
             loss_action, loss_score = weighted(parts.action), weighted(parts.score)
             loss = loss_action + cfg.hypothesis_score_weight * loss_score
-            chosen = hypotheses.scores.argmax(-1)
             logs = {  # loss_action_chosen: the executed hypothesis's distance, the open-loop error
                 "loss_action": loss_action.item(),
-                "loss_action_chosen": weighted(distances.gather(-1, chosen[:, None])[:, 0]).item(),
+                "loss_action_chosen": weighted(pick(distances, chosen)).item(),
                 "loss_action_best": weighted(distances.amin(-1)).item(),  # had the scores picked the winner
                 "loss_hypothesis_score": loss_score.item(),
                 "hypothesis_accuracy": weighted((chosen == parts.winner).to(weight.dtype)).item(),
@@ -491,11 +500,6 @@ class GenH2RPolicy(PreTrainedPolicy):
             return self.encoder.sa1.sample_centres(xyz[rows])
 
         return _kept_per_frame(self._centre_cache, keys, centres, xyz.device)
-
-    def _network(self, *args, **kwargs) -> tuple[Tensor, Tensor | None]:
-        """``_hypotheses`` (the same arguments) with the executed (B, 6) action in place of the hypotheses."""
-        hypotheses, forecast = self._hypotheses(*args, **kwargs)
-        return hypotheses.chosen(), forecast
 
     def _hypotheses(
         self,
