@@ -22,3 +22,7 @@ TASK = "take the object from the person's hand and bring it to the goal"  # the 
 OBS_POINTCLOUD = "observation.pointcloud"  # (N, 4) wrist cloud: xyz (mm, TCP frame) + label
 FUTURE_OBJECT_POSES = "future_object_poses"  # the forecasting loss's target
 PAST_OBJECT_MOTION = "past_object_motion"  # the tracker's motions: the flow's input at training
+# the grasp the expert's label heads for, in the frame's TCP frame (a pose: xyz, wxyz), and whether the label
+# has one (``genh2r-generate --goal-labels``): the goal head's target (``GenH2RConfig.goal_head``)
+EXPERT_GRASP = "expert_grasp"
+EXPERT_GRASP_VALID = "expert_grasp_valid"

@@ -58,6 +58,7 @@ ROUND0_FIELDS = (
     "carry_guard",
     "hand_margin",
     "act_by_label",
+    "goal_labels",
 )
 # the rates of a genh2r_metrics.json that each curve point keeps
 CURVE_RATES = ("success_rate", "average_success", "hand_contact_rate", "drop_rate", "timeout_rate")
@@ -114,6 +115,9 @@ class DaggerRecipe:
     # the expert's carry checks the arm against the hand (genh2r-generate --carry-guard; not the default)
     carry_guard: bool = False
     hand_margin: float = 0.0  # metres (genh2r-generate --hand-margin; 0: off, the default)
+    # every round also records the grasp each label heads for (genh2r-generate --goal-labels), for a
+    # policy trained with "goal_head" in train.policy
+    goal_labels: bool = False
     # round 0's expert executes its own labels (genh2r-generate --act-by-label, experts version 5): its
     # demonstrations are the labels the rounds give the learner's states, from one labeller; False: it
     # follows its plan (version 4)
@@ -192,7 +196,7 @@ class DaggerRecipe:
                 f"{path}: hand_margin must be in [0, {MAX_HAND_MARGIN}] metres (0: off), "
                 f"got {self.hand_margin!r}"
             )
-        for name in ("act_by_label", "carry_guard"):
+        for name in ("act_by_label", "carry_guard", "goal_labels"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{path}: {name} must be true or false, got {getattr(self, name)!r}")
         if self.label_reach not in LABEL_REACH:
@@ -210,6 +214,10 @@ class DaggerRecipe:
         unknown = sorted(set(self.train.policy) - allowed)
         if unknown:
             raise ValueError(f"{path}: train.policy: unknown {self.policy} policy field(s) {unknown}")
+        if self.train.policy.get("goal_head") and not self.goal_labels:
+            raise ValueError(
+                f"{path}: train.policy.goal_head learns the labels' aimed grasps: set goal_labels"
+            )
         if self.eval_start < 0:
             raise ValueError(f"{path}: eval_start must be >= 0, got {self.eval_start}")
         trained_end = sum(self.scene_range(len(self.rounds)))
@@ -428,6 +436,7 @@ class DaggerRun:
             grasp_choice=r.grasp_choice,
             carry_guard=r.carry_guard,
             hand_margin=r.hand_margin,
+            goal_labels=r.goal_labels,
             act_by_label=r.act_by_label,  # one dataset, one recipe (a driven round's expert only labels)
             driver=driver,
             dagger_round=k,

@@ -532,3 +532,14 @@ def test_data_from_takes_round_0_from_a_run_that_makes_the_same_and_refuses_one_
     _finished_round0(tmp_path / "rounds", base, driven=True)  # the dataset is copied whole
     with pytest.raises(ValueError, match=r"holds the episodes of driven round\(s\) \[1\]"):
         DaggerRun(base, tmp_path / "f").take_round0_data(tmp_path / "rounds")
+
+
+def test_a_dagger_recipe_with_a_goal_head_needs_goal_labels(tmp_path):
+    from genh2r_plugin.dagger import DaggerRecipe
+
+    path = tmp_path / "recipe.json"
+    path.write_text(json.dumps({"train": {"policy": {"goal_head": True}}}))
+    with pytest.raises(ValueError, match="set goal_labels"):
+        DaggerRecipe.load(path)
+    path.write_text(json.dumps({"goal_labels": True, "train": {"policy": {"goal_head": True}}}))
+    assert DaggerRecipe.load(path).goal_labels

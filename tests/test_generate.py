@@ -528,3 +528,35 @@ def test_an_env_that_fails_to_build_at_a_workers_start_is_left_to_the_first_epis
     assert not _WORKER_ENV
     with pytest.raises(MeshFolderError, match="missing'? is not a folder"):
         run_episode("simple_test", 0, "scripted", "raycast", 1024, object_source=str(tmp_path / "missing"))
+
+
+def test_goal_labels_are_recorded_and_the_labels_step_toward_them(tmp_path):
+    """On real SAPIEN episodes (DART on, so off-path states too), the label of nearly every frame with an
+    aimed grasp is ``goal_step`` toward that grasp as the frame records it; frames after the close have
+    none; the card names the option."""
+    from genh2r_plugin.constants import EXPERT_GRASP, EXPERT_GRASP_VALID
+    from genh2r_plugin.demos.planners import PlannerConfig, goal_step
+    from genh2r_plugin.diagnostics.dataset import read_frames
+
+    root = tmp_path / "ds"
+    cfg = GenerateConfig("simple_train", "landmark", 2, root, "local/goal", labels="replan",
+                         dart_fraction=1.0, keep_failures=True, goal_labels=True)  # fmt: skip
+    generate(cfg)
+    from genh2r_plugin.motion import pose_to_matrix
+
+    frames = read_frames(root, ["action", EXPERT_GRASP, EXPERT_GRASP_VALID])
+    valid = frames[EXPERT_GRASP_VALID].reshape(-1) > 0
+    open_gripper = frames["action"][:, 6] > 0
+    assert valid.sum() > 20 and not (valid & ~open_gripper).any()
+    planner = PlannerConfig()
+    stepped = np.stack(
+        [
+            goal_step(np.eye(4), pose_to_matrix(torch.from_numpy(g).double()).numpy(), planner)
+            for g in frames[EXPERT_GRASP][valid]
+        ]
+    )
+    same = np.abs(stepped[:, :6] - frames["action"][valid, :6]).max(-1) < 1e-4
+    assert same.mean() > 0.9  # the rest: the hand guard's back-away steps, the forecast pose's corridor
+    assert "--goal-labels" in (root / "README.md").read_text()
+    with pytest.raises(ValueError, match="--goal-labels needs --labels replan"):
+        GenerateConfig("simple_train", "landmark", 1, root, "x", goal_labels=True).validate()

@@ -237,8 +237,8 @@ def test_normalized_coordinates_are_the_plain_network_with_rescaled_first_layers
     motion = torch.eye(4, dtype=torch.float64).repeat(2, cfg.history, 1, 1)
     motion[..., :3, 3] = torch.tensor([0.01, -0.02, 0.005], dtype=torch.float64)
     with torch.no_grad():
-        a = plain._hypotheses(pc, tcp, None, None, motion)[0].chosen()
-        b = normalized._hypotheses(pc, tcp, None, None, motion)[0].chosen()
+        a = plain._outputs(pc, tcp, None, None, motion).hypotheses.chosen()
+        b = normalized._outputs(pc, tcp, None, None, motion).hypotheses.chosen()
         torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
         features = torch.cat([pc, torch.zeros(2, 1024, 3 * cfg.history, dtype=torch.float64)], -1) * scale
         packed = normalized.encoder(xyz, features.double())

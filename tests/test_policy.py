@@ -10,8 +10,18 @@ import torch
 from lerobot.configs import FeatureType, PolicyFeature
 
 from genh2r_plugin import motion as flow
+from genh2r_plugin.constants import EXPERT_GRASP, EXPERT_GRASP_VALID
+from genh2r_plugin.demos.planners import PlannerConfig, goal_step
+from genh2r_plugin.geometry import make_pose
 from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
-from genh2r_plugin.policies.genh2r.modeling_genh2r import GenH2RPolicy, closing_region_count
+from genh2r_plugin.policies.genh2r.modeling_genh2r import (
+    HALF_TURN,
+    GenH2RPolicy,
+    closing_region_count,
+    goal_pose,
+    steps_toward_goals,
+    symmetric_goal_distance,
+)
 from genh2r_plugin.policies.genh2r.processor_genh2r import GenH2RPointCloudProcessorStep
 from genh2r_plugin.scenes.objects.library import object_mesh
 
@@ -631,7 +641,7 @@ def test_the_policys_numpy_steps_give_the_torch_actions(monkeypatch):
     clouds = torch.cat([f["observation.pointcloud"] for f in frames])
     tcp = flow.pose_to_matrix(torch.cat([f["observation.state"] for f in frames])[:, -7:])
     with torch.no_grad():
-        policy._hypotheses(clouds, tcp, None, None, torch.eye(4).expand(len(frames), 3, 4, 4))
+        policy._outputs(clouds, tcp, None, None, torch.eye(4).expand(len(frames), 3, 4, 4))
 
     def actions() -> torch.Tensor:
         policy.reset()
@@ -691,13 +701,13 @@ def test_action_hypotheses_keep_both_ways_where_one_action_cannot():
     assert fitted[2][1]["loss_action"] < 0.3 * fitted[1][1]["loss_action"]
     policy = fitted[2][0]
     with torch.no_grad():
-        hypotheses, _ = policy._hypotheses(
+        hypotheses = policy._outputs(
             batch["observation.pointcloud"],
             flow.pose_to_matrix(batch["observation.state"][:, -7:]),
             None,
             None,
             flow.pose_to_matrix(batch["past_object_motion"]),
-        )
+        ).hypotheses
     x = hypotheses.actions[..., 0]  # (8, 2)
     assert (x.amax(-1) > 0.025).all() and (x.amin(-1) < -0.025).all()
     assert hypotheses.chosen()[:, 0].abs().min() > 0.025
@@ -738,3 +748,90 @@ def test_nearest_last_keeps_to_the_way_the_policy_went():
     assert policy._last_network_action is not None
     policy.reset()
     torch.testing.assert_close(policy.select_action(frame), first)
+
+
+# ---------------------------------------------------------------- the goal head (--policy.goal_head)
+
+
+def test_goal_step_inserts_inside_the_corridor_and_reaches_for_the_standoff_outside():
+    planner = PlannerConfig()
+    ahead = make_pose(translation=[0.0, 0.0, 0.05])  # 5 cm straight ahead: inside the grasp's corridor
+    inserting = goal_step(np.eye(4), ahead, planner)
+    np.testing.assert_allclose(inserting[:3], [0, 0, 0.03], atol=1e-6)  # INSERT_STEP into the grasp
+    far = make_pose(translation=[0.3, 0.0, 0.4])
+    reaching = goal_step(np.eye(4), far, planner)
+    standoff = np.array([0.3, 0.0, 0.4 - planner.standoff])
+    np.testing.assert_allclose(reaching[:3], 0.03 * standoff / np.linalg.norm(standoff), atol=1e-6)
+    assert reaching[6] > 0  # gripper open
+
+
+def test_the_goal_pose_is_a_rigid_transform_and_its_loss_ignores_the_half_turn():
+    raw = torch.randn(5, 9, generator=torch.Generator().manual_seed(0))
+    pose = goal_pose(raw)
+    rot = pose[:, :3, :3]
+    torch.testing.assert_close(rot @ rot.transpose(1, 2), torch.eye(3).expand(5, 3, 3), atol=1e-5, rtol=0)
+    assert torch.allclose(torch.linalg.det(rot), torch.ones(5), atol=1e-5)
+    torch.testing.assert_close(pose[:, :3, 3], raw[:, :3] * 0.1)
+    points = torch.tensor([[0.0, 0.04, 0.0], [0.0, -0.04, 0.0], [0.0, 0.0, -0.1]])
+    turned = pose @ HALF_TURN
+    zero = symmetric_goal_distance(pose, turned, points)
+    torch.testing.assert_close(zero, torch.zeros(5), atol=1e-6, rtol=0)
+    # and the step toward a goal is the same from the goal and from its half turn
+    torch.testing.assert_close(steps_toward_goals(pose), steps_toward_goals(turned), atol=1e-6, rtol=0)
+
+
+def _goal_batch() -> dict:
+    """Single frames whose label heads for a grasp 30 cm ahead and 10 cm to the side (x)."""
+    batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch().items()}
+    batch["past_object_motion"] = _still(len(batch["action"]))
+    grasp = torch.tensor([0.1, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0])
+    batch[EXPERT_GRASP] = grasp.expand(len(batch["action"]), 7).clone()
+    batch[EXPERT_GRASP_VALID] = torch.ones(len(batch["action"]), 1)
+    return batch
+
+
+def test_the_goal_head_learns_the_aimed_grasp_and_the_policy_steps_toward_it(tmp_path):
+    """Training lowers the goal loss; with act_toward_goal the executed action is the label's step toward
+    the predicted goal (logged as the open-loop error), it survives save and load, and training without
+    the goal columns says how to make them."""
+    batch = _goal_batch()
+    torch.manual_seed(0)
+    policy = GenH2RPolicy(_config(use_prediction=False, goal_head=True, act_toward_goal=True)).train()
+    optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    first = None
+    for _ in range(80):
+        loss, logs = policy.forward(batch)
+        first = logs["loss_goal"] if first is None else first
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert logs["loss_goal"] < 0.2 * first and logs["goal_translation_mm"] < 20
+    assert logs["loss_action_chosen"] == logs["loss_action_goal_step"]
+    policy.eval()
+    frame = _single_frame(_batch())
+    action = policy.select_action(frame)
+    goal = policy._outputs(
+        batch["observation.pointcloud"],
+        flow.pose_to_matrix(batch["observation.state"][:, -7:]),
+        None,
+        None,
+        flow.pose_to_matrix(batch["past_object_motion"]),
+    ).goal
+    torch.testing.assert_close(action[:, :6], steps_toward_goals(goal), atol=1e-5, rtol=0)
+    policy.save_pretrained(tmp_path)
+    loaded = GenH2RPolicy.from_pretrained(tmp_path).eval()
+    assert loaded.config.goal_head and loaded.config.act_toward_goal
+    loaded.reset()
+    torch.testing.assert_close(loaded.select_action(frame), action)
+    del batch[EXPERT_GRASP]
+    with pytest.raises(ValueError, match="--goal-labels"):
+        policy.train().forward(batch)
+    _, scored = policy.eval().forward(batch)  # evaluation on frames without goals: the step's error only
+    assert "loss_goal" not in scored and "loss_action_goal_step" in scored
+
+
+def test_the_goal_options_are_checked():
+    with pytest.raises(ValueError, match="act_toward_goal steps toward the goal head"):
+        _config(act_toward_goal=True)
+    with pytest.raises(ValueError, match="goal_weight must be >= 0"):
+        _config(goal_head=True, goal_weight=-1.0)

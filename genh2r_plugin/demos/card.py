@@ -104,6 +104,9 @@ def card_kwargs(config: dict, report: dict) -> dict:
     margin = float(config.get("hand_margin", 0.0))  # a dataset made before hand_margin existed: 0 (off)
     if margin > 0:
         cmd += f" --hand-margin {margin:g}"
+    goal = recorded_flag(config, "goal_labels")
+    if goal:
+        cmd += " --goal-labels"
     step = {
         "straight": "stepping straight toward the grasp's stand-off (`--label-reach straight`)",
         "clear": "stepping straight toward the grasp's stand-off, deflected smoothly around the person's "
@@ -135,6 +138,12 @@ def card_kwargs(config: dict, report: dict) -> dict:
         labels += (
             f"; its insert prefers a grasp whose open gripper keeps {1000 * margin:.0f} mm from the person's "
             f"hand (`--hand-margin {margin:g}`)"
+        )
+    if goal:
+        labels += (
+            "; `expert_grasp` holds the grasp each label heads for, in the frame's TCP frame (xyz, wxyz; "
+            "`expert_grasp_valid` 0 where the label has none), the target of `--policy.goal_head` "
+            "(`--goal-labels`)"
         )
     if acts and replan:
         labels += (

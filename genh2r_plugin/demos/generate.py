@@ -60,6 +60,7 @@ RECIPE_FIELDS = (
     "grasp_choice",
     "carry_guard",
     "hand_margin",
+    "goal_labels",
 )
 # What the ``action`` column holds: "plan", the action the expert executed from its current plan (the
 # paper's); "replan", the expert's state-based label (``HandoverPlanner.label``: planned afresh from the
@@ -114,6 +115,9 @@ class GenerateConfig:
     carry_guard: bool = False
     # metres a grasp's gripper should keep from the hand (PlannerConfig.hand_margin; 0: off, the default)
     hand_margin: float = 0.0
+    # with labels "replan": also record the grasp each label heads for, in the frame's TCP frame
+    # (``writer.GOAL_FEATURES``), the target of the policy's goal head (``GenH2RConfig.goal_head``)
+    goal_labels: bool = False
     # DAgger (genh2r-dagger): who drives the episodes instead of the expert (a picklable spec with
     # ``make(env)``, see ``EpisodeDriver``), and the round number recorded in ``dagger_round``
     driver: object | None = None
@@ -185,6 +189,10 @@ class GenerateConfig:
             )
         if self.act_by_label and self.planner == "scripted":
             raise ValueError("--act-by-label needs a planner (destination, dense, landmark), not 'scripted'")
+        if self.goal_labels and self.labels != "replan":
+            raise ValueError(
+                "--goal-labels needs --labels replan: it records where the state-based label aims"
+            )
         if self.driver is not None and self.labels != "replan":
             raise ValueError("a driven (DAgger) run needs --labels replan: the expert labels what it visits")
         if self.object_source is not None:
@@ -290,6 +298,7 @@ def run_episode(
     grasp_choice: str = DEFAULT_GRASP_CHOICE,
     carry_guard: bool = False,
     hand_margin: float = 0.0,
+    goal_labels: bool = False,
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
     (a failure is dropped here unless ``keep_failures``: no motion tracking, nothing sent back). With
@@ -304,7 +313,7 @@ def run_episode(
     from .failures import TraceRecorder
     from .planners import HandoverPlanner, PlannerConfig, grasp_choice_fields
     from .scripted import ScriptedHandover
-    from .writer import add_object_motions, frame_from_step
+    from .writer import add_object_motions, frame_from_step, goal_columns
 
     torch.set_num_threads(1)
     env = worker_env(WorkerEnvKey(split, camera, num_points, wrist_rgb, object_source))
@@ -349,6 +358,10 @@ def run_episode(
         if labels == "replan":
             frame["executed_action"] = np.asarray(executed, np.float32)
             frame["dagger_round"] = np.array([dagger_round], np.int64)
+        if goal_labels:  # the aim of the label this frame holds (none once the gripper has closed)
+            labelled = fresh is not None and label is fresh.action
+            aim = fresh.aim if labelled else None
+            frame.update(goal_columns(env.unwrapped.tcp_world_pose(0), aim))
         frames.append(frame)
         obs, _, term, trunc, info = env.step(executed)
         steps += 1
@@ -601,6 +614,7 @@ def _episode_kwargs(cfg: GenerateConfig, index: int) -> dict:
         "grasp_choice": cfg.grasp_choice,
         "carry_guard": cfg.carry_guard,
         "hand_margin": cfg.hand_margin,
+        "goal_labels": cfg.goal_labels,
     }
 
 
@@ -688,7 +702,9 @@ def _generate(cfg: GenerateConfig, pool: mp.pool.Pool | None) -> dict:
         return LeRobotDataset.create(
             cfg.repo_id,
             fps=FPS,
-            features=dataset_features(cfg.num_points, cfg.wrist_rgb, dagger=cfg.labels == "replan"),
+            features=dataset_features(
+                cfg.num_points, cfg.wrist_rgb, dagger=cfg.labels == "replan", goal=cfg.goal_labels
+            ),
             root=cfg.root,
             use_videos=False,
             robot_type="panda",
@@ -880,6 +896,13 @@ def main(argv: list[str] | None = None) -> None:
         "(PlannerConfig.hand_margin; 0: off, the experts' default; every candidate keeps 6 mm)",
     )
     p.add_argument(
+        "--goal-labels",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="with --labels replan: also record the grasp each label heads for, in the frame's TCP frame "
+        "(columns expert_grasp, expert_grasp_valid): the target of the policy's --policy.goal_head",
+    )
+    p.add_argument(
         "--act-by-label",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -938,6 +961,7 @@ def main(argv: list[str] | None = None) -> None:
         grasp_choice=a.grasp_choice,
         carry_guard=a.carry_guard,
         hand_margin=a.hand_margin,
+        goal_labels=a.goal_labels,
     )
     try:
         cfg.validate()

@@ -211,6 +211,29 @@ INSERT_STEP = 0.03  # metres per control step from the stand-off into the grasp
 AT_GRASP = 0.01  # metres from the grasp at which the insert is done and the gripper closes
 
 
+def in_insert_corridor(tcp_in_grasps: np.ndarray, standoff: float, corridor) -> np.ndarray:
+    """(N,) whether the TCP, given in each grasp's frame (N, 4, 4), lies in that grasp's insertion corridor
+    (``PlannerConfig.insert_corridor``: off its approach axis by at most the lateral width, from the
+    stand-off plus ``reach`` behind it to the width past it, turned by at most ``turn``)."""
+    lateral = np.linalg.norm(tcp_in_grasps[:, :2, 3], axis=1)
+    depth = tcp_in_grasps[:, 2, 3]  # < 0: behind the grasp, on its approach axis
+    angle = np.arccos(np.clip((np.einsum("nii->n", tcp_in_grasps[:, :3, :3]) - 1) / 2, -1, 1))
+    width, reach, turn = corridor
+    return (lateral < width) & (depth > -(standoff + reach)) & (depth < width) & (angle < turn)
+
+
+def goal_step(tcp: np.ndarray, grasp: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
+    """The label's step (7D, gripper open) toward one known grasp (``ExpertLabel.aim``, world or any frame
+    ``tcp`` is in): inside the grasp's insertion corridor the insert step into it, else the straight reach
+    step toward its stand-off (turning with the step under ``label_reach`` "along"). What a policy that
+    predicts the grasp executes (``GenH2RConfig.act_toward_goal``): where its prediction is the label's
+    aim and the corridor holding the TCP is the aim's, it is the label."""
+    if in_insert_corridor((np.linalg.inv(grasp) @ tcp)[None], cfg.standoff, cfg.insert_corridor)[0]:
+        return bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
+    pre = grasp @ make_pose(translation=[0, 0, -cfg.standoff])
+    return bounded_action(tcp, pre, 1.0, max_pos=cfg.straight_step, turn_with_step=cfg.label_reach == "along")
+
+
 def candidate_grasps(object_id: int, hand_grasp) -> np.ndarray:
     """(2N, 4, 4) the scene's hand-clear robot grasps in the object frame, each also turned half about its
     approach axis (the same grasp for a parallel gripper); empty where the scene has none."""
@@ -238,6 +261,10 @@ class ExpertLabel:
     phase: str
     grasp_in_object: np.ndarray | None
     stage: str | None = None  # which fallback found the grasp (``FallbackStage.name``)
+    # the grasp the action heads for (world; None: none): the reach steps toward its stand-off (on the
+    # landmark's forecast object pose), the insert into it; a goal a learner can predict from the frame
+    # and step toward as the label does (``goal_step``)
+    aim: np.ndarray | None = None
 
 
 def grasp_distances(
@@ -652,11 +679,11 @@ class HandoverPlanner:
         inside = self._grasp_around(tcp, obj_now)
         if inside is not None:
             grasp_in_object, at_grasp = inside
-            if at_grasp:
-                return ExpertLabel(self.cfg.post_grasp.action(tcp, 0), "close", grasp_in_object)
             grasp = obj_now @ grasp_in_object
+            if at_grasp:
+                return ExpertLabel(self.cfg.post_grasp.action(tcp, 0), "close", grasp_in_object, aim=grasp)
             action = bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
-            return ExpertLabel(action, "insert", grasp_in_object)
+            return ExpertLabel(action, "insert", grasp_in_object, aim=grasp)
         q_now = self._joints()
         found = self._fallback_choice(q_now, tcp)
         if found is None:  # nothing reachable from here: back toward the ready pose, where plans start
@@ -676,15 +703,15 @@ class HandoverPlanner:
             q_next = self._stepped_joints(tcp, action, q_now) if self.cfg.guard_step else None
             guard = self._guard_action(tcp, q_next)
             if guard is not None:
-                return ExpertLabel(guard, "back_away", grasp_in_object, found.stage)
-            return ExpertLabel(action, "reach", grasp_in_object, found.stage)
+                return ExpertLabel(guard, "back_away", grasp_in_object, found.stage, grasp)
+            return ExpertLabel(action, "reach", grasp_in_object, found.stage, grasp)
         waypoints = self._path(q_now, q_pre, obj_pose)
         guard = self._guard_action(tcp, waypoints[0] if waypoints else None)
         if guard is not None:
-            return ExpertLabel(guard, "back_away", grasp_in_object, found.stage)
+            return ExpertLabel(guard, "back_away", grasp_in_object, found.stage, grasp)
         lead = min(self.cfg.label_lead, len(waypoints)) - 1
         target = self.ik.fk(waypoints[lead]) if waypoints else pre
-        return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object, found.stage)
+        return ExpertLabel(bounded_action(tcp, target, 1.0), "reach", grasp_in_object, found.stage, grasp)
 
     def _stepped_joints(self, tcp: np.ndarray, action: np.ndarray, q_now: np.ndarray) -> np.ndarray | None:
         """The arm's joints once ``action`` is taken from ``tcp`` (IK seeded here; None where it fails)."""
@@ -732,11 +759,8 @@ class HandoverPlanner:
         if len(in_object) == 0:
             return None
         rel = np.linalg.inv(obj_pose @ in_object) @ tcp  # the TCP in each grasp's frame
-        lateral = np.linalg.norm(rel[:, :2, 3], axis=1)
         depth = rel[:, 2, 3]  # < 0: behind the grasp, on its approach axis
-        angle = np.arccos(np.clip((np.einsum("nii->n", rel[:, :3, :3]) - 1) / 2, -1, 1))
-        width, reach, turn = self.cfg.insert_corridor
-        ok = (lateral < width) & (depth > -(self.cfg.standoff + reach)) & (depth < width) & (angle < turn)
+        ok = in_insert_corridor(rel, self.cfg.standoff, self.cfg.insert_corridor)
         if not ok.any():
             return None
         if self.cfg.hand_margin > 0:  # a corridor whose grasp keeps the margin first, where one holds the TCP

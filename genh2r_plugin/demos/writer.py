@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..constants import OBS_POINTCLOUD, TASK
+from ..constants import EXPERT_GRASP, EXPERT_GRASP_VALID, OBS_POINTCLOUD, TASK
 from ..geometry import invert_pose
 from ..motion import MOTION_HISTORY, ObjectMotionTracker, network_pointcloud, pose_to_matrix
 from ..observation import POSE_NAMES, STATE_TCP_POSE, policy_observation, pose_vector
@@ -39,9 +39,30 @@ DAGGER_FEATURES = {
 }
 
 
-def dataset_features(num_points: int = 1024, wrist_rgb: int = 0, dagger: bool = False) -> dict:
+GOAL_FEATURES = {
+    # the grasp the state-based label heads for (``ExpertLabel.aim``) in the frame's TCP frame, and 1 where
+    # the label has one (0: waiting, backing away with no grasp found, after the close; the pose is zeros)
+    EXPERT_GRASP: {"dtype": "float32", "shape": (7,), "names": POSE_NAMES},
+    EXPERT_GRASP_VALID: {"dtype": "float32", "shape": (1,), "names": None},
+}
+
+
+def goal_columns(tcp: np.ndarray, aim: np.ndarray | None) -> dict:
+    """A frame's ``GOAL_FEATURES``: the label's aimed grasp (world, or None) seen from the TCP (world)."""
+    if aim is None:
+        return {EXPERT_GRASP: np.zeros(7, np.float32), EXPERT_GRASP_VALID: np.zeros(1, np.float32)}
+    return {
+        EXPERT_GRASP: pose_vector(invert_pose(tcp) @ aim).astype(np.float32),
+        EXPERT_GRASP_VALID: np.ones(1, np.float32),
+    }
+
+
+def dataset_features(
+    num_points: int = 1024, wrist_rgb: int = 0, dagger: bool = False, goal: bool = False
+) -> dict:
     """LeRobot features of the frames; ``wrist_rgb`` > 0 adds the wrist image (PNG, in the parquet);
-    ``dagger`` the columns of state-based labels (``DAGGER_FEATURES``)."""
+    ``dagger`` the columns of state-based labels (``DAGGER_FEATURES``); ``goal`` the label's aimed grasp
+    (``GOAL_FEATURES``)."""
     pose = POSE_NAMES
     images = {
         WRIST_IMAGE_KEY: {
@@ -76,6 +97,7 @@ def dataset_features(num_points: int = 1024, wrist_rgb: int = 0, dagger: bool = 
         "past_object_motion": {"dtype": "float32", "shape": (MOTION_HISTORY, 7), "names": pose},
         "scene_index": {"dtype": "int64", "shape": (1,), "names": None},
         **(DAGGER_FEATURES if dagger else {}),
+        **(GOAL_FEATURES if goal else {}),
     }
 
 

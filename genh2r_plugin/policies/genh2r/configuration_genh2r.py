@@ -88,6 +88,17 @@ class GenH2RConfig(PreTrainedConfig):
     # from the second step of an episode on, the one nearest (point matching) the action it executed last,
     # so that it keeps to one way where the scores cannot tell the ways apart.
     hypothesis_choice: str = "score"
+    # A goal head (not the paper's): the grasp the expert's label heads for (``expert_grasp``, recorded by
+    # genh2r-generate --goal-labels), predicted in the TCP frame (translation in ``pointnet2.XYZ_UNIT``,
+    # rotation as two columns) and trained by point matching, a half turn about the approach axis either
+    # way (the gripper's symmetry), at ``goal_weight`` beside the action loss. The label is a step of at most
+    # 3 cm toward that grasp's stand-off, so its direction is the goal's seen from afar: a goal off by e at
+    # distance d turns the step by about e / d, where the step regressed directly is as far off as the labels
+    # spread (docs/results_dagger.md, section 23). ``act_toward_goal``: the policy executes the label's own
+    # step toward the predicted goal (``demos.planners.goal_step``) instead of the action head's.
+    goal_head: bool = False
+    goal_weight: float = 1.0
+    act_toward_goal: bool = False
 
     # ICP between the current and past object clouds (world frame)
     icp_iterations: int = 10
@@ -190,6 +201,12 @@ class GenH2RConfig(PreTrainedConfig):
             raise ValueError(
                 f"policy.hypothesis_choice must be one of {HYPOTHESIS_CHOICES}, "
                 f"got {self.hypothesis_choice!r}"
+            )
+        if self.goal_weight < 0:
+            raise ValueError(f"policy.goal_weight must be >= 0, got {self.goal_weight}")
+        if self.act_toward_goal and not self.goal_head:
+            raise ValueError(
+                "policy.act_toward_goal steps toward the goal head's grasp: set policy.goal_head"
             )
         if self.prediction_weight < 0:
             raise ValueError(f"policy.prediction_weight must be >= 0, got {self.prediction_weight}")

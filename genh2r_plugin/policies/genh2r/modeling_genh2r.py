@@ -2,8 +2,10 @@
 
 A PointNet++ encoder reads the segmented wrist cloud, each point carrying its coordinates in the past
 frames (the 4D flow from ICP, ``motion.py``); one head outputs the 6D egocentric action (or K scored ones,
-``action_hypotheses``, not the paper's), another the object's motion over the next frames. Training
-minimises L_action + lambda * L_pred, both as L1 distances between gripper control points moved by the
+``action_hypotheses``, not the paper's), another the object's motion over the next frames, and optionally
+a third the grasp the expert's label heads for (``goal_head``, not the paper's; with ``act_toward_goal``
+the policy steps toward it as the label does). Training minimises L_action + lambda * L_pred (+ the goal's
+loss), all L1 distances between gripper control points moved by the
 predicted and the true transforms (DeepIM's point-matching loss). At run time the grasp rule takes over
 once enough object points lie in the gripper's closing region: close, back out and carry the object to
 the goal open-loop.
@@ -22,7 +24,14 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor, nn
 
-from ...constants import FUTURE_OBJECT_POSES, OBS_POINTCLOUD, PAST_OBJECT_MOTION
+from ...constants import (
+    EXPERT_GRASP,
+    EXPERT_GRASP_VALID,
+    FUTURE_OBJECT_POSES,
+    OBS_POINTCLOUD,
+    PAST_OBJECT_MOTION,
+)
+from ...demos.planners import PlannerConfig, goal_step
 from ...motion import (
     ObjectMotionTracker,
     coordinates_in_past,
@@ -44,6 +53,13 @@ STILL_LABEL = 1e-6  # a label below this in every component is no motion (skip_s
 MIN_HAND_POINTS = 10  # fewer hand points in a frame leave the last seen hand centre as it was
 
 MOTION_CACHE_FRAMES = 2_000_000  # about 400 MB of cached training motions at most
+
+# What the goal head's grasp is stepped toward with (``act_toward_goal``): the experts' own labeller, whose
+# stand-off, reach step, insert step and corridor the labels were made with
+GOAL_STEP_PLANNER = PlannerConfig()
+GOAL_DIM = 9  # the goal head's output: translation (in XYZ_UNIT) and two rotation columns
+# a parallel gripper grasps alike turned half about its approach axis (z): either is the label's grasp
+HALF_TURN = torch.diag(torch.tensor([-1.0, -1.0, 1.0, 1.0]))
 
 # Control points of the Panda gripper in its TCP frame (z approach, y finger axis): wrist, palm centre,
 # the two finger bases and the two fingertips.
@@ -112,6 +128,53 @@ def point_matching_distance(a: Tensor, b: Tensor, points: Tensor | None = None) 
     return (moved_a - transform(b, pts.expand(*b.shape[:-2], -1, -1))).abs().sum(-1).mean(-1)
 
 
+def goal_pose(raw: Tensor) -> Tensor:
+    """(B, 9) goal head output -> (B, 4, 4): translation in ``XYZ_UNIT``, the rotation from two columns by
+    Gram-Schmidt (continuous, as a quaternion or axis-angle output is not near a half turn)."""
+    a, b = raw[:, 3:6], raw[:, 6:9]
+    x = F.normalize(a, dim=-1)
+    y = F.normalize(b - (x * b).sum(-1, keepdim=True) * x, dim=-1)
+    pose = torch.zeros(len(raw), 4, 4, dtype=raw.dtype, device=raw.device)
+    pose[:, :3, :3] = torch.stack([x, y, torch.cross(x, y, dim=-1)], -1)
+    pose[:, :3, 3] = raw[:, :3] * XYZ_UNIT
+    pose[:, 3, 3] = 1.0
+    return pose
+
+
+def symmetric_goal_distance(predicted: Tensor, labelled: Tensor, points: Tensor) -> Tensor:
+    """(B,) distance of predicted goal grasps to the labelled ones (B, 4, 4): the translations' L1 plus the
+    point matching of the gripper's control points turned by the rotations alone, the nearer of the label
+    and the label turned half about its approach axis (the gripper's symmetry). Apart, because the control
+    points lie within 10 cm of the TCP: a goal 20 cm off can match them from a pose turned over."""
+    translation = (predicted[:, :3, 3] - labelled[:, :3, 3]).abs().sum(-1)
+    turned = labelled @ HALF_TURN.to(labelled.device, labelled.dtype)
+
+    def rotation_only(pose: Tensor) -> Tensor:
+        turn = pose.clone()
+        turn[:, :3, 3] = 0.0
+        return turn
+
+    rotated = rotation_only(predicted)
+    return translation + torch.minimum(
+        point_matching_distance(rotated, rotation_only(labelled), points),
+        point_matching_distance(rotated, rotation_only(turned), points),
+    )
+
+
+def steps_toward_goals(goals: Tensor) -> Tensor:
+    """(B, 4, 4) grasps in the TCP frame -> (B, 6): the label's step toward each (``planners.goal_step``),
+    from whichever of the grasp and its half turn needs the smaller turn (the loss does not tell them
+    apart)."""
+    half = HALF_TURN.double().numpy()
+    eye = np.eye(4)
+    steps = []
+    for goal in goals.detach().double().cpu().numpy():
+        turned = goal @ half
+        nearer = goal if np.trace(goal[:3, :3]) >= np.trace(turned[:3, :3]) else turned
+        steps.append(goal_step(eye, nearer, GOAL_STEP_PLANNER)[:6])
+    return torch.as_tensor(np.stack(steps), dtype=goals.dtype, device=goals.device)
+
+
 class ActionHypotheses(NamedTuple):
     """The action head's output: K proposed egocentric actions and, with K > 1, a score for each."""
 
@@ -142,6 +205,15 @@ def choose_hypothesis(hypotheses: ActionHypotheses, previous: Tensor | None, rul
     moved = delta_to_matrix(hypotheses.actions)
     nearest = point_matching_distance(moved, delta_to_matrix(previous)[:, None]).argmin(-1)
     return pick(hypotheses.actions, nearest)
+
+
+class NetworkOutput(NamedTuple):
+    """What one pass of the network gives: the action hypotheses, the object's forecast motion (B, n, 6;
+    None without the prediction head) and the goal grasp in the TCP frame (B, 4, 4; None without it)."""
+
+    hypotheses: ActionHypotheses
+    motion: Tensor | None
+    goal: Tensor | None
 
 
 class HypothesesLoss(NamedTuple):
@@ -260,6 +332,13 @@ class GenH2RPolicy(PreTrainedPolicy):
             if config.use_prediction
             else None
         )
+        self.goal_head = (
+            nn.Sequential(
+                _mlp([width, config.head_dim, config.head_dim], False), nn.Linear(config.head_dim, GOAL_DIM)
+            )
+            if config.goal_head
+            else None
+        )
         scale = [config.max_delta_pos] * 3 + [config.max_delta_rot] * 3
         self.register_buffer("action_scale", torch.tensor(scale, dtype=torch.float32), persistent=False)
         self.register_buffer(
@@ -311,7 +390,8 @@ class GenH2RPolicy(PreTrainedPolicy):
             if cfg.use_flow:  # the tracker's motions, stored with the demonstrations
                 flow = pose_to_matrix(batch[PAST_OBJECT_MOTION].to(cur.device, cur.dtype))
         now = state[:, -1] if cfg.uses_history else state
-        hypotheses, motion = self._hypotheses(cur, cur_tcp, past, past_tcp, flow, batch.get("index"), now)
+        out = self._outputs(cur, cur_tcp, past, past_tcp, flow, batch.get("index"), now)
+        hypotheses, motion = out.hypotheses, out.motion
 
         expert = batch[ACTION].reshape(len(cur), -1)
         mask = (
@@ -345,6 +425,24 @@ class GenH2RPolicy(PreTrainedPolicy):
                 "hypothesis_accuracy": weighted((chosen == parts.winner).to(weight.dtype)).item(),
             }
         logs.update(turn_logs(predicted, labelled, weighted))
+        if out.goal is not None:
+            # the step the policy takes toward its goal with act_toward_goal, against the label
+            stepped = delta_to_matrix(steps_toward_goals(out.goal))
+            logs["loss_action_goal_step"] = weighted(point_matching_distance(stepped, labelled, pts)).item()
+            if cfg.act_toward_goal:  # what it executes: the open-loop error (genh2r-imitation-error)
+                logs["loss_action_chosen"] = logs["loss_action_goal_step"]
+            if EXPERT_GRASP in batch:
+                valid = batch[EXPERT_GRASP_VALID].reshape(len(cur)).to(weight.dtype)
+                aimed = pose_to_matrix(batch[EXPERT_GRASP].reshape(len(cur), 7).to(cur.device, cur.dtype))
+                per_frame = symmetric_goal_distance(out.goal, aimed, pts) * weight * valid
+                loss_goal = per_frame.sum() / (weight * valid).sum().clamp_min(1e-12)
+                loss = loss + cfg.goal_weight * loss_goal
+                logs["loss_goal"] = loss_goal.item()
+                logs["goal_translation_mm"] = (
+                    1000.0
+                    * ((out.goal[:, :3, 3] - aimed[:, :3, 3]).norm(dim=-1) * weight * valid).sum().item()
+                    / (weight * valid).sum().clamp_min(1e-12).item()
+                )
         if motion is not None:
             # the object's motion from now to each future frame, in the current end-effector frame
             obj_now = invert(cur_tcp) @ pose_to_matrix(env_state[:, ENV_OBJECT_POSE])
@@ -426,7 +524,10 @@ class GenH2RPolicy(PreTrainedPolicy):
         rule = self.config.hypothesis_choice
 
         def one_env(*x, state, previous):
-            return choose_hypothesis(self._hypotheses(*x, state=state)[0], previous, rule)
+            out = self._outputs(*x, state=state)
+            if self.config.act_toward_goal:
+                return steps_toward_goals(out.goal)
+            return choose_hypothesis(out.hypotheses, previous, rule)
 
         return one_env_at_a_time(one_env, pc, tcp, past, past_tcp, motion, state=state, previous=previous)
 
@@ -443,6 +544,8 @@ class GenH2RPolicy(PreTrainedPolicy):
         needed = [FUTURE_OBJECT_POSES] if cfg.use_prediction else []
         if cfg.use_flow and cfg.flow_from_dataset:
             needed.append(PAST_OBJECT_MOTION)
+        if cfg.goal_head and self.training:  # evaluation (genh2r-imitation-error) may score without them
+            needed += [EXPERT_GRASP, EXPERT_GRASP_VALID]
         missing = [k for k in needed if k not in batch]
         if not missing:
             return
@@ -456,6 +559,9 @@ class GenH2RPolicy(PreTrainedPolicy):
         hint = (
             ", or set --policy.flow_from_dataset=false to compute the flow with ICP from the past frames"
             if PAST_OBJECT_MOTION in missing
+            else " with --goal-labels (genh2r-generate; goal_labels in a genh2r-dagger recipe) for "
+            "--policy.goal_head"
+            if EXPERT_GRASP in missing
             else ""
         )
         raise ValueError(
@@ -501,7 +607,7 @@ class GenH2RPolicy(PreTrainedPolicy):
 
         return _kept_per_frame(self._centre_cache, keys, centres, xyz.device)
 
-    def _hypotheses(
+    def _outputs(
         self,
         pc: Tensor,
         tcp: Tensor,
@@ -510,7 +616,7 @@ class GenH2RPolicy(PreTrainedPolicy):
         motion: Tensor | None,
         index: Tensor | None = None,
         state: Tensor | None = None,
-    ) -> tuple[ActionHypotheses, Tensor | None]:
+    ) -> NetworkOutput:
         """pc (B, N, 5) ego, tcp (B, 4, 4); past (B, n, N, 5), past_tcp (B, n, 4, 4), oldest first;
         motion (B, n, 4, 4) the object's world motion from each past frame to now (with the flow);
         ``index``: the batch's dataset frame indices, in training (SA1's centres are kept per frame);
@@ -546,7 +652,8 @@ class GenH2RPolicy(PreTrainedPolicy):
         motion = None
         if self.prediction_head is not None:
             motion = self.prediction_head(h).reshape(len(pc), cfg.num_future, 6)
-        return ActionHypotheses(actions * self.action_scale, scores), motion
+        goal = goal_pose(self.goal_head(h)) if self.goal_head is not None else None
+        return NetworkOutput(ActionHypotheses(actions * self.action_scale, scores), motion, goal)
 
     # ------------------------------------------------------------------ helpers
     def _remember_hand(self, pc: Tensor, tcp: Tensor) -> None:

@@ -24,11 +24,18 @@ from lerobot.processor import (
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 
 from ... import lerobot_compat
-from ...constants import FUTURE_OBJECT_POSES, OBS_POINTCLOUD, PAST_OBJECT_MOTION
+from ...constants import (
+    EXPERT_GRASP,
+    EXPERT_GRASP_VALID,
+    FUTURE_OBJECT_POSES,
+    OBS_POINTCLOUD,
+    PAST_OBJECT_MOTION,
+)
 from ...motion import network_pointcloud
 from .configuration_genh2r import GenH2RConfig
 
-TRAINING_TARGETS = (FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION)  # dataset columns that are not observations
+# dataset columns that are not observations (the goal's only in --goal-labels datasets)
+TRAINING_TARGETS = (FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION, EXPERT_GRASP, EXPERT_GRASP_VALID)
 
 
 @ProcessorStepRegistry.register(name="genh2r_pointcloud_processor")
