@@ -25,4 +25,6 @@ PAST_OBJECT_MOTION = "past_object_motion"  # the tracker's motions: the flow's i
 # the grasp the expert's label heads for, in the frame's TCP frame (a pose: xyz, wxyz), and whether the label
 # has one (``genh2r-generate --goal-labels``): the goal head's target (``GenH2RConfig.goal_head``)
 EXPERT_GRASP = "expert_grasp"
+# the same grasp on the object where it is now (the reach's aim is on the landmark's forecast pose)
+EXPERT_GRASP_NOW = "expert_grasp_now"
 EXPERT_GRASP_VALID = "expert_grasp_valid"

@@ -533,30 +533,42 @@ def test_an_env_that_fails_to_build_at_a_workers_start_is_left_to_the_first_epis
 def test_goal_labels_are_recorded_and_the_labels_step_toward_them(tmp_path):
     """On real SAPIEN episodes (DART on, so off-path states too), the label of nearly every frame with an
     aimed grasp is ``goal_step`` toward that grasp as the frame records it; frames after the close have
-    none; the card names the option."""
-    from genh2r_plugin.constants import EXPERT_GRASP, EXPERT_GRASP_VALID
+    none; the same grasp on the object now stays put on the object, where the aim (on the forecast pose)
+    moves with the person; the card names the option."""
+    from genh2r_plugin.constants import EXPERT_GRASP, EXPERT_GRASP_NOW, EXPERT_GRASP_VALID
     from genh2r_plugin.demos.planners import PlannerConfig, goal_step
     from genh2r_plugin.diagnostics.dataset import read_frames
+    from genh2r_plugin.motion import pose_to_matrix
 
     root = tmp_path / "ds"
     cfg = GenerateConfig("simple_train", "landmark", 2, root, "local/goal", labels="replan",
                          dart_fraction=1.0, keep_failures=True, goal_labels=True)  # fmt: skip
     generate(cfg)
-    from genh2r_plugin.motion import pose_to_matrix
-
-    frames = read_frames(root, ["action", EXPERT_GRASP, EXPERT_GRASP_VALID])
+    columns = ["action", "observation.state", "observation.environment_state", "episode_index"]
+    frames = read_frames(root, [*columns, EXPERT_GRASP, EXPERT_GRASP_NOW, EXPERT_GRASP_VALID])
     valid = frames[EXPERT_GRASP_VALID].reshape(-1) > 0
     open_gripper = frames["action"][:, 6] > 0
     assert valid.sum() > 20 and not (valid & ~open_gripper).any()
+
+    def poses(rows: np.ndarray) -> np.ndarray:
+        return pose_to_matrix(torch.from_numpy(np.asarray(rows, np.float64))).numpy()
+
     planner = PlannerConfig()
-    stepped = np.stack(
-        [
-            goal_step(np.eye(4), pose_to_matrix(torch.from_numpy(g).double()).numpy(), planner)
-            for g in frames[EXPERT_GRASP][valid]
-        ]
-    )
+    stepped = np.stack([goal_step(np.eye(4), g, planner) for g in poses(frames[EXPERT_GRASP][valid])])
     same = np.abs(stepped[:, :6] - frames["action"][valid, :6]).max(-1) < 1e-4
     assert same.mean() > 0.9  # the rest: the hand guard's back-away steps, the forecast pose's corridor
+    # each grasp in the object's frame of the frame: the one on the object now barely moves in an episode
+    tcp = poses(frames["observation.state"][valid, 9:16])
+    obj = poses(frames["observation.environment_state"][valid, :7])
+    spread = {}
+    for name in (EXPERT_GRASP, EXPERT_GRASP_NOW):
+        on_object = (np.linalg.inv(obj) @ tcp @ poses(frames[name][valid]))[:, :3, 3]
+        episode = frames["episode_index"].reshape(-1)[valid]
+        offsets = [
+            on_object[episode == e] - np.median(on_object[episode == e], 0) for e in np.unique(episode)
+        ]
+        spread[name] = np.mean([np.median(np.linalg.norm(o, axis=1)) for o in offsets])
+    assert spread[EXPERT_GRASP_NOW] < 0.5 * spread[EXPERT_GRASP]
     assert "--goal-labels" in (root / "README.md").read_text()
     with pytest.raises(ValueError, match="--goal-labels needs --labels replan"):
         GenerateConfig("simple_train", "landmark", 1, root, "x", goal_labels=True).validate()

@@ -833,5 +833,10 @@ def test_the_goal_head_learns_the_aimed_grasp_and_the_policy_steps_toward_it(tmp
 def test_the_goal_options_are_checked():
     with pytest.raises(ValueError, match="act_toward_goal steps toward the goal head"):
         _config(act_toward_goal=True)
+    with pytest.raises(ValueError, match="goal_target must be one of"):
+        _config(goal_head=True, goal_target="future")
+    batch = _goal_batch()  # it records the aim only: a "now" head asks for the column it learns
+    with pytest.raises(ValueError, match=r"expert_grasp_now.*--goal-labels"):
+        GenH2RPolicy(_config(use_prediction=False, goal_head=True, goal_target="now")).train().forward(batch)
     with pytest.raises(ValueError, match="goal_weight must be >= 0"):
         _config(goal_head=True, goal_weight=-1.0)

@@ -359,9 +359,11 @@ def run_episode(
             frame["executed_action"] = np.asarray(executed, np.float32)
             frame["dagger_round"] = np.array([dagger_round], np.int64)
         if goal_labels:  # the aim of the label this frame holds (none once the gripper has closed)
-            labelled = fresh is not None and label is fresh.action
+            labelled = fresh is not None and label is fresh.action and fresh.grasp_in_object is not None
+            u = env.unwrapped
             aim = fresh.aim if labelled else None
-            frame.update(goal_columns(env.unwrapped.tcp_world_pose(0), aim))
+            now = u.object_world_pose(0) @ fresh.grasp_in_object if labelled else None
+            frame.update(goal_columns(u.tcp_world_pose(0), aim, now))
         frames.append(frame)
         obs, _, term, trunc, info = env.step(executed)
         steps += 1

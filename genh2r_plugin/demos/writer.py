@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..constants import EXPERT_GRASP, EXPERT_GRASP_VALID, OBS_POINTCLOUD, TASK
+from ..constants import EXPERT_GRASP, EXPERT_GRASP_NOW, EXPERT_GRASP_VALID, OBS_POINTCLOUD, TASK
 from ..geometry import invert_pose
 from ..motion import MOTION_HISTORY, ObjectMotionTracker, network_pointcloud, pose_to_matrix
 from ..observation import POSE_NAMES, STATE_TCP_POSE, policy_observation, pose_vector
@@ -43,16 +43,22 @@ GOAL_FEATURES = {
     # the grasp the state-based label heads for (``ExpertLabel.aim``) in the frame's TCP frame, and 1 where
     # the label has one (0: waiting, backing away with no grasp found, after the close; the pose is zeros)
     EXPERT_GRASP: {"dtype": "float32", "shape": (7,), "names": POSE_NAMES},
+    # that grasp on the object as it is in the frame (the reach aims at the landmark's forecast pose)
+    EXPERT_GRASP_NOW: {"dtype": "float32", "shape": (7,), "names": POSE_NAMES},
     EXPERT_GRASP_VALID: {"dtype": "float32", "shape": (1,), "names": None},
 }
 
 
-def goal_columns(tcp: np.ndarray, aim: np.ndarray | None) -> dict:
-    """A frame's ``GOAL_FEATURES``: the label's aimed grasp (world, or None) seen from the TCP (world)."""
-    if aim is None:
-        return {EXPERT_GRASP: np.zeros(7, np.float32), EXPERT_GRASP_VALID: np.zeros(1, np.float32)}
+def goal_columns(tcp: np.ndarray, aim: np.ndarray | None, aim_now: np.ndarray | None) -> dict:
+    """A frame's ``GOAL_FEATURES``: the label's aimed grasp and the same grasp on the object now (world, or
+    None where the label has none) seen from the TCP (world)."""
+    if aim is None or aim_now is None:
+        zeros = np.zeros(7, np.float32)
+        return {EXPERT_GRASP: zeros, EXPERT_GRASP_NOW: zeros, EXPERT_GRASP_VALID: np.zeros(1, np.float32)}
+    to_tcp = invert_pose(tcp)
     return {
-        EXPERT_GRASP: pose_vector(invert_pose(tcp) @ aim).astype(np.float32),
+        EXPERT_GRASP: pose_vector(to_tcp @ aim).astype(np.float32),
+        EXPERT_GRASP_NOW: pose_vector(to_tcp @ aim_now).astype(np.float32),
         EXPERT_GRASP_VALID: np.ones(1, np.float32),
     }
 

@@ -15,6 +15,9 @@ from ...observation import ENV_STATE_DIM, STATE_DIM
 from .pointnet2 import NearField
 
 HYPOTHESIS_CHOICES = ("score", "nearest_last")
+# what the goal head learns (``goal_target``): the grasp where the label aims ("aim": on the landmark's
+# forecast object pose while reaching) or that grasp on the object where the frame shows it ("now")
+GOAL_TARGETS = ("aim", "now")
 
 
 @PreTrainedConfig.register_subclass("genh2r")
@@ -97,6 +100,7 @@ class GenH2RConfig(PreTrainedConfig):
     # spread (docs/results_dagger.md, section 23). ``act_toward_goal``: the policy executes the label's own
     # step toward the predicted goal (``demos.planners.goal_step``) instead of the action head's.
     goal_head: bool = False
+    goal_target: str = "aim"  # GOAL_TARGETS
     goal_weight: float = 1.0
     act_toward_goal: bool = False
 
@@ -202,6 +206,8 @@ class GenH2RConfig(PreTrainedConfig):
                 f"policy.hypothesis_choice must be one of {HYPOTHESIS_CHOICES}, "
                 f"got {self.hypothesis_choice!r}"
             )
+        if self.goal_target not in GOAL_TARGETS:
+            raise ValueError(f"policy.goal_target must be one of {GOAL_TARGETS}, got {self.goal_target!r}")
         if self.goal_weight < 0:
             raise ValueError(f"policy.goal_weight must be >= 0, got {self.goal_weight}")
         if self.act_toward_goal and not self.goal_head:

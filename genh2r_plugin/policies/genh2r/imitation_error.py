@@ -89,6 +89,9 @@ def imitation_error(policy, pre, root: Path, episodes: list[int] | None = None, 
         "prediction_error": 0.0,
         "best_hypothesis_error": 0.0,
         "hypothesis_accuracy": 0.0,
+        "goal_error": 0.0,  # with goal_head, on frames that record the label's aimed grasp (--goal-labels)
+        "goal_translation": 0.0,
+        "action_head_error": 0.0,  # with act_toward_goal: the action head's own, beside the executed step
     }
     actions = []
     for batch in tqdm(loader, desc=f"imitation error on {root.name}", leave=False):
@@ -104,6 +107,11 @@ def imitation_error(policy, pre, root: Path, episodes: list[int] | None = None, 
         # with hypotheses: the nearest one's distance, and how often the scores pick it
         sums["best_hypothesis_error"] += logs.get("loss_action_best", float("nan")) * n
         sums["hypothesis_accuracy"] += logs.get("hypothesis_accuracy", float("nan")) * n
+        sums["goal_error"] += logs.get("loss_goal", float("nan")) * n
+        sums["goal_translation"] += logs.get("goal_translation_mm", float("nan")) / 1000.0 * n
+        sums["action_head_error"] += (
+            logs["loss_action"] if "loss_action_goal_step" in logs else float("nan")
+        ) * n
         actions.append(batch["action"][counted, :6])
     frames = sum(len(a) for a in actions)
     return {
@@ -113,6 +121,9 @@ def imitation_error(policy, pre, root: Path, episodes: list[int] | None = None, 
         **{k: (v / frames if frames and v == v else None) for k, v in sums.items()},
         "expert_actions": torch.cat(actions) if actions else torch.zeros(0, 6),
     }
+
+
+GOAL_SCORES = ("goal_error", "goal_translation", "action_head_error")  # imitation_error's, with goal_head
 
 
 def mean_action_error(mean_of: torch.Tensor, actions: torch.Tensor, policy) -> float | None:
@@ -184,6 +195,9 @@ def main(argv: list[str] | None = None) -> None:
     hypotheses = policy.config.action_hypotheses > 1
     if hypotheses:
         head += ["best of the hypotheses (mm)", "scores pick it"]
+    goal = policy.config.goal_head
+    if goal:
+        head += ["goal (mm)", "goal translation (mm)", "action head (mm)"]
     print(" | ".join(head))
     for name, r in scores.items():
         mm = [
@@ -192,6 +206,8 @@ def main(argv: list[str] | None = None) -> None:
         ]
         if hypotheses:
             mm += [f"{1000 * r['best_hypothesis_error']:.2f}", f"{r['hypothesis_accuracy']:.3f}"]
+        if goal:
+            mm += [None if r[k] is None else f"{1000 * r[k]:.2f}" for k in GOAL_SCORES]
         print(" | ".join(str(x if x is not None else "-") for x in (name, r["episodes"], r["frames"], *mm)))
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)

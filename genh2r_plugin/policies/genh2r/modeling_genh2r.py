@@ -26,6 +26,7 @@ from torch import Tensor, nn
 
 from ...constants import (
     EXPERT_GRASP,
+    EXPERT_GRASP_NOW,
     EXPERT_GRASP_VALID,
     FUTURE_OBJECT_POSES,
     OBS_POINTCLOUD,
@@ -53,6 +54,8 @@ STILL_LABEL = 1e-6  # a label below this in every component is no motion (skip_s
 MIN_HAND_POINTS = 10  # fewer hand points in a frame leave the last seen hand centre as it was
 
 MOTION_CACHE_FRAMES = 2_000_000  # about 400 MB of cached training motions at most
+
+GOAL_COLUMNS = {"aim": EXPERT_GRASP, "now": EXPERT_GRASP_NOW}  # GenH2RConfig.goal_target -> its column
 
 # What the goal head's grasp is stepped toward with (``act_toward_goal``): the experts' own labeller, whose
 # stand-off, reach step, insert step and corridor the labels were made with
@@ -431,9 +434,10 @@ class GenH2RPolicy(PreTrainedPolicy):
             logs["loss_action_goal_step"] = weighted(point_matching_distance(stepped, labelled, pts)).item()
             if cfg.act_toward_goal:  # what it executes: the open-loop error (genh2r-imitation-error)
                 logs["loss_action_chosen"] = logs["loss_action_goal_step"]
-            if EXPERT_GRASP in batch:
+            column = GOAL_COLUMNS[cfg.goal_target]
+            if column in batch:
                 valid = batch[EXPERT_GRASP_VALID].reshape(len(cur)).to(weight.dtype)
-                aimed = pose_to_matrix(batch[EXPERT_GRASP].reshape(len(cur), 7).to(cur.device, cur.dtype))
+                aimed = pose_to_matrix(batch[column].reshape(len(cur), 7).to(cur.device, cur.dtype))
                 per_frame = symmetric_goal_distance(out.goal, aimed, pts) * weight * valid
                 loss_goal = per_frame.sum() / (weight * valid).sum().clamp_min(1e-12)
                 loss = loss + cfg.goal_weight * loss_goal
@@ -545,7 +549,7 @@ class GenH2RPolicy(PreTrainedPolicy):
         if cfg.use_flow and cfg.flow_from_dataset:
             needed.append(PAST_OBJECT_MOTION)
         if cfg.goal_head and self.training:  # evaluation (genh2r-imitation-error) may score without them
-            needed += [EXPERT_GRASP, EXPERT_GRASP_VALID]
+            needed += [GOAL_COLUMNS[cfg.goal_target], EXPERT_GRASP_VALID]
         missing = [k for k in needed if k not in batch]
         if not missing:
             return
@@ -561,7 +565,7 @@ class GenH2RPolicy(PreTrainedPolicy):
             if PAST_OBJECT_MOTION in missing
             else " with --goal-labels (genh2r-generate; goal_labels in a genh2r-dagger recipe) for "
             "--policy.goal_head"
-            if EXPERT_GRASP in missing
+            if GOAL_COLUMNS[cfg.goal_target] in missing
             else ""
         )
         raise ValueError(

@@ -26,6 +26,7 @@ from lerobot.processor.factory import make_default_policy_processor_steps, make_
 from ... import lerobot_compat
 from ...constants import (
     EXPERT_GRASP,
+    EXPERT_GRASP_NOW,
     EXPERT_GRASP_VALID,
     FUTURE_OBJECT_POSES,
     OBS_POINTCLOUD,
@@ -35,7 +36,13 @@ from ...motion import network_pointcloud
 from .configuration_genh2r import GenH2RConfig
 
 # dataset columns that are not observations (the goal's only in --goal-labels datasets)
-TRAINING_TARGETS = (FUTURE_OBJECT_POSES, PAST_OBJECT_MOTION, EXPERT_GRASP, EXPERT_GRASP_VALID)
+TRAINING_TARGETS = (
+    FUTURE_OBJECT_POSES,
+    PAST_OBJECT_MOTION,
+    EXPERT_GRASP,
+    EXPERT_GRASP_NOW,
+    EXPERT_GRASP_VALID,
+)
 
 
 @ProcessorStepRegistry.register(name="genh2r_pointcloud_processor")
