@@ -672,6 +672,17 @@ def test_the_hypotheses_loss_moves_the_nearest_and_scores_it():
     torch.testing.assert_close(one.action, distances[:, 0])
 
 
+def _stored_motion_outputs(policy: GenH2RPolicy, batch: dict):
+    """The network's outputs on a batch of single frames with stored object motions."""
+    return policy._outputs(
+        batch["observation.pointcloud"],
+        flow.pose_to_matrix(batch["observation.state"][:, -7:]),
+        None,
+        None,
+        flow.pose_to_matrix(batch["past_object_motion"]),
+    )
+
+
 def _two_way_batch() -> dict:
     """Four frames, each twice: labelled 3 cm along +x, then along -x (labels no frame can tell apart)."""
     batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch().items()}
@@ -701,13 +712,7 @@ def test_action_hypotheses_keep_both_ways_where_one_action_cannot():
     assert fitted[2][1]["loss_action"] < 0.3 * fitted[1][1]["loss_action"]
     policy = fitted[2][0]
     with torch.no_grad():
-        hypotheses = policy._outputs(
-            batch["observation.pointcloud"],
-            flow.pose_to_matrix(batch["observation.state"][:, -7:]),
-            None,
-            None,
-            flow.pose_to_matrix(batch["past_object_motion"]),
-        ).hypotheses
+        hypotheses = _stored_motion_outputs(policy, batch).hypotheses
     x = hypotheses.actions[..., 0]  # (8, 2)
     assert (x.amax(-1) > 0.025).all() and (x.amin(-1) < -0.025).all()
     assert hypotheses.chosen()[:, 0].abs().min() > 0.025
@@ -810,13 +815,7 @@ def test_the_goal_head_learns_the_aimed_grasp_and_the_policy_steps_toward_it(tmp
     policy.eval()
     frame = _single_frame(_batch())
     action = policy.select_action(frame)
-    goal = policy._outputs(
-        batch["observation.pointcloud"],
-        flow.pose_to_matrix(batch["observation.state"][:, -7:]),
-        None,
-        None,
-        flow.pose_to_matrix(batch["past_object_motion"]),
-    ).goal
+    goal = _stored_motion_outputs(policy, batch).goal
     torch.testing.assert_close(action[:, :6], steps_toward_goals(goal), atol=1e-5, rtol=0)
     policy.save_pretrained(tmp_path)
     loaded = GenH2RPolicy.from_pretrained(tmp_path).eval()

@@ -436,17 +436,17 @@ class GenH2RPolicy(PreTrainedPolicy):
                 logs["loss_action_chosen"] = logs["loss_action_goal_step"]
             column = GOAL_COLUMNS[cfg.goal_target]
             if column in batch:
-                valid = batch[EXPERT_GRASP_VALID].reshape(len(cur)).to(weight.dtype)
+                valid = weight * batch[EXPERT_GRASP_VALID].reshape(len(cur)).to(weight.dtype)
                 aimed = pose_to_matrix(batch[column].reshape(len(cur), 7).to(cur.device, cur.dtype))
-                per_frame = symmetric_goal_distance(out.goal, aimed, pts) * weight * valid
-                loss_goal = per_frame.sum() / (weight * valid).sum().clamp_min(1e-12)
+
+                def over_goals(per_frame: Tensor) -> Tensor:  # the weighted mean over frames with a goal
+                    return (per_frame * valid).sum() / valid.sum().clamp_min(1e-12)
+
+                loss_goal = over_goals(symmetric_goal_distance(out.goal, aimed, pts))
                 loss = loss + cfg.goal_weight * loss_goal
                 logs["loss_goal"] = loss_goal.item()
-                logs["goal_translation_mm"] = (
-                    1000.0
-                    * ((out.goal[:, :3, 3] - aimed[:, :3, 3]).norm(dim=-1) * weight * valid).sum().item()
-                    / (weight * valid).sum().clamp_min(1e-12).item()
-                )
+                miss = (out.goal[:, :3, 3] - aimed[:, :3, 3]).norm(dim=-1)
+                logs["goal_translation_mm"] = 1000.0 * over_goals(miss).item()
         if motion is not None:
             # the object's motion from now to each future frame, in the current end-effector frame
             obj_now = invert(cur_tcp) @ pose_to_matrix(env_state[:, ENV_OBJECT_POSE])
