@@ -785,6 +785,24 @@ def test_the_goal_pose_is_a_rigid_transform_and_its_loss_ignores_the_half_turn()
     torch.testing.assert_close(steps_toward_goals(pose), steps_toward_goals(turned), atol=1e-6, rtol=0)
 
 
+def test_a_goal_from_the_object_starts_at_its_points_centroid():
+    """goal_from_object: the head's translation is an offset from the centroid of the object points (the
+    TCP where none is seen), so a zero offset is that centroid."""
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import object_centroid
+
+    pc = torch.zeros(2, 4, 5)
+    pc[0, :, :3] = torch.tensor([[0.1, 0.0, 0.3], [0.3, 0.0, 0.3], [9.0, 9.0, 9.0], [0.2, 0.3, 0.3]])
+    pc[0, [0, 1, 3], 3] = 1  # object points; the third is the hand's
+    pc[0, 2, 4] = 1
+    centroid = object_centroid(pc)
+    torch.testing.assert_close(centroid, torch.tensor([[0.2, 0.1, 0.3], [0.0, 0.0, 0.0]]))
+    raw = torch.zeros(2, 9)
+    raw[:, 3], raw[:, 7] = 1.0, 1.0
+    torch.testing.assert_close(goal_pose(raw, centroid)[:, :3, 3], centroid)
+    policy = GenH2RPolicy(_config(use_prediction=False, goal_head=True, goal_from_object=True)).eval()
+    assert policy.config.goal_from_object
+
+
 def _goal_batch() -> dict:
     """Single frames whose label heads for a grasp 30 cm ahead and 10 cm to the side (x)."""
     batch = {k: (v[:, -1] if k.startswith("observation.") else v) for k, v in _batch().items()}

@@ -101,6 +101,10 @@ class GenH2RConfig(PreTrainedConfig):
     # step toward the predicted goal (``demos.planners.goal_step``) instead of the action head's.
     goal_head: bool = False
     goal_target: str = "aim"  # GOAL_TARGETS
+    # the goal's translation as an offset from the centroid of the frame's object points (the TCP where none
+    # is seen) instead of from the TCP: held out, that centroid alone lies 35 mm from the grasp on the object
+    # now, nearer than the TCP-anchored head's 45 (docs/results_dagger.md, section 23)
+    goal_from_object: bool = False
     goal_weight: float = 1.0
     act_toward_goal: bool = False
 

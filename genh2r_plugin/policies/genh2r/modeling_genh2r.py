@@ -131,15 +131,23 @@ def point_matching_distance(a: Tensor, b: Tensor, points: Tensor | None = None) 
     return (moved_a - transform(b, pts.expand(*b.shape[:-2], -1, -1))).abs().sum(-1).mean(-1)
 
 
-def goal_pose(raw: Tensor) -> Tensor:
-    """(B, 9) goal head output -> (B, 4, 4): translation in ``XYZ_UNIT``, the rotation from two columns by
-    Gram-Schmidt (continuous, as a quaternion or axis-angle output is not near a half turn)."""
+def object_centroid(pc: Tensor) -> Tensor:
+    """(B, N, 5) network-layout clouds in the TCP frame -> (B, 3) the centroid of each frame's object points
+    (the origin, the TCP, where none is seen)."""
+    seen = (pc[..., OBJECT_CHANNEL] > 0).to(pc.dtype)
+    return (pc[..., :3] * seen[..., None]).sum(1) / seen.sum(1, keepdim=True).clamp_min(1.0)
+
+
+def goal_pose(raw: Tensor, anchor: Tensor | None = None) -> Tensor:
+    """(B, 9) goal head output -> (B, 4, 4): translation in ``XYZ_UNIT`` (from ``anchor`` (B, 3), else the
+    TCP), the rotation from two columns by Gram-Schmidt (continuous, as a quaternion or axis-angle output is
+    not near a half turn)."""
     a, b = raw[:, 3:6], raw[:, 6:9]
     x = F.normalize(a, dim=-1)
     y = F.normalize(b - (x * b).sum(-1, keepdim=True) * x, dim=-1)
     pose = torch.zeros(len(raw), 4, 4, dtype=raw.dtype, device=raw.device)
     pose[:, :3, :3] = torch.stack([x, y, torch.cross(x, y, dim=-1)], -1)
-    pose[:, :3, 3] = raw[:, :3] * XYZ_UNIT
+    pose[:, :3, 3] = raw[:, :3] * XYZ_UNIT + (0.0 if anchor is None else anchor)
     pose[:, 3, 3] = 1.0
     return pose
 
@@ -656,7 +664,9 @@ class GenH2RPolicy(PreTrainedPolicy):
         motion = None
         if self.prediction_head is not None:
             motion = self.prediction_head(h).reshape(len(pc), cfg.num_future, 6)
-        goal = goal_pose(self.goal_head(h)) if self.goal_head is not None else None
+        goal = None
+        if self.goal_head is not None:
+            goal = goal_pose(self.goal_head(h), object_centroid(pc) if cfg.goal_from_object else None)
         return NetworkOutput(ActionHypotheses(actions * self.action_scale, scores), motion, goal)
 
     # ------------------------------------------------------------------ helpers
