@@ -141,9 +141,9 @@ def card_kwargs(config: dict, report: dict) -> dict:
         )
     if goal:
         labels += (
-            "; `expert_grasp` holds the grasp each label heads for, in the frame's TCP frame (xyz, wxyz; "
-            "`expert_grasp_valid` 0 where the label has none), the target of `--policy.goal_head` "
-            "(`--goal-labels`)"
+            "; `expert_grasp` holds the grasp each label heads for, in the frame's TCP frame (xyz, wxyz), "
+            "`expert_grasp_now` that grasp on the object where the frame shows it (`expert_grasp_valid` 0 "
+            "where the label has none), the targets of `--policy.goal_head` (`--goal-labels`)"
         )
     if acts and replan:
         labels += (

@@ -902,7 +902,7 @@ def main(argv: list[str] | None = None) -> None:
         action=argparse.BooleanOptionalAction,
         default=False,
         help="with --labels replan: also record the grasp each label heads for, in the frame's TCP frame "
-        "(columns expert_grasp, expert_grasp_valid): the target of the policy's --policy.goal_head",
+        "(columns expert_grasp, expert_grasp_now, expert_grasp_valid): the targets of --policy.goal_head",
     )
     p.add_argument(
         "--act-by-label",

@@ -206,7 +206,8 @@ class PlannerConfig:
 
 
 _WAIT = np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)  # hold still, gripper open
-_FLIP = make_pose(np.diag([-1.0, -1.0, 1.0]))  # a parallel gripper is symmetric under a half turn
+# a parallel gripper grasps alike turned half about its approach axis (z)
+GRIPPER_HALF_TURN = make_pose(np.diag([-1.0, -1.0, 1.0]))
 INSERT_STEP = 0.03  # metres per control step from the stand-off into the grasp
 AT_GRASP = 0.01  # metres from the grasp at which the insert is done and the gripper closes
 
@@ -222,6 +223,22 @@ def in_insert_corridor(tcp_in_grasps: np.ndarray, standoff: float, corridor) -> 
     return (lateral < width) & (depth > -(standoff + reach)) & (depth < width) & (angle < turn)
 
 
+def standoff_pose(grasp: np.ndarray, standoff: float) -> np.ndarray:
+    """The pre-grasp pose ``standoff`` metres behind ``grasp`` along its approach axis."""
+    return grasp @ make_pose(translation=[0, 0, -standoff])
+
+
+def insert_step(tcp: np.ndarray, grasp: np.ndarray) -> np.ndarray:
+    """The insert's step (7D, gripper open): at most ``INSERT_STEP`` from ``tcp`` into ``grasp``."""
+    return bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
+
+
+def reach_step(tcp: np.ndarray, pre: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
+    """A straight reach label's step (7D, gripper open) toward the stand-off ``pre``: at most
+    ``straight_step``, its turn shortened with it under ``label_reach`` "along"."""
+    return bounded_action(tcp, pre, 1.0, max_pos=cfg.straight_step, turn_with_step=cfg.label_reach == "along")
+
+
 def goal_step(tcp: np.ndarray, grasp: np.ndarray, cfg: PlannerConfig) -> np.ndarray:
     """The label's step (7D, gripper open) toward one known grasp (``ExpertLabel.aim``, world or any frame
     ``tcp`` is in): inside the grasp's insertion corridor the insert step into it, else the straight reach
@@ -229,16 +246,15 @@ def goal_step(tcp: np.ndarray, grasp: np.ndarray, cfg: PlannerConfig) -> np.ndar
     predicts the grasp executes (``GenH2RConfig.act_toward_goal``): where its prediction is the label's
     aim and the corridor holding the TCP is the aim's, it is the label."""
     if in_insert_corridor((np.linalg.inv(grasp) @ tcp)[None], cfg.standoff, cfg.insert_corridor)[0]:
-        return bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
-    pre = grasp @ make_pose(translation=[0, 0, -cfg.standoff])
-    return bounded_action(tcp, pre, 1.0, max_pos=cfg.straight_step, turn_with_step=cfg.label_reach == "along")
+        return insert_step(tcp, grasp)
+    return reach_step(tcp, standoff_pose(grasp, cfg.standoff), cfg)
 
 
 def candidate_grasps(object_id: int, hand_grasp) -> np.ndarray:
     """(2N, 4, 4) the scene's hand-clear robot grasps in the object frame, each also turned half about its
     approach axis (the same grasp for a parallel gripper); empty where the scene has none."""
     grasps = scene_grasps(object_id, hand_grasp)
-    return np.concatenate([grasps, grasps @ _FLIP]) if len(grasps) else grasps
+    return np.concatenate([grasps, grasps @ GRIPPER_HALF_TURN]) if len(grasps) else grasps
 
 
 @functools.lru_cache(maxsize=64)
@@ -420,7 +436,7 @@ def _grasp_clearance(clear_of: Callable[..., float], q_pre: np.ndarray, q_grasp:
 
 def _standoff_ik(grasp: np.ndarray, ik: ArmIK, seeds, standoff: float, limit_margin: float):
     """IK at a grasp's (world) stand-off, seeded with each of ``seeds`` in turn; None where all fail."""
-    pre = grasp @ make_pose(translation=[0, 0, -standoff])
+    pre = standoff_pose(grasp, standoff)
     return next(
         (q for q in (ik.solve(pre, s, limit_margin=limit_margin) for s in seeds) if q is not None), None
     )
@@ -524,7 +540,7 @@ class HandoverPlanner:
         choice, clear_of = None, self._hand_clearance(obj_pose)
         if self.grasp_in_object is not None:  # keep the current grasp while it stays reachable and clear
             grasp = obj_pose @ self.grasp_in_object
-            pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
+            pre = standoff_pose(grasp, self.cfg.standoff)
             q_pre = self.ik.solve(pre, q_now, limit_margin=self.cfg.limit_margin)
             if q_pre is not None and (clear_of is None or clear_of(q_pre) >= self.cfg.hand_clearance):
                 choice = (grasp, q_pre)
@@ -682,8 +698,7 @@ class HandoverPlanner:
             grasp = obj_now @ grasp_in_object
             if at_grasp:
                 return ExpertLabel(self.cfg.post_grasp.action(tcp, 0), "close", grasp_in_object, aim=grasp)
-            action = bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
-            return ExpertLabel(action, "insert", grasp_in_object, aim=grasp)
+            return ExpertLabel(insert_step(tcp, grasp), "insert", grasp_in_object, aim=grasp)
         q_now = self._joints()
         found = self._fallback_choice(q_now, tcp)
         if found is None:  # nothing reachable from here: back toward the ready pose, where plans start
@@ -693,13 +708,11 @@ class HandoverPlanner:
             return ExpertLabel(self._toward_ready(tcp), "wait", None)
         grasp, q_pre, obj_pose = found.grasp, found.q_pre, found.obj_pose
         grasp_in_object = np.linalg.inv(obj_pose) @ grasp
-        pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
+        pre = standoff_pose(grasp, self.cfg.standoff)
         if self.cfg.label_reach in STRAIGHT_REACH:
             if self.cfg.label_reach == "clear":
                 pre = self._around_hand(tcp, pre, q_now)
-            action = bounded_action(
-                tcp, pre, 1.0, max_pos=self.cfg.straight_step, turn_with_step=self.cfg.label_reach == "along"
-            )
+            action = reach_step(tcp, pre, self.cfg)
             q_next = self._stepped_joints(tcp, action, q_now) if self.cfg.guard_step else None
             guard = self._guard_action(tcp, q_next)
             if guard is not None:
@@ -795,7 +808,7 @@ class HandoverPlanner:
             if self.grasp_in_object is None:
                 return _WAIT.copy()
             grasp = env.object_world_pose(0) @ self.grasp_in_object
-            pre = grasp @ make_pose(translation=[0, 0, -self.cfg.standoff])
+            pre = standoff_pose(grasp, self.cfg.standoff)
             near = np.linalg.norm(tcp[:3, 3] - pre[:3, 3]) < 0.02
             if near or (env.person_stopped(0) and not self.waypoints):
                 self.phase, self.counter = "insert", 0
@@ -810,7 +823,7 @@ class HandoverPlanner:
                 self.phase, self.counter = "post_grasp", 0
                 self.hand_center = self.hand_center_now()
             else:
-                return bounded_action(tcp, grasp, 1.0, max_pos=INSERT_STEP)
+                return insert_step(tcp, grasp)
         self.counter += 1
         action = self.cfg.post_grasp.action(tcp, self.counter - 1, self.hand_center)
         if self.cfg.carry_guard and self.cfg.post_grasp.stage(self.counter - 1) == "carry":

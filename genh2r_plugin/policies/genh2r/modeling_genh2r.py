@@ -32,7 +32,7 @@ from ...constants import (
     OBS_POINTCLOUD,
     PAST_OBJECT_MOTION,
 )
-from ...demos.planners import PlannerConfig, goal_step
+from ...demos.planners import GRIPPER_HALF_TURN, PlannerConfig, goal_step
 from ...motion import (
     ObjectMotionTracker,
     coordinates_in_past,
@@ -61,8 +61,7 @@ GOAL_COLUMNS = {"aim": EXPERT_GRASP, "now": EXPERT_GRASP_NOW}  # GenH2RConfig.go
 # stand-off, reach step, insert step and corridor the labels were made with
 GOAL_STEP_PLANNER = PlannerConfig()
 GOAL_DIM = 9  # the goal head's output: translation (in XYZ_UNIT) and two rotation columns
-# a parallel gripper grasps alike turned half about its approach axis (z): either is the label's grasp
-HALF_TURN = torch.diag(torch.tensor([-1.0, -1.0, 1.0, 1.0]))
+HALF_TURN = torch.as_tensor(GRIPPER_HALF_TURN, dtype=torch.float32)  # either is the label's grasp
 
 # Control points of the Panda gripper in its TCP frame (z approach, y finger axis): wrist, palm centre,
 # the two finger bases and the two fingertips.
@@ -176,11 +175,10 @@ def steps_toward_goals(goals: Tensor) -> Tensor:
     """(B, 4, 4) grasps in the TCP frame -> (B, 6): the label's step toward each (``planners.goal_step``),
     from whichever of the grasp and its half turn needs the smaller turn (the loss does not tell them
     apart)."""
-    half = HALF_TURN.double().numpy()
     eye = np.eye(4)
     steps = []
     for goal in goals.detach().double().cpu().numpy():
-        turned = goal @ half
+        turned = goal @ GRIPPER_HALF_TURN
         nearer = goal if np.trace(goal[:3, :3]) >= np.trace(turned[:3, :3]) else turned
         steps.append(goal_step(eye, nearer, GOAL_STEP_PLANNER)[:6])
     return torch.as_tensor(np.stack(steps), dtype=goals.dtype, device=goals.device)
