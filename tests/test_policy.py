@@ -817,6 +817,8 @@ def test_the_goal_head_learns_the_aimed_grasp_and_the_policy_steps_toward_it(tmp
     """Training lowers the goal loss; with act_toward_goal the executed action is the label's step toward
     the predicted goal (logged as the open-loop error), it survives save and load, and training without
     the goal columns says how to make them."""
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import object_centroid
+
     batch = _goal_batch()
     torch.manual_seed(0)
     policy = GenH2RPolicy(_config(use_prediction=False, goal_head=True, act_toward_goal=True)).train()
@@ -830,6 +832,10 @@ def test_the_goal_head_learns_the_aimed_grasp_and_the_policy_steps_toward_it(tmp
         optimizer.step()
     assert logs["loss_goal"] < 0.2 * first and logs["goal_translation_mm"] < 20
     assert logs["loss_action_chosen"] == logs["loss_action_goal_step"]
+    # beside it, the reference: how far the object points' centroid alone lies from the grasp
+    centroid = object_centroid(batch["observation.pointcloud"])
+    expected = 1000 * (centroid - batch[EXPERT_GRASP][:, :3]).norm(dim=-1).mean()
+    assert logs["goal_centroid_mm"] == pytest.approx(float(expected), rel=1e-5)
     policy.eval()
     frame = _single_frame(_batch())
     action = policy.select_action(frame)

@@ -92,6 +92,7 @@ def imitation_error(policy, pre, root: Path, episodes: list[int] | None = None, 
         "goal_error": 0.0,  # with goal_head, on frames that record the label's aimed grasp (--goal-labels)
         "goal_translation": 0.0,
         "action_head_error": 0.0,  # with act_toward_goal: the action head's own, beside the executed step
+        "goal_centroid_translation": 0.0,  # the visible object points' centroid as the goal: the reference
     }
     actions = []
     for batch in tqdm(loader, desc=f"imitation error on {root.name}", leave=False):
@@ -109,6 +110,7 @@ def imitation_error(policy, pre, root: Path, episodes: list[int] | None = None, 
         sums["hypothesis_accuracy"] += logs.get("hypothesis_accuracy", float("nan")) * n
         sums["goal_error"] += logs.get("loss_goal", float("nan")) * n
         sums["goal_translation"] += logs.get("goal_translation_mm", float("nan")) / 1000.0 * n
+        sums["goal_centroid_translation"] += logs.get("goal_centroid_mm", float("nan")) / 1000.0 * n
         sums["action_head_error"] += (
             logs["loss_action"] if "loss_action_goal_step" in logs else float("nan")
         ) * n
@@ -123,7 +125,8 @@ def imitation_error(policy, pre, root: Path, episodes: list[int] | None = None, 
     }
 
 
-GOAL_SCORES = ("goal_error", "goal_translation", "action_head_error")  # imitation_error's, with goal_head
+# imitation_error's, with goal_head
+GOAL_SCORES = ("goal_error", "goal_translation", "goal_centroid_translation", "action_head_error")
 
 
 def mean_action_error(mean_of: torch.Tensor, actions: torch.Tensor, policy) -> float | None:
@@ -197,7 +200,7 @@ def main(argv: list[str] | None = None) -> None:
         head += ["best of the hypotheses (mm)", "scores pick it"]
     goal = policy.config.goal_head
     if goal:
-        head += ["goal (mm)", "goal translation (mm)", "action head (mm)"]
+        head += ["goal (mm)", "goal translation (mm)", "object centroid's (mm)", "action head (mm)"]
     print(" | ".join(head))
     for name, r in scores.items():
         mm = [

@@ -453,6 +453,9 @@ class GenH2RPolicy(PreTrainedPolicy):
                 logs["loss_goal"] = loss_goal.item()
                 miss = (out.goal[:, :3, 3] - aimed[:, :3, 3]).norm(dim=-1)
                 logs["goal_translation_mm"] = 1000.0 * over_goals(miss).item()
+                # the reference a goal head has to beat: the visible object points' centroid alone
+                centroid_miss = (object_centroid(cur) - aimed[:, :3, 3]).norm(dim=-1)
+                logs["goal_centroid_mm"] = 1000.0 * over_goals(centroid_miss).item()
         if motion is not None:
             # the object's motion from now to each future frame, in the current end-effector frame
             obj_now = invert(cur_tcp) @ pose_to_matrix(env_state[:, ENV_OBJECT_POSE])
