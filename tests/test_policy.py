@@ -863,3 +863,44 @@ def test_the_goal_options_are_checked():
         GenH2RPolicy(_config(use_prediction=False, goal_head=True, goal_target="now")).train().forward(batch)
     with pytest.raises(ValueError, match="goal_weight must be >= 0"):
         _config(goal_head=True, goal_weight=-1.0)
+
+
+def test_the_hand_shield_backs_away_from_the_hand_points_a_step_would_reach():
+    """hand_shield: a step that would bring a finger within the clearance of the hand points the frame
+    shows becomes a back-away from the nearest hand point; a step that stays clear, or a frame with too
+    few hand points, is kept; the policy applies it before the grasp rule only when it is switched on."""
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import MIN_HAND_POINTS, hand_shield
+
+    pc = torch.zeros(3, 64, 5)
+    pc[..., 2] = 0.5  # object points 50 cm ahead
+    pc[..., 3] = 1
+    hand = torch.zeros(MIN_HAND_POINTS, 3)
+    hand[:, 1], hand[:, 2] = 0.04, 0.04 + 0.001 * torch.arange(MIN_HAND_POINTS)  # 4 cm ahead of a fingertip
+    for i in (0, 1):
+        pc[i, :MIN_HAND_POINTS, :3], pc[i, :MIN_HAND_POINTS, 3:] = hand, torch.tensor([0.0, 1.0])
+    pc[2, : MIN_HAND_POINTS - 1, :3], pc[2, : MIN_HAND_POINTS - 1, 3:] = hand[1:], torch.tensor([0.0, 1.0])
+    forward = torch.tensor([0.0, 0.0, 0.03, 0.0, 0.0, 0.0])
+    sideways = torch.tensor([-0.03, 0.0, 0.0, 0.0, 0.0, 0.0])
+    delta = torch.stack([forward, sideways, forward])
+    shielded = hand_shield(delta, pc, clearance=0.025, back_away=0.03)
+    # frame 0: 3 cm forward leaves the fingertip 1 cm from the hand: backed away along -z, no turn
+    torch.testing.assert_close(shielded[0], torch.tensor([0.0, 0.0, -0.03, 0.0, 0.0, 0.0]))
+    torch.testing.assert_close(shielded[1:], delta[1:])  # clear of the hand; too few hand points
+    assert torch.equal(hand_shield(delta, pc, clearance=0.005, back_away=0.03), delta)
+
+    frame = {
+        "observation.pointcloud": pc[:1],
+        "observation.state": _single_frame(_batch(b=1))["observation.state"],
+    }
+    actions = {}
+    for clearance in (0.0, 0.1):
+        torch.manual_seed(0)
+        policy = GenH2RPolicy(_config(use_flow=False, use_prediction=False, hand_shield_clearance=clearance))
+        actions[clearance] = policy.eval().select_action(frame)[0]
+    own, backed = actions[0.0], actions[0.1]
+    assert backed[3:6].abs().max() == 0 and float(backed[:3].norm()) == pytest.approx(0.03)
+    assert own[3:6].abs().max() > 0 and backed[6] == own[6] > 0  # the network's own step; still open
+    with pytest.raises(ValueError, match=r"hand_shield_clearance must be in \[0, 0.1\]"):
+        _config(hand_shield_clearance=-0.01)
+    with pytest.raises(ValueError, match="hand_shield_back_away must be in"):
+        _config(hand_shield_back_away=0.0)

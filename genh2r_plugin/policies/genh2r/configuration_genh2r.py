@@ -139,6 +139,12 @@ class GenH2RConfig(PreTrainedConfig):
     # arrived without closing one that is still pushing in (docs/results_dagger.md, section 10).
     still_region_z: tuple[float, float] | None = None
     still_translation: float = 0.005
+    # Run time only, a safety layer (not the paper's; 0: off): before the grasp rule fires, a step that
+    # would bring the gripper's fingers and palm within ``hand_shield_clearance`` metres of the hand points
+    # the frame shows becomes a ``hand_shield_back_away`` step away from the nearest of them, as the
+    # experts' hand guard backs the arm away (``PlannerConfig.step_clearance`` 2.5 cm, ``back_away`` 3 cm).
+    hand_shield_clearance: float = 0.0
+    hand_shield_back_away: float = 0.03
     close_steps: int = 4
     retreat_steps: int = 3
     carry_step: float = 0.03
@@ -190,6 +196,16 @@ class GenH2RConfig(PreTrainedConfig):
             raise ValueError(
                 f"policy.still_translation must be in (0, {self.max_delta_pos}] m, "
                 f"got {self.still_translation}"
+            )
+        if not 0 <= self.hand_shield_clearance <= 0.1:
+            raise ValueError(
+                "policy.hand_shield_clearance must be in [0, 0.1] m (0: off), "
+                f"got {self.hand_shield_clearance}"
+            )
+        if not 0 < self.hand_shield_back_away <= self.max_delta_pos:
+            raise ValueError(
+                f"policy.hand_shield_back_away must be in (0, {self.max_delta_pos}] m, "
+                f"got {self.hand_shield_back_away}"
             )
         if not 0 <= self.sa1_near_centres <= self.sa1[0]:
             raise ValueError(

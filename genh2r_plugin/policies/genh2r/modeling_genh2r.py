@@ -73,6 +73,18 @@ GRIPPER_POINTS = [
     [0, 0.04, 0],
     [0, -0.04, 0],
 ]
+# The gripper's body for the hand shield: points every ~1 cm along the wrist-palm line, the palm's bar
+# and the two fingers (the control points joined as the gripper is built)
+_SHIELD_SEGMENTS = ((0, 1), (2, 3), (2, 4), (3, 5))
+SHIELD_POINTS = torch.cat(
+    [
+        torch.lerp(
+            torch.tensor(GRIPPER_POINTS[a]), torch.tensor(GRIPPER_POINTS[b]), torch.linspace(0, 1, 9)[:, None]
+        )
+        for a, b in _SHIELD_SEGMENTS
+    ]
+)
+OBJECT_CHANNEL, HAND_CHANNEL = 3, 4  # the network-layout cloud's one-hot label channels
 
 
 def _mlp(dims: list[int], batch_norm: bool) -> nn.Sequential:
@@ -284,13 +296,31 @@ def closing_region_count(
     return inside.sum(-1)
 
 
-OBJECT_CHANNEL, HAND_CHANNEL = 3, 4  # the network-layout cloud's one-hot label channels
-
-
 def nearest_point_distance(pc: Tensor, channel: int = OBJECT_CHANNEL) -> Tensor:
     """(..., N, 5) network-layout clouds in the TCP frame -> (...) the TCP's distance to the nearest point
     labelled ``channel`` (inf where none is seen)."""
     return pc[..., :3].norm(dim=-1).masked_fill(pc[..., channel] <= 0, float("inf")).amin(-1)
+
+
+def hand_shield(delta: Tensor, pc: Tensor, clearance: float, back_away: float) -> Tensor:
+    """(B, 6) egocentric steps and (B, N, 5) network-layout clouds in the TCP frame -> the steps, each one
+    that would bring the gripper's body (``SHIELD_POINTS``) within ``clearance`` of the hand points its
+    frame shows (at least ``MIN_HAND_POINTS``) replaced by a ``back_away`` translation from the nearest hand
+    point to the nearest gripper point now: the experts' hand guard (``PlannerConfig.step_clearance``,
+    ``back_away``) on what the wrist camera sees. The arm behind the gripper is not checked: no wrist
+    frame shows it."""
+    body = SHIELD_POINTS.to(delta.device, delta.dtype)
+    stepped = transform(delta_to_matrix(delta), body.expand(len(delta), -1, -1))
+    shielded = delta.clone()
+    for i in range(len(delta)):
+        hand = pc[i, pc[i, :, HAND_CHANNEL] > 0, :3].to(delta.dtype)
+        if len(hand) < MIN_HAND_POINTS or torch.cdist(stepped[i], hand).min() >= clearance:
+            continue
+        now = torch.cdist(body, hand)
+        nearest = int(now.argmin())
+        away = body[nearest // now.shape[1]] - hand[nearest % now.shape[1]]
+        shielded[i] = torch.cat([back_away * away / away.norm().clamp_min(1e-9), torch.zeros_like(away)])
+    return shielded
 
 
 def near_object_weights(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
@@ -504,6 +534,8 @@ class GenH2RPolicy(PreTrainedPolicy):
             bound = cfg.max_delta_pos
             delta = torch.cat([(delta[:, :3] * cfg.translation_gain).clamp(-bound, bound), delta[:, 3:]], -1)
 
+        if cfg.hand_shield_clearance > 0:
+            delta = hand_shield(delta, pc, cfg.hand_shield_clearance, cfg.hand_shield_back_away)
         if cfg.still_region_z is not None:  # stopped with the object between the pads: close there too
             still = delta[:, :3].norm(dim=-1) < cfg.still_translation
             in_region |= still & (closing_region_count(pc, cfg, cfg.still_region_z) >= cfg.grasp_min_points)
