@@ -366,8 +366,9 @@ def _recorded_recipe(state: dict) -> dict:
 
 
 class DaggerRun:
-    def __init__(self, recipe: DaggerRecipe, out: Path, device: str = "cpu"):
+    def __init__(self, recipe: DaggerRecipe, out: Path, device: str = "cpu", resume_training: bool = False):
         self.recipe, self.out, self.device = recipe, Path(out), device
+        self.resume_training = resume_training
         self.bin = Path(sys.executable).parent
         self.dataset = self.out / "dataset"
         self.out.mkdir(parents=True, exist_ok=True)
@@ -550,6 +551,22 @@ class DaggerRun:
                 if data.exists():
                     shutil.rmtree(data)
                 _run(state_only_args(self.bin, self.dataset, data), self.out / "logs" / f"state_only_{k}.log")
+            saved = interrupted_checkpoint(out) if self.resume_training else None
+            if saved is not None:  # lerobot-train's own resume: the optimiser, schedule and data order
+                log.info("train_round_%d resumes from its checkpoint at step %s", k, saved.name)
+                resume = [
+                    args[0],
+                    f"--config_path={saved / 'pretrained_model' / 'train_config.json'}",
+                    "--resume=true",
+                    *(
+                        a
+                        for a in args
+                        if a.startswith(("--dataset.root=", "--output_dir=", "--num_workers="))
+                    ),
+                ]
+                _run(resume, self.out / "logs" / f"train_round_{k}_resumed.log")
+                self.state.setdefault("resumed", {})[f"train_round_{k}"] = int(saved.name)
+                return
             if out.exists():
                 shutil.rmtree(out)  # an interrupted training starts again (lerobot-train refuses a full dir)
             _run(args, self.out / "logs" / f"train_round_{k}.log")
@@ -636,6 +653,18 @@ def _metric_summary(m: dict) -> dict:
     return {k: m.get(k) for k in CURVE_RATES}
 
 
+def interrupted_checkpoint(out: Path) -> Path | None:
+    """The last checkpoint an interrupted ``lerobot-train`` into ``out`` saved with its training state
+    (``save_every``), or None: nothing to resume from."""
+    last = out / "checkpoints" / "last"
+    if (
+        not (last / "training_state").is_dir()
+        or not (last / "pretrained_model" / "train_config.json").exists()
+    ):
+        return None
+    return last.resolve()
+
+
 def _run(args: list[str], log_path: Path) -> None:
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with log_path.open("w") as f:
@@ -700,10 +729,18 @@ def main(argv: list[str] | None = None) -> None:
         help="take round 0's demonstrations from another run's --out whose recipe makes the same ones "
         "(it differs in train, eval or seed): an A/B of training settings at equal data",
     )
+    p.add_argument(
+        "--resume-training",
+        action="store_true",
+        help="a round's training killed after one of its save_every checkpoints goes on from the last one "
+        "(lerobot-train --resume: its optimiser, schedule and data order) instead of starting again; the "
+        "policy's per-frame caches start empty, so the checkpoint is not bit-identical to an uninterrupted "
+        "run's (dagger_state.json records the step it resumed from)",
+    )
     a = p.parse_args(argv)
     try:
         recipe = DaggerRecipe.load(a.recipe, a.seed)
-        run = DaggerRun(recipe, a.out, a.device)
+        run = DaggerRun(recipe, a.out, a.device, a.resume_training)
         if a.data_from is not None:
             run.take_round0_data(a.data_from)
     except ValueError as exc:

@@ -394,6 +394,16 @@ def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
     assert f"| eval_simple_test | simple_test | 0-0 | {curve[-1]['success_rate']:.1f} |" in card
     assert json.dumps(still) in card
     assert GenH2RPolicy.from_pretrained(shipped).config.still_region_z == (-0.045, 0.01)
+    # round 0's training killed after its step-1 checkpoint: --resume-training goes on from it
+    saved = tmp_path / "run" / "train" / "round_0" / "checkpoints"
+    shutil.rmtree(saved / "000002")
+    (saved / "last").unlink()
+    (saved / "last").symlink_to("000001")
+    resumed = DaggerRun(recipe, tmp_path / "run", resume_training=True)
+    del resumed.state["stages"]["train_round_0"]
+    resumed.train(0)
+    assert "Resuming data order" in (tmp_path / "run" / "logs" / "train_round_0_resumed.log").read_text()
+    assert (saved / "last").resolve().name == "000002" and resumed.state["resumed"] == {"train_round_0": 1}
 
 
 @pytest.mark.slow
