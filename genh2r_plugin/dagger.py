@@ -733,9 +733,9 @@ def main(argv: list[str] | None = None) -> None:
         "--resume-training",
         action="store_true",
         help="a round's training killed after one of its save_every checkpoints goes on from the last one "
-        "(lerobot-train --resume: its optimiser, schedule and data order) instead of starting again; the "
-        "policy's per-frame caches start empty, so the checkpoint is not bit-identical to an uninterrupted "
-        "run's (dagger_state.json records the step it resumed from)",
+        "(lerobot-train --resume: its optimiser, schedule and data order) instead of starting again. Not "
+        "bit-identical to an uninterrupted training (in tests/test_dagger.py the resumed step's weights "
+        "differ by up to 1e-3), so neither are the rounds after it: dagger_state.json records the step",
     )
     a = p.parse_args(argv)
     try:
