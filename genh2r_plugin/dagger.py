@@ -15,7 +15,8 @@ Deterministic: the scenes and their DART noise are functions of (split, index), 
 the recipe's seed gives the beta draws and ``lerobot-train --seed`` (the initialisation and the batch
 order), so two seeds of one recipe differ in training, on the same expert episodes. Resumable after a
 kill at any point: generation resumes as ``genh2r-generate`` does (crash-safe checkpoints), a training or
-evaluation without its final file is run again from its start, and ``dagger_state.json`` refuses a
+evaluation without its final file is run again from its start (``--resume-training``: a training from
+its last ``save_every`` checkpoint), and ``dagger_state.json`` refuses a
 changed recipe. A recipe that only appends rounds to a run's goes on from it (its finished stages kept):
 more rounds on a finished run. ``--data-from RUN`` takes round 0's demonstrations from another run whose
 recipe makes the same ones, to compare training settings at equal data.
