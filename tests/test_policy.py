@@ -887,6 +887,10 @@ def test_the_hand_shield_backs_away_from_the_hand_points_a_step_would_reach():
     torch.testing.assert_close(shielded[0], torch.tensor([0.0, 0.0, -0.03, 0.0, 0.0, 0.0]))
     torch.testing.assert_close(shielded[1:], delta[1:])  # clear of the hand; too few hand points
     assert torch.equal(hand_shield(delta, pc, clearance=0.005, back_away=0.03), delta)
+    # slide: a step in and to the side keeps its sideways part; one straight at the hand keeps nothing
+    diagonal = torch.tensor([[0.02, 0.0, 0.03, 0.0, 0.0, 0.0]])
+    slid = hand_shield(torch.cat([diagonal, forward[None]]), pc[:2].clone(), 0.025, 0.03, slide=True)
+    torch.testing.assert_close(slid, torch.tensor([[0.02, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0] * 6]))
 
     frame = {
         "observation.pointcloud": pc[:1],

@@ -145,6 +145,9 @@ class GenH2RConfig(PreTrainedConfig):
     # experts' hand guard backs the arm away (``PlannerConfig.step_clearance`` 2.5 cm, ``back_away`` 3 cm).
     hand_shield_clearance: float = 0.0
     hand_shield_back_away: float = 0.03
+    # the shielded step first only loses its translation toward the hand (it slides past it), backing away
+    # where that still comes within the clearance
+    hand_shield_slide: bool = False
     close_steps: int = 4
     retreat_steps: int = 3
     carry_step: float = 0.03

@@ -302,24 +302,35 @@ def nearest_point_distance(pc: Tensor, channel: int = OBJECT_CHANNEL) -> Tensor:
     return pc[..., :3].norm(dim=-1).masked_fill(pc[..., channel] <= 0, float("inf")).amin(-1)
 
 
-def hand_shield(delta: Tensor, pc: Tensor, clearance: float, back_away: float) -> Tensor:
+def hand_shield(delta: Tensor, pc: Tensor, clearance: float, back_away: float, slide: bool = False) -> Tensor:
     """(B, 6) egocentric steps and (B, N, 5) network-layout clouds in the TCP frame -> the steps, each one
     that would bring the gripper's body (``SHIELD_POINTS``) within ``clearance`` of the hand points its
     frame shows (at least ``MIN_HAND_POINTS``) replaced by a ``back_away`` translation from the nearest hand
     point to the nearest gripper point now: the experts' hand guard (``PlannerConfig.step_clearance``,
-    ``back_away``) on what the wrist camera sees. The arm behind the gripper is not checked: no wrist
-    frame shows it."""
+    ``back_away``) on what the wrist camera sees. With ``slide`` the step first only loses its translation
+    toward that hand point (it goes on past the hand instead of backing off), and backs away where that
+    still comes within the clearance. The arm behind the gripper is not checked: no wrist frame shows it."""
     body = SHIELD_POINTS.to(delta.device, delta.dtype)
-    stepped = transform(delta_to_matrix(delta), body.expand(len(delta), -1, -1))
+
+    def nearest_hand(step: Tensor, hand: Tensor) -> Tensor:
+        return torch.cdist(transform(delta_to_matrix(step[None]), body[None])[0], hand).min()
+
     shielded = delta.clone()
     for i in range(len(delta)):
         hand = pc[i, pc[i, :, HAND_CHANNEL] > 0, :3].to(delta.dtype)
-        if len(hand) < MIN_HAND_POINTS or torch.cdist(stepped[i], hand).min() >= clearance:
+        if len(hand) < MIN_HAND_POINTS or nearest_hand(delta[i], hand) >= clearance:
             continue
         now = torch.cdist(body, hand)
         nearest = int(now.argmin())
         away = body[nearest // now.shape[1]] - hand[nearest % now.shape[1]]
-        shielded[i] = torch.cat([back_away * away / away.norm().clamp_min(1e-9), torch.zeros_like(away)])
+        away = away / away.norm().clamp_min(1e-9)
+        if slide:
+            slid = delta[i].clone()
+            slid[:3] -= torch.clamp(slid[:3] @ away, max=0.0) * away
+            if nearest_hand(slid, hand) >= clearance:
+                shielded[i] = slid
+                continue
+        shielded[i] = torch.cat([back_away * away, torch.zeros_like(away)])
     return shielded
 
 
@@ -535,7 +546,9 @@ class GenH2RPolicy(PreTrainedPolicy):
             delta = torch.cat([(delta[:, :3] * cfg.translation_gain).clamp(-bound, bound), delta[:, 3:]], -1)
 
         if cfg.hand_shield_clearance > 0:
-            delta = hand_shield(delta, pc, cfg.hand_shield_clearance, cfg.hand_shield_back_away)
+            delta = hand_shield(
+                delta, pc, cfg.hand_shield_clearance, cfg.hand_shield_back_away, cfg.hand_shield_slide
+            )
         if cfg.still_region_z is not None:  # stopped with the object between the pads: close there too
             still = delta[:, :3].norm(dim=-1) < cfg.still_translation
             in_region |= still & (closing_region_count(pc, cfg, cfg.still_region_z) >= cfg.grasp_min_points)
