@@ -287,7 +287,7 @@ def closing_region_count(
     lo, hi = cfg.closing_region_z if region_z is None else region_z
     x, y, z = pc[..., 0], pc[..., 1], pc[..., 2]
     inside = (
-        (pc[..., 3] > 0)
+        (pc[..., OBJECT_CHANNEL] > 0)
         & (z > lo)
         & (z < hi)
         & (y.abs() < cfg.closing_region_half_y)
@@ -635,10 +635,10 @@ class GenH2RPolicy(PreTrainedPolicy):
             c, p = cur[rows], past[rows]
             return object_motion(
                 c[..., :3],
-                c[..., 3] > 0,
+                c[..., OBJECT_CHANNEL] > 0,
                 cur_tcp[rows],
                 p[..., :3],
-                p[..., 3] > 0,
+                p[..., OBJECT_CHANNEL] > 0,
                 past_tcp[rows],
                 **self.config.icp_settings,
             )
@@ -719,7 +719,7 @@ class GenH2RPolicy(PreTrainedPolicy):
     def _remember_hand(self, pc: Tensor, tcp: Tensor) -> None:
         """Keep where each env last saw the person's hand (the centre of its hand points, world frame):
         the post-grasp carry goes around it, as the experts' does around the hand they know."""
-        hand = pc[..., 4] > 0
+        hand = pc[..., HAND_CHANNEL] > 0
         for i in np.flatnonzero((hand.sum(-1) >= MIN_HAND_POINTS).cpu().numpy()):
             center = pc[i, hand[i], :3].double().mean(0).cpu().numpy()
             self._hand_seen[i] = (tcp[i].double().cpu().numpy() @ np.append(center, 1.0))[:3]
