@@ -71,11 +71,15 @@ _LOG_VALUE = re.compile(r"(?P<name>\w+):(?P<value>-?[0-9.]+(?:e-?[0-9]+)?)(?=\s|
 
 @dataclass(frozen=True)
 class DaggerRound:
-    """One round after the first: ``scenes`` new training scenes rolled out, then ``steps`` of training."""
+    """One round after the first: ``scenes`` new training scenes rolled out, then ``steps`` of training.
+    ``driver_policy``: the learner's fields set on the checkpoint while it drives this round, as
+    ``lerobot-eval --policy.<name>=`` would (run-time ones, e.g. ``{"hand_shield_clearance": 0.015}``: the
+    states it visits are those of the policy as it is evaluated); its training is unchanged."""
 
     scenes: int
     beta: float
     steps: int
+    driver_policy: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -215,6 +219,13 @@ class DaggerRecipe:
         unknown = sorted(set(self.train.policy) - allowed)
         if unknown:
             raise ValueError(f"{path}: train.policy: unknown {self.policy} policy field(s) {unknown}")
+        for k, r in enumerate(self.rounds):
+            if r.driver_policy == {}:
+                continue
+            try:
+                driver_config(learners[self.policy](device="cpu"), r.driver_policy)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{path}: rounds[{k}].driver_policy: {exc}") from exc
         if self.train.policy.get("goal_head") and not self.goal_labels:
             raise ValueError(
                 f"{path}: train.policy.goal_head learns the labels' aimed grasps: set goal_labels"
@@ -249,9 +260,24 @@ class PolicyDriverSpec:
     checkpoint: str
     beta: float
     seed: int
+    policy: dict = field(default_factory=dict)  # the round's ``driver_policy``
 
     def make(self, env) -> PolicyDriver:
         return PolicyDriver(self, env)
+
+
+def driver_config(config, overrides: dict):
+    """``config`` with the fields in ``overrides`` set and checked as the config's own ``__post_init__``
+    checks them; an unknown field or a value out of range is a ValueError that names it."""
+    import dataclasses
+
+    if not isinstance(overrides, dict):
+        raise ValueError(f"must be an object of policy fields, got {overrides!r}")
+    unknown = sorted(set(overrides) - {f.name for f in fields(config)})
+    if unknown:
+        raise ValueError(f"unknown {config.type} policy field(s) {unknown}")
+    lists = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}  # JSON has no tuples
+    return dataclasses.replace(config, **lists)
 
 
 @dataclass(frozen=True)
@@ -268,14 +294,15 @@ class LoadedPolicy:
         return self.preprocess is None
 
 
-def load_policy(checkpoint: str) -> LoadedPolicy:
-    """The policy of a ``lerobot-train`` pretrained folder, in eval mode on the CPU, with its processors."""
+def load_policy(checkpoint: str, overrides: dict | None = None) -> LoadedPolicy:
+    """The policy of a ``lerobot-train`` pretrained folder, in eval mode on the CPU, with its processors;
+    ``overrides``: config fields set on it (``driver_config``)."""
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
     from .policies.genh2r.modeling_genh2r import GenH2RPolicy
 
-    cfg = PreTrainedConfig.from_pretrained(checkpoint)
+    cfg = driver_config(PreTrainedConfig.from_pretrained(checkpoint), overrides or {})
     cfg.device = "cpu"
     if cfg.type == "genh2r":
         return LoadedPolicy(GenH2RPolicy.from_pretrained(checkpoint, config=cfg).eval())
@@ -286,7 +313,7 @@ def load_policy(checkpoint: str) -> LoadedPolicy:
     return LoadedPolicy(policy, pre, post)
 
 
-_POLICIES: dict[str, LoadedPolicy] = {}  # per worker process: checkpoint -> loaded policy
+_POLICIES: dict[str, LoadedPolicy] = {}  # per worker process: (checkpoint, overrides) -> loaded policy
 
 
 class PolicyDriver:
@@ -296,10 +323,11 @@ class PolicyDriver:
     close time; after it the expert labels no more."""
 
     def __init__(self, spec: PolicyDriverSpec, env):
-        if spec.checkpoint not in _POLICIES:
+        key = json.dumps([spec.checkpoint, spec.policy], sort_keys=True)
+        if key not in _POLICIES:
             _POLICIES.clear()
-            _POLICIES[spec.checkpoint] = load_policy(spec.checkpoint)
-        self.spec, self.env, self.loaded = spec, env, _POLICIES[spec.checkpoint]
+            _POLICIES[key] = load_policy(spec.checkpoint, spec.policy)
+        self.spec, self.env, self.loaded = spec, env, _POLICIES[key]
         self.policy = self.loaded.policy
         self.rng: np.random.Generator | None = None  # per episode, from the seed and the scene (start)
         self._commanded_close = False
@@ -363,6 +391,7 @@ def _recorded_recipe(state: dict) -> dict:
     defaults = DaggerRecipe().to_dict() | RECORDED_BEFORE_FIELD
     recorded = {**defaults, **state["recipe"]}
     recorded["train"] = {**defaults["train"], **recorded["train"]}
+    recorded["rounds"] = [{"driver_policy": {}, **r} for r in recorded["rounds"]]
     return recorded
 
 
@@ -421,7 +450,8 @@ class DaggerRun:
         start, count = r.scene_range(k)
         driver = None
         if k > 0:
-            driver = PolicyDriverSpec(str(self.checkpoint(k - 1)), r.rounds[k - 1].beta, r.seed + k)
+            rnd = r.rounds[k - 1]
+            driver = PolicyDriverSpec(str(self.checkpoint(k - 1)), rnd.beta, r.seed + k, rnd.driver_policy)
         cfg = GenerateConfig(
             split=r.split,
             planner=r.planner,

@@ -254,6 +254,49 @@ def test_an_act_checkpoint_drives_from_privileged_state(tmp_path):
     env.close()
 
 
+def test_a_round_drives_with_its_own_policy_fields_and_a_run_recorded_before_them_goes_on(tmp_path):
+    """``driver_policy``: the fields a round's checkpoint drives with (as ``lerobot-eval`` would set
+    them, e.g. the hand shield), checked as the config checks them; the card names them; a run recorded
+    before the field existed resumes, and a round with them appended goes on from it."""
+    from genh2r_plugin.demos.card import card_kwargs
+
+    rounds = [{"scenes": 1, "beta": 0.5, "steps": 2, "driver_policy": {"hand_shield_clearance": 0.5}}]
+    with pytest.raises(
+        ValueError, match=r"recipe\.json: rounds\[0\]\.driver_policy: .*hand_shield_clearance"
+    ):
+        DaggerRecipe.load(_write(tmp_path, expert_scenes=2, rounds=rounds))
+    rounds[0]["driver_policy"] = {"shield": 0.015}
+    with pytest.raises(ValueError, match=r"rounds\[0\]\.driver_policy: unknown genh2r policy field\(s\)"):
+        DaggerRecipe.load(_write(tmp_path, expert_scenes=2, rounds=rounds))
+    shield = {"hand_shield_clearance": 0.015, "still_region_z": [-0.045, 0.01]}
+    rounds[0]["driver_policy"] = shield
+    recipe = DaggerRecipe.load(_write(tmp_path, expert_scenes=2, rounds=rounds))
+    assert recipe.rounds[0].driver_policy == shield
+
+    checkpoint = _random_checkpoint(tmp_path / "policy")
+    plain = PolicyDriverSpec(checkpoint, beta=0.0, seed=0).make(None).policy.config
+    shielded = PolicyDriverSpec(checkpoint, beta=0.0, seed=0, policy=shield).make(None).policy.config
+    assert plain.hand_shield_clearance == 0.0 and plain.still_region_z is None
+    assert shielded.hand_shield_clearance == 0.015 and tuple(shielded.still_region_z) == (-0.045, 0.01)
+
+    card_config = {"split": "simple_train", "planner": "landmark", "num_scenes": 1, "start": 2, "workers": 1}
+    card_config |= {"repo_id": "local/d", "labels": "replan"}
+    driven = {"scenes": "2..2", "checkpoint": "ckpt", "beta": 0.5, "policy": shield}
+    text = card_kwargs({**card_config, "dagger_rounds": {"1": driven}}, {})["dataset_description"]
+    assert '`ckpt` with `{"hand_shield_clearance": 0.015' in text
+
+    # a run recorded before driver_policy existed: its rounds have none
+    first = DaggerRound(scenes=1, beta=0.5, steps=2)
+    old = DaggerRecipe(expert_scenes=2, rounds=(first,))
+    run = DaggerRun(old, tmp_path / "run")
+    for r in run.state["recipe"]["rounds"]:
+        del r["driver_policy"]
+    run._save()
+    DaggerRun(old, tmp_path / "run")  # resumed as it was
+    longer = replace(old, rounds=(first, DaggerRound(scenes=1, beta=0.5, steps=2, driver_policy=shield)))
+    assert DaggerRun(longer, tmp_path / "run").state["extended"][0]["rounds_before"] == 1
+
+
 @pytest.mark.slow  # a minute or more: the full suite runs it (README), the inner loop not
 def test_a_driven_round_labels_every_frame_with_the_expert_and_is_deterministic(tmp_path):
     """A DAgger round appends the checkpoint's episodes (all kept, whatever their outcome) with their

@@ -152,8 +152,10 @@ def card_kwargs(config: dict, report: dict) -> dict:
         )
     rounds = config.get("dagger_rounds") or {}
     dagger = "".join(
-        f"\n  - round {k}: scenes {r['scenes']}, driven by `{r['checkpoint']}` (the expert's label executed "
-        f"with probability {r['beta']}); outcomes are the driven episodes', all kept"
+        f"\n  - round {k}: scenes {r['scenes']}, driven by `{r['checkpoint']}`"
+        + (f" with `{json.dumps(r['policy'])}`" if r.get("policy") else "")
+        + f" (the expert's label executed with probability {r['beta']}); outcomes are the driven episodes', "
+        "all kept"
         for k, r in sorted(rounds.items(), key=lambda kv: int(kv[0]))
     )
     if dagger:

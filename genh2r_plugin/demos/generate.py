@@ -683,6 +683,7 @@ def _generate(cfg: GenerateConfig, pool: mp.pool.Pool | None) -> dict:
             "scenes": f"{cfg.start}..{cfg.start + cfg.num_scenes - 1}",
             "checkpoint": str(getattr(cfg.driver, "checkpoint", cfg.driver)),
             "beta": getattr(cfg.driver, "beta", None),
+            "policy": getattr(cfg.driver, "policy", {}),
         }
     if cfg.object_source is not None:  # what the card says about the folder
         from ..scenes.objects.user_meshes import load_mesh_folder
