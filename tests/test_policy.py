@@ -908,3 +908,45 @@ def test_the_hand_shield_backs_away_from_the_hand_points_a_step_would_reach():
         _config(hand_shield_clearance=-0.01)
     with pytest.raises(ValueError, match="hand_shield_back_away must be in"):
         _config(hand_shield_back_away=0.0)
+
+
+def test_centring_moves_the_sideways_step_toward_the_object_in_front_of_the_pads():
+    """centre_on_object: with enough object points in front of the pads the step's x and y move the gain's
+    share of the way toward their centroid (z and the turn kept, the length bounded); too few points, or
+    points beyond the range, leave the step; the policy applies it only when it is switched on."""
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import MIN_CENTRE_POINTS, centre_on_object
+
+    cfg = _config(centre_object_gain=0.5)
+    pc = torch.zeros(3, 64, 5)
+    pc[..., 2] = 0.5  # far points: outside the range
+    pc[..., 3] = 1
+    n = MIN_CENTRE_POINTS
+    pc[0, :n, :3] = torch.tensor([0.01, 0.03, 0.02])  # 2 cm ahead, 3 cm off toward +y
+    pc[1, : n - 1, :3] = torch.tensor([0.01, 0.03, 0.02])  # too few
+    pc[2, :n, :3] = torch.tensor([0.01, 0.03, 0.2])  # beyond centre_object_ahead
+    delta = torch.tensor([[0.0, 0.0, 0.02, 0.01, 0.0, 0.0]]).repeat(3, 1)
+    centred = centre_on_object(delta, pc, cfg)
+    torch.testing.assert_close(centred[0], torch.tensor([0.005, 0.015, 0.02, 0.01, 0.0, 0.0]))
+    torch.testing.assert_close(centred[1:], delta[1:])
+    far = centre_on_object(
+        delta[:1], pc[:1] * torch.tensor([1.0, 4.0, 1.0, 1.0, 1.0]), _config(centre_object_gain=1.0)
+    )
+    torch.testing.assert_close(far, delta[:1])  # 12 cm to the side: not in front of the pads
+    long = centre_on_object(
+        torch.tensor([[0.0, 0.0, 0.06, 0, 0, 0]]), pc[:1], _config(centre_object_gain=1.0)
+    )
+    assert float(long[0, :3].norm()) == pytest.approx(cfg.max_delta_pos)
+
+    frame = {
+        "observation.pointcloud": pc[:1],
+        "observation.state": _single_frame(_batch(b=1))["observation.state"],
+    }
+    actions = {}
+    for gain in (0.0, 1.0):
+        torch.manual_seed(0)
+        policy = GenH2RPolicy(_config(use_flow=False, use_prediction=False, centre_object_gain=gain))
+        actions[gain] = policy.eval().select_action(frame)[0]
+    torch.testing.assert_close(actions[1.0][:2], torch.tensor([0.01, 0.03]))  # all the way to the centroid
+    torch.testing.assert_close(actions[1.0][2:], actions[0.0][2:])
+    with pytest.raises(ValueError, match=r"centre_object_gain must be in \[0, 1\]"):
+        _config(centre_object_gain=1.5)

@@ -148,6 +148,13 @@ class GenH2RConfig(PreTrainedConfig):
     # the shielded step first only loses its translation toward the hand (it slides past it), backing away
     # where that still comes within the clearance
     hand_shield_slide: bool = False
+    # Run time only (not the paper's; 0: off): before the grasp rule fires, where at least
+    # ``MIN_CENTRE_POINTS`` object points lie in front of the pads (up to ``centre_object_ahead`` metres
+    # beyond the closing region, within twice its half widths), the step's sideways translation (TCP x, y)
+    # moves ``centre_object_gain`` of the way from the network's to the one that puts those points' centroid
+    # between the pads: a drop before the close is a pad brushing an object approached off-centre.
+    centre_object_gain: float = 0.0
+    centre_object_ahead: float = 0.05
     close_steps: int = 4
     retreat_steps: int = 3
     carry_step: float = 0.03
@@ -204,6 +211,11 @@ class GenH2RConfig(PreTrainedConfig):
             raise ValueError(
                 "policy.hand_shield_clearance must be in [0, 0.1] m (0: off), "
                 f"got {self.hand_shield_clearance}"
+            )
+        if not 0 <= self.centre_object_gain <= 1 or not 0 < self.centre_object_ahead <= 0.2:
+            raise ValueError(
+                "policy.centre_object_gain must be in [0, 1] (0: off) and policy.centre_object_ahead in "
+                f"(0, 0.2] m, got {self.centre_object_gain} and {self.centre_object_ahead}"
             )
         if not 0 < self.hand_shield_back_away <= self.max_delta_pos:
             raise ValueError(

@@ -52,6 +52,7 @@ from .processor_genh2r import training_targets_are_kept
 
 STILL_LABEL = 1e-6  # a label below this in every component is no motion (skip_still_labels)
 MIN_HAND_POINTS = 10  # fewer hand points in a frame leave the last seen hand centre as it was
+MIN_CENTRE_POINTS = 10  # fewer object points in front of the pads leave the step as the network made it
 
 MOTION_CACHE_FRAMES = 2_000_000  # about 400 MB of cached training motions at most
 
@@ -334,6 +335,29 @@ def hand_shield(delta: Tensor, pc: Tensor, clearance: float, back_away: float, s
     return shielded
 
 
+def centre_on_object(delta: Tensor, pc: Tensor, cfg: GenH2RConfig) -> Tensor:
+    """(B, 6) egocentric steps and (B, N, 5) network-layout clouds in the TCP frame -> the steps with their
+    sideways translation (x, y) moved ``cfg.centre_object_gain`` of the way toward the centroid of the
+    object points in front of the pads (z from the closing region's near end to ``centre_object_ahead``
+    beyond its far end, |x| and |y| within twice its half widths; at least ``MIN_CENTRE_POINTS``), the
+    step that would centre them between the pads; the translation stays within ``cfg.max_delta_pos``."""
+    lo, hi = cfg.closing_region_z
+    x, y, z = pc[..., 0], pc[..., 1], pc[..., 2]
+    ahead = (
+        (pc[..., OBJECT_CHANNEL] > 0)
+        & (z > lo)
+        & (z < hi + cfg.centre_object_ahead)
+        & (y.abs() < 2 * cfg.closing_region_half_y)
+        & (x.abs() < 2 * cfg.closing_region_half_x)
+    )
+    count = ahead.sum(-1, keepdim=True)
+    centroid = (pc[..., :2] * ahead[..., None]).sum(-2) / count.clamp_min(1)
+    sideways = delta[:, :2] + cfg.centre_object_gain * (centroid.to(delta.dtype) - delta[:, :2])
+    centred = torch.cat([sideways, delta[:, 2:3]], -1)
+    centred = centred * (cfg.max_delta_pos / centred.norm(dim=-1, keepdim=True).clamp_min(1e-9)).clamp(max=1)
+    return torch.where(count >= MIN_CENTRE_POINTS, torch.cat([centred, delta[:, 3:]], -1), delta)
+
+
 def near_object_weights(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
     """(B, N, 5) network-layout clouds in the TCP frame -> (B) each frame's weight in the action loss:
     ``cfg.near_object_weight`` where a seen object point lies within ``cfg.near_object_distance`` of the
@@ -545,6 +569,8 @@ class GenH2RPolicy(PreTrainedPolicy):
             bound = cfg.max_delta_pos
             delta = torch.cat([(delta[:, :3] * cfg.translation_gain).clamp(-bound, bound), delta[:, 3:]], -1)
 
+        if cfg.centre_object_gain > 0:  # before the shield: keeping off the hand comes first
+            delta = centre_on_object(delta, pc, cfg)
         if cfg.hand_shield_clearance > 0:
             delta = hand_shield(
                 delta, pc, cfg.hand_shield_clearance, cfg.hand_shield_back_away, cfg.hand_shield_slide
