@@ -865,6 +865,21 @@ def test_the_goal_options_are_checked():
         _config(goal_head=True, goal_weight=-1.0)
 
 
+def _first_actions(pc: torch.Tensor, field: str, values: tuple) -> dict:
+    """The first select_action of one frame's cloud by the same initialised policy at each value of a
+    run-time ``field``."""
+    frame = {
+        "observation.pointcloud": pc,
+        "observation.state": _single_frame(_batch(b=1))["observation.state"],
+    }
+    actions = {}
+    for value in values:
+        torch.manual_seed(0)
+        policy = GenH2RPolicy(_config(use_flow=False, use_prediction=False, **{field: value}))
+        actions[value] = policy.eval().select_action(frame)[0]
+    return actions
+
+
 def test_the_hand_shield_backs_away_from_the_hand_points_a_step_would_reach():
     """hand_shield: a step that would bring a finger within the clearance of the hand points the frame
     shows becomes a back-away from the nearest hand point; a step that stays clear, or a frame with too
@@ -892,15 +907,7 @@ def test_the_hand_shield_backs_away_from_the_hand_points_a_step_would_reach():
     slid = hand_shield(torch.cat([diagonal, forward[None]]), pc[:2].clone(), 0.025, 0.03, slide=True)
     torch.testing.assert_close(slid, torch.tensor([[0.02, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0] * 6]))
 
-    frame = {
-        "observation.pointcloud": pc[:1],
-        "observation.state": _single_frame(_batch(b=1))["observation.state"],
-    }
-    actions = {}
-    for clearance in (0.0, 0.1):
-        torch.manual_seed(0)
-        policy = GenH2RPolicy(_config(use_flow=False, use_prediction=False, hand_shield_clearance=clearance))
-        actions[clearance] = policy.eval().select_action(frame)[0]
+    actions = _first_actions(pc[:1], "hand_shield_clearance", (0.0, 0.1))
     own, backed = actions[0.0], actions[0.1]
     assert backed[3:6].abs().max() == 0 and float(backed[:3].norm()) == pytest.approx(0.03)
     assert own[3:6].abs().max() > 0 and backed[6] == own[6] > 0  # the network's own step; still open
@@ -937,15 +944,7 @@ def test_centring_moves_the_sideways_step_toward_the_object_in_front_of_the_pads
     )
     assert float(long[0, :3].norm()) == pytest.approx(cfg.max_delta_pos)
 
-    frame = {
-        "observation.pointcloud": pc[:1],
-        "observation.state": _single_frame(_batch(b=1))["observation.state"],
-    }
-    actions = {}
-    for gain in (0.0, 1.0):
-        torch.manual_seed(0)
-        policy = GenH2RPolicy(_config(use_flow=False, use_prediction=False, centre_object_gain=gain))
-        actions[gain] = policy.eval().select_action(frame)[0]
+    actions = _first_actions(pc[:1], "centre_object_gain", (0.0, 1.0))
     torch.testing.assert_close(actions[1.0][:2], torch.tensor([0.01, 0.03]))  # all the way to the centroid
     torch.testing.assert_close(actions[1.0][2:], actions[0.0][2:])
     with pytest.raises(ValueError, match=r"centre_object_gain must be in \[0, 1\]"):
