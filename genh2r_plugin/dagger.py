@@ -273,6 +273,8 @@ def driver_config(config, overrides: dict):
 
     if not isinstance(overrides, dict):
         raise ValueError(f"must be an object of policy fields, got {overrides!r}")
+    if not overrides:  # the checkpoint as it was saved, as a round drove before driver_policy existed
+        return config
     unknown = sorted(set(overrides) - {f.name for f in fields(config)})
     if unknown:
         raise ValueError(f"unknown {config.type} policy field(s) {unknown}")
