@@ -30,6 +30,13 @@ def test_the_shipped_checkpoint_is_a_small_pretrained_folder_with_its_card():
     card = files["README.md"].read_text()
     recipe = card.split("genh2r-dagger --recipe ", 1)[1].split()[0]
     assert (REPO / recipe).exists(), f"the card's recipe {recipe} is not in the repository"
+    # a run-time layer the config turns on (not learnt) is named in the card, with how to turn it off
+    from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
+
+    default = GenH2RConfig()
+    for name in ("hand_shield_clearance", "centre_object_gain"):
+        if getattr(policy.config, name) != getattr(default, name):
+            assert f"--policy.{name}=0" in card, f"the card does not say how to turn {name} off"
 
 
 @pytest.mark.slow
