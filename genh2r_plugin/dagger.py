@@ -219,11 +219,10 @@ class DaggerRecipe:
         unknown = sorted(set(self.train.policy) - allowed)
         if unknown:
             raise ValueError(f"{path}: train.policy: unknown {self.policy} policy field(s) {unknown}")
+        base = learners[self.policy](device="cpu")
         for k, r in enumerate(self.rounds):
-            if r.driver_policy == {}:
-                continue
             try:
-                driver_config(learners[self.policy](device="cpu"), r.driver_policy)
+                driver_config(base, r.driver_policy)
             except (TypeError, ValueError) as exc:
                 raise ValueError(f"{path}: rounds[{k}].driver_policy: {exc}") from exc
         if self.train.policy.get("goal_head") and not self.goal_labels:

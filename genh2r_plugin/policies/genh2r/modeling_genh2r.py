@@ -286,15 +286,14 @@ def closing_region_count(
     (along z ``region_z``, default ``cfg.closing_region_z``): the grasp rule closes the gripper once there
     are ``cfg.grasp_min_points`` of them."""
     lo, hi = cfg.closing_region_z if region_z is None else region_z
+    return object_points_in_box(pc, lo, hi, cfg.closing_region_half_x, cfg.closing_region_half_y).sum(-1)
+
+
+def object_points_in_box(pc: Tensor, z_lo: float, z_hi: float, half_x: float, half_y: float) -> Tensor:
+    """(..., N, 5) network-layout clouds in the TCP frame -> (..., N) whether each is an object point in the
+    box z_lo < z < z_hi, |x| < half_x, |y| < half_y (the pads close along y)."""
     x, y, z = pc[..., 0], pc[..., 1], pc[..., 2]
-    inside = (
-        (pc[..., OBJECT_CHANNEL] > 0)
-        & (z > lo)
-        & (z < hi)
-        & (y.abs() < cfg.closing_region_half_y)
-        & (x.abs() < cfg.closing_region_half_x)
-    )
-    return inside.sum(-1)
+    return (pc[..., OBJECT_CHANNEL] > 0) & (z > z_lo) & (z < z_hi) & (y.abs() < half_y) & (x.abs() < half_x)
 
 
 def nearest_point_distance(pc: Tensor, channel: int = OBJECT_CHANNEL) -> Tensor:
@@ -342,14 +341,8 @@ def centre_on_object(delta: Tensor, pc: Tensor, cfg: GenH2RConfig) -> Tensor:
     beyond its far end, |x| and |y| within twice its half widths; at least ``MIN_CENTRE_POINTS``), the
     step that would centre them between the pads; the translation stays within ``cfg.max_delta_pos``."""
     lo, hi = cfg.closing_region_z
-    x, y, z = pc[..., 0], pc[..., 1], pc[..., 2]
-    ahead = (
-        (pc[..., OBJECT_CHANNEL] > 0)
-        & (z > lo)
-        & (z < hi + cfg.centre_object_ahead)
-        & (y.abs() < 2 * cfg.closing_region_half_y)
-        & (x.abs() < 2 * cfg.closing_region_half_x)
-    )
+    half_x, half_y = 2 * cfg.closing_region_half_x, 2 * cfg.closing_region_half_y
+    ahead = object_points_in_box(pc, lo, hi + cfg.centre_object_ahead, half_x, half_y)
     count = ahead.sum(-1, keepdim=True)
     centroid = (pc[..., :2] * ahead[..., None]).sum(-2) / count.clamp_min(1)
     sideways = delta[:, :2] + cfg.centre_object_gain * (centroid.to(delta.dtype) - delta[:, :2])
