@@ -155,6 +155,10 @@ class GenH2RConfig(PreTrainedConfig):
     # between the pads: a drop before the close is a pad brushing an object approached off-centre.
     centre_object_gain: float = 0.0
     centre_object_ahead: float = 0.05
+    # object points within this many metres of a hand point the frame shows are left out of that centroid
+    # (0: none are): the gripper centres on the part of the object clear of the hand (the experts grasp only
+    # hand-clear candidates), instead of on the middle, where the shield turns it back from the hand
+    centre_hand_clearance: float = 0.0
     close_steps: int = 4
     retreat_steps: int = 3
     carry_step: float = 0.03
@@ -216,6 +220,11 @@ class GenH2RConfig(PreTrainedConfig):
             raise ValueError(
                 "policy.centre_object_gain must be in [0, 1] (0: off) and policy.centre_object_ahead in "
                 f"(0, 0.2] m, got {self.centre_object_gain} and {self.centre_object_ahead}"
+            )
+        if not 0 <= self.centre_hand_clearance <= 0.1:
+            raise ValueError(
+                "policy.centre_hand_clearance must be in [0, 0.1] m (0: off), "
+                f"got {self.centre_hand_clearance}"
             )
         if not 0 < self.hand_shield_back_away <= self.max_delta_pos:
             raise ValueError(

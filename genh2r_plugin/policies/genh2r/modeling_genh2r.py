@@ -343,12 +343,22 @@ def centre_on_object(delta: Tensor, pc: Tensor, cfg: GenH2RConfig) -> Tensor:
     lo, hi = cfg.closing_region_z
     half_x, half_y = 2 * cfg.closing_region_half_x, 2 * cfg.closing_region_half_y
     ahead = object_points_in_box(pc, lo, hi + cfg.centre_object_ahead, half_x, half_y)
+    if cfg.centre_hand_clearance > 0:
+        ahead &= ~near_hand(pc, cfg.centre_hand_clearance)
     count = ahead.sum(-1, keepdim=True)
     centroid = (pc[..., :2] * ahead[..., None]).sum(-2) / count.clamp_min(1)
     sideways = delta[:, :2] + cfg.centre_object_gain * (centroid.to(delta.dtype) - delta[:, :2])
     centred = torch.cat([sideways, delta[:, 2:3]], -1)
     centred = centred * (cfg.max_delta_pos / centred.norm(dim=-1, keepdim=True).clamp_min(1e-9)).clamp(max=1)
     return torch.where(count >= MIN_CENTRE_POINTS, torch.cat([centred, delta[:, 3:]], -1), delta)
+
+
+def near_hand(pc: Tensor, distance: float) -> Tensor:
+    """(B, N, 5) network-layout clouds -> (B, N) whether each point lies within ``distance`` of a hand point
+    of its frame (none does in a frame with fewer than ``MIN_HAND_POINTS``)."""
+    hand = pc[..., HAND_CHANNEL] > 0
+    gaps = torch.cdist(pc[..., :3], pc[..., :3]).masked_fill(~hand[:, None, :], float("inf"))
+    return (gaps.amin(-1) < distance) & (hand.sum(-1, keepdim=True) >= MIN_HAND_POINTS)
 
 
 def near_object_weights(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
