@@ -949,3 +949,32 @@ def test_centring_moves_the_sideways_step_toward_the_object_in_front_of_the_pads
     torch.testing.assert_close(actions[1.0][2:], actions[0.0][2:])
     with pytest.raises(ValueError, match=r"centre_object_gain must be in \[0, 1\]"):
         _config(centre_object_gain=1.5)
+
+
+def test_centring_clear_of_the_hand_leaves_out_the_object_points_beside_it():
+    """centre_hand_clearance: object points within it of a hand point the frame shows are not centred on
+    (the gripper centres on the part of the object clear of the hand); with too few hand points, or off,
+    every object point in front of the pads counts."""
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import (
+        MIN_CENTRE_POINTS,
+        MIN_HAND_POINTS,
+        centre_on_object,
+    )
+
+    n = MIN_CENTRE_POINTS
+    pc = torch.zeros(2, 64, 5)
+    pc[..., 2], pc[..., 3] = 0.5, 1  # far object points: outside the range
+    pc[:, :n, :3] = torch.tensor([0.01, -0.03, 0.02])  # clear of the hand
+    pc[:, n : 2 * n, :3] = torch.tensor([0.01, 0.03, 0.02])  # 1 cm from it
+    hand = slice(2 * n, 2 * n + MIN_HAND_POINTS)
+    pc[0, hand, :3], pc[0, hand, 3:] = torch.tensor([0.01, 0.04, 0.02]), torch.tensor([0.0, 1.0])
+    pc[1, hand.start + 1 : hand.stop, :3] = torch.tensor([0.01, 0.04, 0.02])
+    pc[1, hand.start + 1 : hand.stop, 3:] = torch.tensor([0.0, 1.0])  # one hand point too few
+    delta = torch.tensor([[0.0, 0.0, 0.02, 0.0, 0.0, 0.0]]).repeat(2, 1)
+    clear = centre_on_object(delta, pc, _config(centre_object_gain=1.0, centre_hand_clearance=0.02))
+    torch.testing.assert_close(clear[0, :2], torch.tensor([0.01, -0.03]))  # the hand-clear points only
+    torch.testing.assert_close(clear[1, :2], torch.tensor([0.01, 0.0]))  # all of them
+    every = centre_on_object(delta, pc, _config(centre_object_gain=1.0))
+    torch.testing.assert_close(every[:, :2], torch.tensor([[0.01, 0.0], [0.01, 0.0]]))
+    with pytest.raises(ValueError, match=r"centre_hand_clearance must be in \[0, 0.1\]"):
+        _config(centre_hand_clearance=0.2)
