@@ -159,6 +159,10 @@ class GenH2RConfig(PreTrainedConfig):
     # (0: none are): the gripper centres on the part of the object clear of the hand (the experts grasp only
     # hand-clear candidates), instead of on the middle, where the shield turns it back from the hand
     centre_hand_clearance: float = 0.0
+    # Run time only (not the paper's; 0: off): where those object points lie in front of the pads, the step's
+    # translation is cut to at most this many metres (the turn kept), so the pads reach the object slowly
+    # enough for the grasp rule to close before a pad brushing it makes the person let go
+    near_object_step: float = 0.0
     close_steps: int = 4
     retreat_steps: int = 3
     carry_step: float = 0.03
@@ -220,6 +224,11 @@ class GenH2RConfig(PreTrainedConfig):
             raise ValueError(
                 "policy.centre_object_gain must be in [0, 1] (0: off) and policy.centre_object_ahead in "
                 f"(0, 0.2] m, got {self.centre_object_gain} and {self.centre_object_ahead}"
+            )
+        if not 0 <= self.near_object_step <= self.max_delta_pos:
+            raise ValueError(
+                f"policy.near_object_step must be in [0, {self.max_delta_pos}] m (0: off), "
+                f"got {self.near_object_step}"
             )
         if not 0 <= self.centre_hand_clearance <= 0.1:
             raise ValueError(

@@ -334,15 +334,34 @@ def hand_shield(delta: Tensor, pc: Tensor, clearance: float, back_away: float, s
     return shielded
 
 
+def object_points_ahead_of_pads(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
+    """(B, N, 5) network-layout clouds in the TCP frame -> (B, N) the object points in front of the pads: z
+    from the closing region's near end to ``cfg.centre_object_ahead`` beyond its far end, |x| and |y| within
+    twice its half widths (what the centring centres on and the slow approach slows for)."""
+    lo, hi = cfg.closing_region_z
+    half_x, half_y = 2 * cfg.closing_region_half_x, 2 * cfg.closing_region_half_y
+    return object_points_in_box(pc, lo, hi + cfg.centre_object_ahead, half_x, half_y)
+
+
+def slow_near_object(delta: Tensor, pc: Tensor, cfg: GenH2RConfig) -> Tensor:
+    """(B, 6) egocentric steps and (B, N, 5) network-layout clouds in the TCP frame -> the steps, each
+    translation cut to at most ``cfg.near_object_step`` metres where at least ``MIN_CENTRE_POINTS`` object
+    points lie in front of the pads (``object_points_ahead_of_pads``; the turn kept): at 2-3 cm a step a
+    pad reaches the object and brushes it for one whole control step (0.13 s, past the rules' 0.1 s
+    release) before the grasp rule sees it between the pads."""
+    near = object_points_ahead_of_pads(pc, cfg).sum(-1, keepdim=True) >= MIN_CENTRE_POINTS
+    length = delta[:, :3].norm(dim=-1, keepdim=True)
+    cut = delta[:, :3] * (cfg.near_object_step / length.clamp_min(1e-9)).clamp(max=1)
+    return torch.cat([torch.where(near, cut, delta[:, :3]), delta[:, 3:]], -1)
+
+
 def centre_on_object(delta: Tensor, pc: Tensor, cfg: GenH2RConfig) -> Tensor:
     """(B, 6) egocentric steps and (B, N, 5) network-layout clouds in the TCP frame -> the steps with their
     sideways translation (x, y) moved ``cfg.centre_object_gain`` of the way toward the centroid of the
     object points in front of the pads (z from the closing region's near end to ``centre_object_ahead``
     beyond its far end, |x| and |y| within twice its half widths; at least ``MIN_CENTRE_POINTS``), the
     step that would centre them between the pads; the translation stays within ``cfg.max_delta_pos``."""
-    lo, hi = cfg.closing_region_z
-    half_x, half_y = 2 * cfg.closing_region_half_x, 2 * cfg.closing_region_half_y
-    ahead = object_points_in_box(pc, lo, hi + cfg.centre_object_ahead, half_x, half_y)
+    ahead = object_points_ahead_of_pads(pc, cfg)
     if cfg.centre_hand_clearance > 0:
         ahead &= ~near_hand(pc, cfg.centre_hand_clearance)
     count = ahead.sum(-1, keepdim=True)
@@ -574,6 +593,8 @@ class GenH2RPolicy(PreTrainedPolicy):
 
         if cfg.centre_object_gain > 0:  # before the shield: keeping off the hand comes first
             delta = centre_on_object(delta, pc, cfg)
+        if cfg.near_object_step > 0:
+            delta = slow_near_object(delta, pc, cfg)
         if cfg.hand_shield_clearance > 0:
             delta = hand_shield(
                 delta, pc, cfg.hand_shield_clearance, cfg.hand_shield_back_away, cfg.hand_shield_slide
