@@ -978,3 +978,29 @@ def test_centring_clear_of_the_hand_leaves_out_the_object_points_beside_it():
     torch.testing.assert_close(every[:, :2], torch.tensor([[0.01, 0.0], [0.01, 0.0]]))
     with pytest.raises(ValueError, match=r"centre_hand_clearance must be in \[0, 0.1\]"):
         _config(centre_hand_clearance=0.2)
+
+
+def test_the_slow_approach_cuts_the_step_where_the_object_lies_in_front_of_the_pads():
+    """slow_near_object: with enough object points in front of the pads a step's translation is cut to
+    near_object_step (its direction and the turn kept); a short step, too few points, or points beyond the
+    range leave it; the policy applies it only when it is switched on."""
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import MIN_CENTRE_POINTS, slow_near_object
+
+    n = MIN_CENTRE_POINTS
+    pc = torch.zeros(3, 64, 5)
+    pc[..., 2], pc[..., 3] = 0.5, 1  # far object points: outside the range
+    pc[0, :n, :3] = torch.tensor([0.0, 0.01, 0.03])  # 3 cm ahead
+    pc[1, : n - 1, :3] = torch.tensor([0.0, 0.01, 0.03])  # too few
+    pc[2, :n, :3] = torch.tensor([0.0, 0.01, 0.2])  # beyond centre_object_ahead
+    delta = torch.tensor([[0.0, 0.018, 0.024, 0.1, 0.0, 0.0]]).repeat(3, 1)  # 3 cm
+    slow = slow_near_object(delta, pc, _config(near_object_step=0.01))
+    torch.testing.assert_close(slow[0], torch.tensor([0.0, 0.006, 0.008, 0.1, 0.0, 0.0]))
+    torch.testing.assert_close(slow[1:], delta[1:])
+    torch.testing.assert_close(slow_near_object(delta, pc, _config(near_object_step=0.05)), delta)
+
+    actions = _first_actions(pc[:1], "near_object_step", (0.0, 0.002))
+    assert float(actions[0.0][:3].norm()) > 0.002
+    assert float(actions[0.002][:3].norm()) == pytest.approx(0.002)
+    torch.testing.assert_close(actions[0.002][3:], actions[0.0][3:])
+    with pytest.raises(ValueError, match=r"near_object_step must be in \[0, 0.06\]"):
+        _config(near_object_step=0.1)
