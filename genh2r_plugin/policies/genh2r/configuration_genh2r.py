@@ -155,9 +155,9 @@ class GenH2RConfig(PreTrainedConfig):
     # between the pads: a drop before the close is a pad brushing an object approached off-centre.
     centre_object_gain: float = 0.0
     centre_object_ahead: float = 0.05
-    # object points within this many metres of a hand point the frame shows are left out of that centroid
-    # (0: none are): the gripper centres on the part of the object clear of the hand (the experts grasp only
-    # hand-clear candidates), instead of on the middle, where the shield turns it back from the hand
+    # Run time only (0: off): object points within this many metres of a hand point the frame shows are left
+    # out of that centroid: the gripper centres on the part of the object clear of the hand (the experts
+    # grasp only hand-clear candidates), not on the middle, where the shield turns it back from the hand
     centre_hand_clearance: float = 0.0
     # Run time only (not the paper's; 0: off): where those object points lie in front of the pads, the step's
     # translation is cut to at most this many metres (the turn kept), so the pads reach the object slowly

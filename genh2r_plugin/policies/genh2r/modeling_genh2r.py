@@ -348,7 +348,7 @@ def slow_near_object(delta: Tensor, pc: Tensor, cfg: GenH2RConfig) -> Tensor:
     translation cut to at most ``cfg.near_object_step`` metres where at least ``MIN_CENTRE_POINTS`` object
     points lie in front of the pads (``object_points_ahead_of_pads``; the turn kept): at 2-3 cm a step a
     pad reaches the object and brushes it for one whole control step (0.13 s, past the rules' 0.1 s
-    release) before the grasp rule sees it between the pads."""
+    release) before the grasp rule sees it between the pads (measured: it does not help, section 28)."""
     near = object_points_ahead_of_pads(pc, cfg).sum(-1, keepdim=True) >= MIN_CENTRE_POINTS
     length = delta[:, :3].norm(dim=-1, keepdim=True)
     cut = delta[:, :3] * (cfg.near_object_step / length.clamp_min(1e-9)).clamp(max=1)
