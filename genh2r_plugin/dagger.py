@@ -32,7 +32,7 @@ import shutil
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -268,8 +268,6 @@ class PolicyDriverSpec:
 def driver_config(config, overrides: dict):
     """``config`` with the fields in ``overrides`` set and checked as the config's own ``__post_init__``
     checks them; an unknown field or a value out of range is a ValueError that names it."""
-    import dataclasses
-
     if not isinstance(overrides, dict):
         raise ValueError(f"must be an object of policy fields, got {overrides!r}")
     if not overrides:  # the checkpoint as it was saved, as a round drove before driver_policy existed
@@ -278,7 +276,7 @@ def driver_config(config, overrides: dict):
     if unknown:
         raise ValueError(f"unknown {config.type} policy field(s) {unknown}")
     lists = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}  # JSON has no tuples
-    return dataclasses.replace(config, **lists)
+    return replace(config, **lists)
 
 
 @dataclass(frozen=True)
