@@ -148,6 +148,10 @@ class GenH2RConfig(PreTrainedConfig):
     # the shielded step first only loses its translation toward the hand (it slides past it), backing away
     # where that still comes within the clearance
     hand_shield_slide: bool = False
+    # run time only (0: off): before backing away, the shield tries the step turned about the approach axis
+    # by up to this many radians (``modeling_genh2r.roll_candidates``): the fingers another way round the
+    # object instead of back along the same line
+    hand_shield_roll: float = 0.0
     # Run time only (not the paper's; 0: off): before the grasp rule fires, where at least
     # ``MIN_CENTRE_POINTS`` object points lie in front of the pads (up to ``centre_object_ahead`` metres
     # beyond the closing region, within twice its half widths), the step's sideways translation (TCP x, y)
@@ -234,6 +238,11 @@ class GenH2RConfig(PreTrainedConfig):
             raise ValueError(
                 "policy.centre_hand_clearance must be in [0, 0.1] m (0: off), "
                 f"got {self.centre_hand_clearance}"
+            )
+        if not 0 <= self.hand_shield_roll <= self.max_delta_rot:
+            raise ValueError(
+                f"policy.hand_shield_roll must be in [0, {self.max_delta_rot:.4f}] rad (0: off), "
+                f"got {self.hand_shield_roll}"
             )
         if not 0 < self.hand_shield_back_away <= self.max_delta_pos:
             raise ValueError(

@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+from scipy.spatial.transform import Rotation
 from torch import Tensor, nn
 
 from ...constants import (
@@ -33,6 +34,7 @@ from ...constants import (
     PAST_OBJECT_MOTION,
 )
 from ...demos.planners import GRIPPER_HALF_TURN, PlannerConfig, goal_step
+from ...geometry import MAX_DELTA_ROT
 from ...motion import (
     ObjectMotionTracker,
     coordinates_in_past,
@@ -302,14 +304,20 @@ def nearest_point_distance(pc: Tensor, channel: int = OBJECT_CHANNEL) -> Tensor:
     return pc[..., :3].norm(dim=-1).masked_fill(pc[..., channel] <= 0, float("inf")).amin(-1)
 
 
-def hand_shield(delta: Tensor, pc: Tensor, clearance: float, back_away: float, slide: bool = False) -> Tensor:
+def hand_shield(
+    delta: Tensor, pc: Tensor, clearance: float, back_away: float, slide: bool = False, roll: float = 0.0
+) -> Tensor:
     """(B, 6) egocentric steps and (B, N, 5) network-layout clouds in the TCP frame -> the steps, each one
     that would bring the gripper's body (``SHIELD_POINTS``) within ``clearance`` of the hand points its
     frame shows (at least ``MIN_HAND_POINTS``) replaced by a ``back_away`` translation from the nearest hand
     point to the nearest gripper point now: the experts' hand guard (``PlannerConfig.step_clearance``,
     ``back_away``) on what the wrist camera sees. With ``slide`` the step first only loses its translation
     toward that hand point (it goes on past the hand instead of backing off), and backs away where that
-    still comes within the clearance. The arm behind the gripper is not checked: no wrist frame shows it."""
+    still comes within the clearance. With ``roll`` (radians) it first tries the step turned about the
+    approach axis by up to that much (``roll_candidates``, the smallest turn first), which points the
+    fingers another way around the object, as the experts' replan goes to another grasp: backing straight
+    off, the policy comes back along the same line (docs/results_dagger.md, section 28). The arm behind the
+    gripper is not checked: no wrist frame shows it."""
     body = SHIELD_POINTS.to(delta.device, delta.dtype)
 
     def nearest_hand(step: Tensor, hand: Tensor) -> Tensor:
@@ -324,6 +332,12 @@ def hand_shield(delta: Tensor, pc: Tensor, clearance: float, back_away: float, s
         nearest = int(now.argmin())
         away = body[nearest // now.shape[1]] - hand[nearest % now.shape[1]]
         away = away / away.norm().clamp_min(1e-9)
+        if roll > 0:
+            clear = (c for c in roll_candidates(delta[i], roll) if nearest_hand(c, hand) >= clearance)
+            turned = next(clear, None)
+            if turned is not None:
+                shielded[i] = turned
+                continue
         if slide:
             slid = delta[i].clone()
             slid[:3] -= torch.clamp(slid[:3] @ away, max=0.0) * away
@@ -332,6 +346,23 @@ def hand_shield(delta: Tensor, pc: Tensor, clearance: float, back_away: float, s
                 continue
         shielded[i] = torch.cat([back_away * away, torch.zeros_like(away)])
     return shielded
+
+
+SHIELD_ROLL_LEVELS = 3  # the shield's roll tries 1/3, 2/3 and all of ``hand_shield_roll``, each way
+
+
+def roll_candidates(step: Tensor, roll: float, max_rot: float = MAX_DELTA_ROT) -> list[Tensor]:
+    """(6,) an egocentric step -> the same step with its end pose turned about its own approach axis (z) by
+    +-k/``SHIELD_ROLL_LEVELS`` of ``roll`` radians, k = 1.., the smallest turns first; the translation kept
+    and the rotation vector shortened to ``max_rot`` (the controller's bound)."""
+    net = Rotation.from_rotvec(step[3:].double().cpu().numpy())
+    out = []
+    for k in range(1, SHIELD_ROLL_LEVELS + 1):
+        for sign in (1, -1):
+            rotvec = (net * Rotation.from_rotvec([0, 0, sign * roll * k / SHIELD_ROLL_LEVELS])).as_rotvec()
+            rotvec *= min(1.0, max_rot / max(float(np.linalg.norm(rotvec)), 1e-12))
+            out.append(torch.cat([step[:3], torch.as_tensor(rotvec, dtype=step.dtype, device=step.device)]))
+    return out
 
 
 def object_points_ahead_of_pads(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
@@ -597,7 +628,12 @@ class GenH2RPolicy(PreTrainedPolicy):
             delta = slow_near_object(delta, pc, cfg)
         if cfg.hand_shield_clearance > 0:
             delta = hand_shield(
-                delta, pc, cfg.hand_shield_clearance, cfg.hand_shield_back_away, cfg.hand_shield_slide
+                delta,
+                pc,
+                cfg.hand_shield_clearance,
+                cfg.hand_shield_back_away,
+                cfg.hand_shield_slide,
+                cfg.hand_shield_roll,
             )
         if cfg.still_region_z is not None:  # stopped with the object between the pads: close there too
             still = delta[:, :3].norm(dim=-1) < cfg.still_translation
