@@ -12,7 +12,7 @@ from lerobot.configs import FeatureType, PolicyFeature
 from genh2r_plugin import motion as flow
 from genh2r_plugin.constants import EXPERT_GRASP, EXPERT_GRASP_VALID
 from genh2r_plugin.demos.planners import PlannerConfig, goal_step
-from genh2r_plugin.geometry import make_pose
+from genh2r_plugin.geometry import MAX_DELTA_ROT, make_pose
 from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
 from genh2r_plugin.policies.genh2r.modeling_genh2r import (
     HALF_TURN,
@@ -915,6 +915,59 @@ def test_the_hand_shield_backs_away_from_the_hand_points_a_step_would_reach():
         _config(hand_shield_clearance=-0.01)
     with pytest.raises(ValueError, match="hand_shield_back_away must be in"):
         _config(hand_shield_back_away=0.0)
+
+
+def test_the_shield_roll_turns_the_fingers_away_from_the_hand_before_backing_away(monkeypatch):
+    """hand_shield with ``roll``: a step that would bring a fingertip to the hand is first tried turned about
+    the approach axis, the smallest turn that clears kept with the step's translation; where no turn clears
+    (the hand on the approach axis) it backs away as without it; the policy passes the field on."""
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import (
+        MIN_HAND_POINTS,
+        SHIELD_ROLL_LEVELS,
+        hand_shield,
+        roll_candidates,
+    )
+
+    forward = torch.tensor([0.0, 0.0, 0.02, 0.0, 0.0, 0.0])
+    turns = [float(c[5]) for c in roll_candidates(forward, 0.3)]
+    assert turns == pytest.approx([0.1, -0.1, 0.2, -0.2, 0.3, -0.3])
+    assert len(turns) == 2 * SHIELD_ROLL_LEVELS
+    big = roll_candidates(torch.tensor([0.0, 0.0, 0.02, 0.0, 0.0, 0.5]), 0.5)  # 0.5 + 0.5 rad: capped
+    assert float(big[-2][3:].norm()) == pytest.approx(MAX_DELTA_ROT)
+
+    pc = torch.zeros(2, 64, 5)
+    pc[..., 2], pc[..., 3] = 0.5, 1  # object points 50 cm ahead
+    beside_tip = torch.zeros(MIN_HAND_POINTS, 3)  # in front of the +y fingertip, 2.8 cm ahead
+    beside_tip[:, 1], beside_tip[:, 2] = 0.04 + 0.001 * torch.arange(MIN_HAND_POINTS), 0.028
+    on_axis = torch.zeros(MIN_HAND_POINTS, 3)  # straight ahead of the TCP, where a turn moves nothing
+    on_axis[:, 2] = 0.028 + 0.001 * torch.arange(MIN_HAND_POINTS)
+    for i, hand in enumerate((beside_tip, on_axis)):
+        pc[i, :MIN_HAND_POINTS, :3], pc[i, :MIN_HAND_POINTS, 3:] = hand, torch.tensor([0.0, 1.0])
+    delta = forward.expand(2, 6).clone()
+    rolled = hand_shield(delta, pc, clearance=0.015, back_away=0.03, roll=0.6)
+    plain = hand_shield(delta, pc, clearance=0.015, back_away=0.03)
+    assert plain[0, 2] < 0  # without the roll it backs away
+    torch.testing.assert_close(rolled[0, :3], forward[:3])  # the translation kept, the fingers turned
+    assert abs(float(rolled[0, 5])) == pytest.approx(0.4)  # 0.2 rad does not clear the hand, 0.4 does
+    torch.testing.assert_close(rolled[1], plain[1])  # no turn clears a hand on the axis: backed away
+    from genh2r_plugin.policies.genh2r import modeling_genh2r
+
+    passed = []  # select_action hands the config's roll to the shield
+    monkeypatch.setattr(modeling_genh2r, "hand_shield", lambda delta, *args: passed.append(args[-1]) or delta)
+    frame = {
+        "observation.pointcloud": pc[:1],
+        "observation.state": _single_frame(_batch(b=1))["observation.state"],
+    }
+    for roll in (0.0, 0.5):
+        cfg = _config(
+            use_flow=False, use_prediction=False, hand_shield_clearance=0.015, hand_shield_roll=roll
+        )
+        GenH2RPolicy(cfg).eval().select_action(frame)
+    assert passed == [0.0, 0.5]
+    with pytest.raises(
+        ValueError, match=r"hand_shield_roll must be in \[0, policy.max_delta_rot = 0.523599\]"
+    ):
+        _config(hand_shield_roll=0.6)
 
 
 def test_centring_moves_the_sideways_step_toward_the_object_in_front_of_the_pads():

@@ -241,8 +241,8 @@ class GenH2RConfig(PreTrainedConfig):
             )
         if not 0 <= self.hand_shield_roll <= self.max_delta_rot:
             raise ValueError(
-                f"policy.hand_shield_roll must be in [0, {self.max_delta_rot:.4f}] rad (0: off), "
-                f"got {self.hand_shield_roll}"
+                "policy.hand_shield_roll must be in [0, policy.max_delta_rot = "
+                f"{self.max_delta_rot:.6f}] rad (0: off), got {self.hand_shield_roll}"
             )
         if not 0 < self.hand_shield_back_away <= self.max_delta_pos:
             raise ValueError(
