@@ -37,7 +37,7 @@ import numpy as np
 from ..constants import CONTROL_DT
 from ..geometry import axis_angle_to_matrix, bounded_action, make_pose
 from ..post_grasp import GRIPPER_CLOSE, PostGrasp
-from ..scenes.hand import hand_margins, hand_mesh, scene_grasps
+from ..scenes.hand import hand_margins, hand_mesh, scene_grasps, scene_grasps_clear_of_collision
 from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
 from ..sim.agent import READY_QPOS
@@ -55,6 +55,7 @@ SWITCH_CAUSES = ("stage", "off_side", "standoff_ik", "grasp_ik", "hand", "scores
 # grasp is reachable the label steps toward the ready pose instead of standing still.
 LABEL_VERSION = 2
 ENDPOINTS = ("forecast", "true", "none")
+HAND_CHECKS = ("points", "collision")  # PlannerConfig.hand_check
 # how the state-based label reaches for the grasp's stand-off: a step along the optimised joint path
 # (``label_lead``), or a straight, bounded step in the TCP's space (a function of where the grasp lies from
 # the gripper, which the wrist cloud shows; the path also depends on the arm's joints, which it does not),
@@ -171,6 +172,11 @@ class PlannerConfig:
     # that keep it first, where any does; 0: off (the experts' default). The reach's choice is left as it
     # is: ranking its candidates by the margin too cost more than it saved on t0_test (docs/experts.md)
     hand_margin: float = 0.0
+    # which gripper the candidates keep 6 mm from the hand with (HAND_CHECKS): "points", the scene's own
+    # check (``scenes.grasps.gripper_points``, which leaves out the palm's front and parts of the fingers);
+    # "collision", also the gripper's collision shapes as the simulator builds them, where any candidate
+    # keeps it (``scenes.hand.scene_grasps_clear_of_collision``)
+    hand_check: str = "points"
     # where no grasp is reachable and hand-clear for the planned pose, try as the label does: seeded also
     # from the ready pose, then the object's pose now, then a quarter of the joint-limit margin (on t0_val
     # 0-23: S 12 -> 18 of 24, hand contact 8 -> 2; scripts/expert_variants.py)
@@ -201,6 +207,8 @@ class PlannerConfig:
             raise ValueError(
                 f"hand_margin must be in [0, {MAX_HAND_MARGIN}] metres (0: off), got {self.hand_margin}"
             )
+        if self.hand_check not in HAND_CHECKS:
+            raise ValueError(f"unknown hand_check {self.hand_check!r}; allowed: {list(HAND_CHECKS)}")
         if self.grasp_turn_weight < 0:
             raise ValueError(f"grasp_turn_weight must be >= 0 (m a radian), got {self.grasp_turn_weight}")
 
@@ -250,17 +258,22 @@ def goal_step(tcp: np.ndarray, grasp: np.ndarray, cfg: PlannerConfig) -> np.ndar
     return reach_step(tcp, standoff_pose(grasp, cfg.standoff), cfg)
 
 
-def candidate_grasps(object_id: int, hand_grasp) -> np.ndarray:
+def candidate_grasps(object_id: int, hand_grasp, hand_check: str = "points") -> np.ndarray:
     """(2N, 4, 4) the scene's hand-clear robot grasps in the object frame, each also turned half about its
-    approach axis (the same grasp for a parallel gripper); empty where the scene has none."""
+    approach axis (the same grasp for a parallel gripper); empty where the scene has none. ``hand_check``
+    (HAND_CHECKS) "collision" keeps only those whose gripper's collision shapes keep the 6 mm too, where
+    any does."""
     grasps = scene_grasps(object_id, hand_grasp)
+    if hand_check == "collision":
+        strict = scene_grasps_clear_of_collision(object_id, hand_grasp)
+        grasps = strict if len(strict) else grasps
     return np.concatenate([grasps, grasps @ GRIPPER_HALF_TURN]) if len(grasps) else grasps
 
 
 @functools.lru_cache(maxsize=64)
-def candidate_margins(object_id: int, hand_grasp) -> np.ndarray:
+def candidate_margins(object_id: int, hand_grasp, hand_check: str = "points") -> np.ndarray:
     """(2N,) metres each of ``candidate_grasps`` keeps from the hand (``scenes.hand.hand_margins``)."""
-    return hand_margins(candidate_grasps(object_id, hand_grasp), hand_grasp)
+    return hand_margins(candidate_grasps(object_id, hand_grasp, hand_check), hand_grasp)
 
 
 # metres: the largest ``PlannerConfig.hand_margin`` (at 25 mm no candidate keeps it in 59 of t0_val's first
@@ -310,13 +323,14 @@ def ranked_candidates(
     side_min: float,
     side_weight: float,
     away_weight: float = 0.0,
+    hand_check: str = "points",
 ) -> tuple[np.ndarray, np.ndarray]:
     """((N, 4, 4) world poses, (N,) distances) of the scene's candidate grasps for the object at
     ``obj_pose`` that approach from the robot's side (the cosine between the approach axis and the
     direction from the robot's base above ``side_min``), each at ``grasp_distances`` from the TCP plus
     ``side_weight`` metres per unit of (1 - that cosine) and ``away_weight`` metres per unit of (1 - the
     cosine between the approach axis and the direction from the object to the person's palm)."""
-    in_object = candidate_grasps(object_id, hand_grasp)
+    in_object = candidate_grasps(object_id, hand_grasp, hand_check)
     if len(in_object) == 0:
         return np.zeros((0, 4, 4)), np.zeros(0)
     world = obj_pose @ in_object
@@ -385,6 +399,7 @@ def select_grasp(
     side_min: float = 0.2,
     side_weight: float = 0.0,
     away_weight: float = 0.0,
+    hand_check: str = "points",
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """(grasp pose, IK solution) of the nearest reachable candidate grasp for the object at ``obj_pose``.
 
@@ -408,6 +423,7 @@ def select_grasp(
         side_min=side_min,
         side_weight=side_weight,
         away_weight=away_weight,
+        hand_check=hand_check,
     )
     if len(world) == 0:
         return None
@@ -587,6 +603,7 @@ class HandoverPlanner:
             side_min=self.cfg.side_min,
             side_weight=self.cfg.side_weight,
             away_weight=self.cfg.away_weight,
+            hand_check=self.cfg.hand_check,
         )
 
     def _fallback_choice(self, q_now: np.ndarray, tcp: np.ndarray) -> GraspPick | None:
@@ -768,7 +785,7 @@ class HandoverPlanner:
         """(grasp in the object frame, whether the TCP is at it) of the candidate grasp whose insertion
         corridor holds the TCP now, the deepest in if several; None when the TCP is in none."""
         spec = self.env.scene_specs[0]
-        in_object = candidate_grasps(spec.object_id, spec.hand)
+        in_object = candidate_grasps(spec.object_id, spec.hand, self.cfg.hand_check)
         if len(in_object) == 0:
             return None
         rel = np.linalg.inv(obj_pose @ in_object) @ tcp  # the TCP in each grasp's frame
@@ -777,7 +794,9 @@ class HandoverPlanner:
         if not ok.any():
             return None
         if self.cfg.hand_margin > 0:  # a corridor whose grasp keeps the margin first, where one holds the TCP
-            clear = ok & (candidate_margins(spec.object_id, spec.hand) >= self.cfg.hand_margin)
+            clear = ok & (
+                candidate_margins(spec.object_id, spec.hand, self.cfg.hand_check) >= self.cfg.hand_margin
+            )
             ok = clear if clear.any() else ok
         k = np.flatnonzero(ok)[np.argmax(depth[ok])]
         at_grasp = float(np.linalg.norm(rel[k, :3, 3])) < AT_GRASP

@@ -26,6 +26,7 @@ from ..demos import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
 from ..demos.planners import (
     GRASP_CHOICES,
     GRASP_SCORES,
+    HAND_CHECKS,
     LABEL_REACH,
     PLANNERS,
     SWITCH_CAUSES,
@@ -218,6 +219,13 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         "whose corridor holds the TCP keeps it (PlannerConfig.hand_margin; 0: off)",
     )
     ap.add_argument(
+        "--hand-check",
+        default=PlannerConfig.hand_check,
+        choices=list(HAND_CHECKS),
+        help="the gripper the candidates keep 6 mm from the hand with: the scene's sampled points, or also "
+        "its collision shapes (PlannerConfig.hand_check)",
+    )
+    ap.add_argument(
         "--grasp-choice",
         default=DEFAULT_GRASP_CHOICE,
         choices=list(GRASP_CHOICES),
@@ -271,6 +279,7 @@ def planner_config(a: argparse.Namespace) -> PlannerConfig:
         step_clearance=a.step_clearance,
         carry_guard=a.carry_guard,
         hand_margin=a.hand_margin,
+        hand_check=a.hand_check,
         **grasp_rule(a),
     )
 
@@ -322,6 +331,7 @@ def run(a: argparse.Namespace) -> dict:
         "step_clearance": a.step_clearance,
         "carry_guard": a.carry_guard,
         "hand_margin": a.hand_margin,
+        "hand_check": a.hand_check,
         "grasp_choice": a.grasp_choice,
         **grasp_rule(a),
         "metrics": metrics.to_dict(),

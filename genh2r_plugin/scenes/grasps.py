@@ -61,6 +61,53 @@ def gripper_points(opening: float = MAX_OPENING) -> np.ndarray:
     return np.concatenate([finger_points(opening), body_points()])
 
 
+# The Panda's collision shapes as the simulator builds them (ManiSkill's panda_v2.urdf): the hand link is the
+# convex hull of its collision mesh, 10.34 cm behind the TCP; each finger is four boxes, its frame 4.5 cm
+# behind the TCP and ``opening / 2`` out along +-y (centre xyz, size xyz, rotation about x; finger frame)
+PANDA_COLLISION_MESH = "assets/robots/panda/franka_description/meshes/collision/hand.stl"
+HAND_LINK_TO_TCP = 0.1034
+FINGER_JOINT_TO_TCP = HAND_LINK_TO_TCP - 0.0584
+FINGER_BOXES = (
+    ((0.0, 0.0185, 0.011), (0.022, 0.015, 0.020), 0.0),  # screw mount
+    ((0.0, 0.0068, 0.0022), (0.022, 0.0088, 0.0038), 0.0),  # carriage sledge
+    ((0.0, 0.0159, 0.02835), (0.0175, 0.007, 0.0235), np.pi / 6),  # diagonal finger
+    ((0.0, 0.00758, 0.04525), (0.0175, 0.0152, 0.0185), 0.0),  # rubber tip
+)
+COLLISION_POINT_SPACING = 0.004  # metres between the surface points of ``gripper_collision_points``
+
+
+def _box_surface(centre, size, roll: float, spacing: float) -> np.ndarray:
+    """A grid of points ``spacing`` apart on the surface of a box (its frame rotated ``roll`` about x)."""
+    axes = [np.linspace(-h / 2, h / 2, max(2, int(np.ceil(h / spacing)) + 1)) for h in size]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    on_face = np.isclose(np.abs(grid), np.asarray(size) / 2).any(axis=1)
+    c, s = np.cos(roll), np.sin(roll)
+    return grid[on_face] @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]]).T + np.asarray(centre)
+
+
+@functools.lru_cache(maxsize=4)
+def gripper_collision_points(opening: float = MAX_OPENING) -> np.ndarray:
+    """(N, 3) points about ``COLLISION_POINT_SPACING`` apart on the surfaces the open Panda gripper collides
+    with (TCP frame): the hand link's hull and both fingers' boxes. ``gripper_points`` samples less of it:
+    nothing of the palm's front 2.7 cm (its face lies 3.7 cm behind the TCP, 19 cm wide), of the fingertips'
+    last 9.5 mm past the TCP or of the finger bases 5-6.6 cm out, where the experts' grasps touched the hand
+    while inserting (docs/experts.md)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.find_spec("mani_skill")  # its robot assets ship with the package: no download
+    mesh = trimesh.load(Path(spec.origin).parent / PANDA_COLLISION_MESH, force="mesh").convex_hull
+    count = int(mesh.area / COLLISION_POINT_SPACING**2)
+    palm = np.concatenate([mesh.vertices, trimesh.sample.sample_surface(mesh, count, seed=0)[0]])
+    palm = palm - [0.0, 0.0, HAND_LINK_TO_TCP]
+    finger = np.concatenate(
+        [_box_surface(c, size, r, COLLISION_POINT_SPACING) for c, size, r in FINGER_BOXES]
+    )
+    left = finger + [0.0, opening / 2, -FINGER_JOINT_TO_TCP]
+    right = left * [-1.0, -1.0, 1.0]  # the right finger is the left turned half about z
+    return np.concatenate([palm, left, right])
+
+
 def _frames(
     centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, inward: np.ndarray | None = None
 ) -> np.ndarray:

@@ -23,7 +23,14 @@ import numpy as np
 import trimesh
 
 from ..geometry import axis_angle_to_matrix, make_pose, transform_points, unit_vector
-from .grasps import GRASP_VERSION, NUM_SAMPLED, closing_region_points, gripper_points, object_grasps
+from .grasps import (
+    GRASP_VERSION,
+    NUM_SAMPLED,
+    closing_region_points,
+    gripper_collision_points,
+    gripper_points,
+    object_grasps,
+)
 from .sdf import SignedDistance
 
 log = logging.getLogger(__name__)
@@ -303,8 +310,11 @@ def object_hand_grasp(object_id: int, grasp_index: int) -> HandGrasp:
     return grasp
 
 
-def filter_against_hand(grasps: np.ndarray, hand_grasp, clearance: float = 0.006) -> np.ndarray:
-    """Grasps whose open gripper, and the region its fingers sweep when closing, keep ``clearance``
+def filter_against_hand(
+    grasps: np.ndarray, hand_grasp, clearance: float = 0.006, gripper: np.ndarray | None = None
+) -> np.ndarray:
+    """Grasps whose open gripper (``gripper``, TCP-frame points; default ``gripper_points``, what the
+    scenes and the hand's solver use), and the region its fingers sweep when closing, keep ``clearance``
     from the person's hand (grasps and hand both in the object frame; the hand's exact distance, from
     the box and capsules the simulator collides with)."""
     if len(grasps) == 0:
@@ -312,9 +322,9 @@ def filter_against_hand(grasps: np.ndarray, hand_grasp, clearance: float = 0.006
     T = hand_grasp.T_obj_hand
     # the closing region first: it is where a hand holding the object usually is, so most blocked
     # grasps are found after a few points and the rest are only checked for the grasps still clear
-    gpts = np.concatenate([closing_region_points(), gripper_points()])
+    gpts = np.concatenate([closing_region_points(), gripper_points() if gripper is None else gripper])
     alive, prims = np.arange(len(grasps)), hand_primitives(hand_grasp)
-    for chunk in np.array_split(gpts, 8):
+    for chunk in np.array_split(gpts, max(8, len(gpts) // 128)):
         g = grasps[alive]
         world = np.einsum("nij,pj->npi", g[:, :3, :3], chunk) + g[:, None, :3, 3]
         local = (world - T[:3, 3]) @ T[:3, :3]  # into the hand frame
@@ -342,3 +352,14 @@ def hand_margins(grasps: np.ndarray, hand_grasp) -> np.ndarray:
 def scene_grasps(object_id: int, hand_grasp) -> np.ndarray:
     """Candidate grasps for one scene: the object's grasps that stay clear of the person's hand."""
     return filter_against_hand(object_grasps(object_id), hand_grasp)
+
+
+@functools.lru_cache(maxsize=256)
+def scene_grasps_clear_of_collision(object_id: int, hand_grasp) -> np.ndarray:
+    """``scene_grasps`` less those whose gripper, as the simulator collides with it
+    (``gripper_collision_points``: the palm's front and the whole fingers too), comes within the same 6 mm
+    of the hand: the experts' stricter candidate set (``PlannerConfig.hand_check`` "collision"). The
+    scene itself, and the hand's solver, keep ``scene_grasps``."""
+    return filter_against_hand(
+        scene_grasps(object_id, hand_grasp), hand_grasp, gripper=gripper_collision_points()
+    )
