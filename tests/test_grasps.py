@@ -55,6 +55,71 @@ def test_scene_grasps_keep_clear_of_the_hand():
     assert hand_sdf((pts - T[:3, 3]) @ T[:3, :3]).min() > 0.0059
 
 
+def test_the_collision_gripper_is_the_urdf_s_and_covers_the_sampled_one():
+    """``gripper_collision_points`` is built from ManiSkill's Panda as it is installed (the finger boxes and
+    the joint offsets read back from its URDF: a ManiSkill upgrade that moves them fails here), spans the
+    shapes the simulator collides with, and covers the points the scenes' filter samples."""
+    import importlib.util
+    import xml.etree.ElementTree as ET
+    from pathlib import Path
+
+    from genh2r_plugin.scenes import grasps as g
+
+    root = Path(importlib.util.find_spec("mani_skill").origin).parent
+    urdf = ET.parse(root / "assets/robots/panda/panda_v2.urdf").getroot()
+    link = {e.get("name"): e for e in urdf.iter("link")}
+    joint = {e.get("name"): e for e in urdf.iter("joint")}
+    boxes = [
+        (
+            tuple(float(v) for v in c.find("origin").get("xyz").split()),
+            tuple(float(v) for v in c.find("geometry/box").get("size").split()),
+            float(c.find("origin").get("rpy").split()[0]),
+        )
+        for c in link["panda_leftfinger"].iter("collision")
+    ]
+    np.testing.assert_allclose(
+        np.array([b[0] + b[1] + (b[2],) for b in boxes]), [c + s + (r,) for c, s, r in g.FINGER_BOXES]
+    )
+    z = {name: float(joint[name].find("origin").get("xyz").split()[2]) for name in joint}
+    assert z["panda_hand_tcp_joint"] == pytest.approx(g.HAND_LINK_TO_TCP)
+    assert z["panda_finger_joint1"] == pytest.approx(g.HAND_LINK_TO_TCP - g.FINGER_JOINT_TO_TCP)
+    assert link["panda_hand"].find("collision/geometry/mesh").get("filename").endswith("collision/hand.stl")
+
+    pts = g.gripper_collision_points()
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    np.testing.assert_allclose(lo, [-0.0316, -0.1040, -0.1293], atol=5e-4)  # the palm's hull
+    np.testing.assert_allclose(hi[:2], [0.0316, 0.1004], atol=5e-4)
+    assert hi[2] == pytest.approx(0.0095, abs=2e-4)  # the fingertips, 9.5 mm past the TCP
+    assert pts[:, 1].max() > MAX_OPENING / 2 + 0.025  # ... and the finger bases' screw mounts
+    # every sampled point of the scenes' filter lies within the collision shapes' span, which also holds
+    # the palm's front, 3.7-6.5 cm behind the TCP and out beside the fingers, where it samples nothing
+    sampled = gripper_points()
+    assert (sampled >= lo - 1e-6).all() and (sampled <= hi + 1e-6).all()
+
+    def palm_front(p: np.ndarray) -> np.ndarray:
+        return p[(p[:, 2] > -0.065) & (p[:, 2] < -0.037) & (np.abs(p[:, 1]) > 0.07)]
+
+    assert len(palm_front(pts)) > 50 and len(palm_front(sampled)) == 0
+
+
+def test_the_collision_hand_check_drops_the_grasps_whose_real_gripper_nears_the_hand():
+    """``scene_grasps_clear_of_collision``: of the scene's candidates, exactly those whose collision-shape
+    gripper (and closing sweep) keeps the 6 mm from the hand; the scene's own set is left as it is."""
+    from genh2r_plugin.scenes.grasps import gripper_collision_points
+    from genh2r_plugin.scenes.hand import hand_distance, scene_grasps_clear_of_collision
+
+    spec = make_scene("t0_val", 0)
+    loose = scene_grasps(spec.object_id, spec.hand)
+    strict = scene_grasps_clear_of_collision(spec.object_id, spec.hand)
+    assert 0 < len(strict) < len(loose)
+    np.testing.assert_array_equal(scene_grasps(spec.object_id, spec.hand), loose)
+    T = spec.hand.T_obj_hand
+    gpts = np.concatenate([closing_region_points(), gripper_collision_points()])
+    world = np.einsum("nij,pj->npi", loose[:, :3, :3], gpts) + loose[:, None, :3, 3]
+    margin = hand_distance(spec.hand, (world - T[:3, 3]) @ T[:3, :3]).min(axis=1)
+    np.testing.assert_array_equal(strict, loose[margin > 0.006])
+
+
 def test_hand_distance_matches_the_hand_mesh_and_the_filter_uses_it():
     """The filter's analytic distance (box and capsules, as simulated) agrees with the hand's triangle
     mesh up to the mesh's polygonal capsules, and the filter keeps exactly the grasps it clears."""

@@ -625,3 +625,21 @@ def test_a_hand_margin_makes_the_insert_prefer_a_grasp_that_keeps_it():
     assert preferred > 0
     with pytest.raises(ValueError, match=r"hand_margin must be in \[0, 0.05\] metres"):
         PlannerConfig("landmark", hand_margin=-0.01)
+
+
+def test_the_collision_hand_check_narrows_the_candidates_and_keeps_them_where_none_would_be_left(monkeypatch):
+    """``hand_check="collision"``: the candidates (both half turns) are the scene's collision-clear grasps,
+    a subset of the default's; where no grasp is collision-clear they are the default's; a bad name fails."""
+    from genh2r_plugin.demos import planners
+    from genh2r_plugin.scenes import make_scene
+
+    spec = make_scene("t0_val", 0)
+    loose = planners.candidate_grasps(spec.object_id, spec.hand)
+    strict = planners.candidate_grasps(spec.object_id, spec.hand, "collision")
+    assert 0 < len(strict) < len(loose) and len(strict) % 2 == 0
+    assert all((loose == g).all(axis=(1, 2)).any() for g in strict)
+    assert len(planners.candidate_margins(spec.object_id, spec.hand, "collision")) == len(strict)
+    monkeypatch.setattr(planners, "scene_grasps_clear_of_collision", lambda *_: np.zeros((0, 4, 4)))
+    np.testing.assert_array_equal(planners.candidate_grasps(spec.object_id, spec.hand, "collision"), loose)
+    with pytest.raises(ValueError, match=r"unknown hand_check 'mesh'; allowed: \['points', 'collision'\]"):
+        PlannerConfig("landmark", hand_check="mesh")
