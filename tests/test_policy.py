@@ -950,10 +950,12 @@ def test_the_shield_roll_turns_the_fingers_away_from_the_hand_before_backing_awa
     torch.testing.assert_close(rolled[0, :3], forward[:3])  # the translation kept, the fingers turned
     assert abs(float(rolled[0, 5])) == pytest.approx(0.4)  # 0.2 rad does not clear the hand, 0.4 does
     torch.testing.assert_close(rolled[1], plain[1])  # no turn clears a hand on the axis: backed away
+    wide = hand_shield(delta, pc, clearance=0.015, back_away=0.03, roll=0.6, roll_clearance=0.05)
+    torch.testing.assert_close(wide, plain)  # no turn keeps 5 cm: backed away as without the roll
     from genh2r_plugin.policies.genh2r import modeling_genh2r
 
     passed = []  # select_action hands the config's roll to the shield
-    monkeypatch.setattr(modeling_genh2r, "hand_shield", lambda delta, *args: passed.append(args[-1]) or delta)
+    monkeypatch.setattr(modeling_genh2r, "hand_shield", lambda delta, *args: passed.append(args[4:]) or delta)
     frame = {
         "observation.pointcloud": pc[:1],
         "observation.state": _single_frame(_batch(b=1))["observation.state"],
@@ -963,11 +965,13 @@ def test_the_shield_roll_turns_the_fingers_away_from_the_hand_before_backing_awa
             use_flow=False, use_prediction=False, hand_shield_clearance=0.015, hand_shield_roll=roll
         )
         GenH2RPolicy(cfg).eval().select_action(frame)
-    assert passed == [0.0, 0.5]
+    assert passed == [(0.0, 0.0), (0.5, 0.0)]  # (roll, roll clearance)
     with pytest.raises(
         ValueError, match=r"hand_shield_roll must be in \[0, policy.max_delta_rot = 0.523599\]"
     ):
         _config(hand_shield_roll=0.6)
+    with pytest.raises(ValueError, match=r"hand_shield_roll_clearance must be in \[0, 0.1\] m"):
+        _config(hand_shield_roll_clearance=0.2)
 
 
 def test_centring_moves_the_sideways_step_toward_the_object_in_front_of_the_pads():

@@ -152,6 +152,8 @@ class GenH2RConfig(PreTrainedConfig):
     # by up to this many radians (``modeling_genh2r.roll_candidates``): the fingers another way round the
     # object instead of back along the same line
     hand_shield_roll: float = 0.0
+    # metres a turned step must keep from the hand points (0: ``hand_shield_clearance``)
+    hand_shield_roll_clearance: float = 0.0
     # Run time only (not the paper's; 0: off): before the grasp rule fires, where at least
     # ``MIN_CENTRE_POINTS`` object points lie in front of the pads (up to ``centre_object_ahead`` metres
     # beyond the closing region, within twice its half widths), the step's sideways translation (TCP x, y)
@@ -243,6 +245,11 @@ class GenH2RConfig(PreTrainedConfig):
             raise ValueError(
                 "policy.hand_shield_roll must be in [0, policy.max_delta_rot = "
                 f"{self.max_delta_rot:.6f}] rad (0: off), got {self.hand_shield_roll}"
+            )
+        if not 0 <= self.hand_shield_roll_clearance <= 0.1:
+            raise ValueError(
+                "policy.hand_shield_roll_clearance must be in [0, 0.1] m (0: the shield's clearance), "
+                f"got {self.hand_shield_roll_clearance}"
             )
         if not 0 < self.hand_shield_back_away <= self.max_delta_pos:
             raise ValueError(

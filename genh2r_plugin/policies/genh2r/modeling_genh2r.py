@@ -305,7 +305,13 @@ def nearest_point_distance(pc: Tensor, channel: int = OBJECT_CHANNEL) -> Tensor:
 
 
 def hand_shield(
-    delta: Tensor, pc: Tensor, clearance: float, back_away: float, slide: bool = False, roll: float = 0.0
+    delta: Tensor,
+    pc: Tensor,
+    clearance: float,
+    back_away: float,
+    slide: bool = False,
+    roll: float = 0.0,
+    roll_clearance: float = 0.0,
 ) -> Tensor:
     """(B, 6) egocentric steps and (B, N, 5) network-layout clouds in the TCP frame -> the steps, each one
     that would bring the gripper's body (``SHIELD_POINTS``) within ``clearance`` of the hand points its
@@ -316,7 +322,8 @@ def hand_shield(
     still comes within the clearance. With ``roll`` (radians) it first tries the step turned about the
     approach axis by up to that much (``roll_candidates``, the smallest turn first), which points the
     fingers another way around the object, as the experts' replan goes to another grasp: backing straight
-    off, the policy comes back along the same line (docs/results_dagger.md, section 28). The arm behind the
+    off, the policy comes back along the same line (docs/results_dagger.md, section 28); a turned step is
+    taken only where it keeps ``roll_clearance`` (0: ``clearance``) from the hand. The arm behind the
     gripper is not checked: no wrist frame shows it."""
     body = SHIELD_POINTS.to(delta.device, delta.dtype)
 
@@ -333,7 +340,8 @@ def hand_shield(
         away = body[nearest // now.shape[1]] - hand[nearest % now.shape[1]]
         away = away / away.norm().clamp_min(1e-9)
         if roll > 0:
-            clear = (c for c in roll_candidates(delta[i], roll) if nearest_hand(c, hand) >= clearance)
+            keep = max(clearance, roll_clearance)
+            clear = (c for c in roll_candidates(delta[i], roll) if nearest_hand(c, hand) >= keep)
             turned = next(clear, None)
             if turned is not None:
                 shielded[i] = turned
@@ -634,6 +642,7 @@ class GenH2RPolicy(PreTrainedPolicy):
                 cfg.hand_shield_back_away,
                 cfg.hand_shield_slide,
                 cfg.hand_shield_roll,
+                cfg.hand_shield_roll_clearance,
             )
         if cfg.still_region_z is not None:  # stopped with the object between the pads: close there too
             still = delta[:, :3].norm(dim=-1) < cfg.still_translation
