@@ -641,5 +641,42 @@ def test_the_collision_hand_check_narrows_the_candidates_and_keeps_them_where_no
     assert len(planners.candidate_margins(spec.object_id, spec.hand, "collision")) == len(strict)
     monkeypatch.setattr(planners, "scene_grasps_clear_of_collision", lambda *_: np.zeros((0, 4, 4)))
     np.testing.assert_array_equal(planners.candidate_grasps(spec.object_id, spec.hand, "collision"), loose)
-    with pytest.raises(ValueError, match=r"unknown hand_check 'mesh'; allowed: \['points', 'collision'\]"):
+    with pytest.raises(
+        ValueError, match=r"unknown hand_check 'mesh'; allowed: \['points', 'collision', 'insert'\]"
+    ):
         PlannerConfig("landmark", hand_check="mesh")
+
+
+def test_the_insert_hand_check_prefers_a_corridor_grasp_whose_real_gripper_keeps_clear():
+    """``hand_check="insert"``: the reach's candidates are the scene's, and of the grasps whose insertion
+    corridor holds the TCP the insert goes for one that is collision-clear where any is, else as without."""
+    from types import SimpleNamespace
+
+    from genh2r_plugin.demos import planners
+    from genh2r_plugin.scenes import make_scene
+
+    spec = make_scene("t0_val", 23)  # a scene whose version-7 expert touched the hand while inserting
+    in_object = planners.candidate_grasps(spec.object_id, spec.hand)
+    clear = planners.collision_clear_candidates(spec.object_id, spec.hand)
+    strict = planners.candidate_grasps(spec.object_id, spec.hand, "collision")
+    assert len(strict) == clear.sum() and all((in_object[clear] == g).all(axis=(1, 2)).any() for g in strict)
+    assert clear.any() and not clear.all()
+
+    def around(check: str, tcp: np.ndarray):
+        planner = SimpleNamespace(
+            env=SimpleNamespace(scene_specs=[spec]), cfg=PlannerConfig("landmark", hand_check=check)
+        )
+        return HandoverPlanner._grasp_around(planner, tcp, np.eye(4))
+
+    def is_clear(grasp: np.ndarray) -> bool:
+        return bool(clear[np.flatnonzero((in_object == grasp).all(axis=(1, 2)))[0]])
+
+    preferred = 0
+    for k in np.flatnonzero(~clear):  # the TCP 5 cm behind a grasp that is not collision-clear
+        tcp = in_object[k] @ make_pose(translation=[0.0, 0.0, -0.05])
+        plain, kept = around("points", tcp), around("insert", tcp)
+        if is_clear(kept[0]):
+            preferred += not is_clear(plain[0])
+        else:  # no corridor grasp in reach is collision-clear: as without the check
+            np.testing.assert_array_equal(kept[0], plain[0])
+    assert preferred > 0

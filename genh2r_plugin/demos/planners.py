@@ -37,7 +37,14 @@ import numpy as np
 from ..constants import CONTROL_DT
 from ..geometry import axis_angle_to_matrix, bounded_action, make_pose
 from ..post_grasp import GRIPPER_CLOSE, PostGrasp
-from ..scenes.hand import hand_margins, hand_mesh, scene_grasps, scene_grasps_clear_of_collision
+from ..scenes.grasps import gripper_collision_points
+from ..scenes.hand import (
+    HAND_CLEARANCE,
+    hand_margins,
+    hand_mesh,
+    scene_grasps,
+    scene_grasps_clear_of_collision,
+)
 from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
 from ..sim.agent import READY_QPOS
@@ -55,7 +62,7 @@ SWITCH_CAUSES = ("stage", "off_side", "standoff_ik", "grasp_ik", "hand", "scores
 # grasp is reachable the label steps toward the ready pose instead of standing still.
 LABEL_VERSION = 2
 ENDPOINTS = ("forecast", "true", "none")
-HAND_CHECKS = ("points", "collision")  # PlannerConfig.hand_check
+HAND_CHECKS = ("points", "collision", "insert")  # PlannerConfig.hand_check
 # how the state-based label reaches for the grasp's stand-off: a step along the optimised joint path
 # (``label_lead``), or a straight, bounded step in the TCP's space (a function of where the grasp lies from
 # the gripper, which the wrist cloud shows; the path also depends on the arm's joints, which it does not),
@@ -175,7 +182,8 @@ class PlannerConfig:
     # which gripper the candidates keep 6 mm from the hand with (HAND_CHECKS): "points", the scene's own
     # check (``scenes.grasps.gripper_points``, which leaves out the palm's front and parts of the fingers);
     # "collision", also the gripper's collision shapes as the simulator builds them, where any candidate
-    # keeps it (``scenes.hand.scene_grasps_clear_of_collision``)
+    # keeps it (``scenes.hand.scene_grasps_clear_of_collision``); "insert", the reach as "points" and the
+    # insert preferring, of the grasps whose corridor holds the TCP, one whose collision shapes keep it
     hand_check: str = "points"
     # where no grasp is reachable and hand-clear for the planned pose, try as the label does: seeded also
     # from the ready pose, then the object's pose now, then a quarter of the joint-limit margin (on t0_val
@@ -274,6 +282,14 @@ def candidate_grasps(object_id: int, hand_grasp, hand_check: str = "points") -> 
 def candidate_margins(object_id: int, hand_grasp, hand_check: str = "points") -> np.ndarray:
     """(2N,) metres each of ``candidate_grasps`` keeps from the hand (``scenes.hand.hand_margins``)."""
     return hand_margins(candidate_grasps(object_id, hand_grasp, hand_check), hand_grasp)
+
+
+@functools.lru_cache(maxsize=64)
+def collision_clear_candidates(object_id: int, hand_grasp) -> np.ndarray:
+    """(2N,) whether each of ``candidate_grasps`` (the scene's) keeps the scene's 6 mm from the hand with
+    the gripper's collision shapes too (``scenes.grasps.gripper_collision_points``)."""
+    grasps = candidate_grasps(object_id, hand_grasp)
+    return hand_margins(grasps, hand_grasp, gripper_collision_points()) > HAND_CLEARANCE
 
 
 # metres: the largest ``PlannerConfig.hand_margin`` (at 25 mm no candidate keeps it in 59 of t0_val's first
@@ -793,6 +809,9 @@ class HandoverPlanner:
         ok = in_insert_corridor(rel, self.cfg.standoff, self.cfg.insert_corridor)
         if not ok.any():
             return None
+        if self.cfg.hand_check == "insert":  # a corridor whose gripper's collision shapes keep clear first
+            clear = ok & collision_clear_candidates(spec.object_id, spec.hand)
+            ok = clear if clear.any() else ok
         if self.cfg.hand_margin > 0:  # a corridor whose grasp keeps the margin first, where one holds the TCP
             clear = ok & (
                 candidate_margins(spec.object_id, spec.hand, self.cfg.hand_check) >= self.cfg.hand_margin

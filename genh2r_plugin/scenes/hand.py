@@ -310,8 +310,11 @@ def object_hand_grasp(object_id: int, grasp_index: int) -> HandGrasp:
     return grasp
 
 
+HAND_CLEARANCE = 0.006  # metres every scene's candidate grasp keeps from the person's hand
+
+
 def filter_against_hand(
-    grasps: np.ndarray, hand_grasp, clearance: float = 0.006, gripper: np.ndarray | None = None
+    grasps: np.ndarray, hand_grasp, clearance: float = HAND_CLEARANCE, gripper: np.ndarray | None = None
 ) -> np.ndarray:
     """Grasps whose open gripper (``gripper``, TCP-frame points; default ``gripper_points``, what the
     scenes and the hand's solver use), and the region its fingers sweep when closing, keep ``clearance``
@@ -334,18 +337,22 @@ def filter_against_hand(
     return grasps[alive]
 
 
-def hand_margins(grasps: np.ndarray, hand_grasp) -> np.ndarray:
-    """(N,) metres each grasp's open gripper and the region its fingers sweep when closing keep from the
-    person's hand (grasps and hand in the object frame): what ``filter_against_hand`` tests, measured
-    whole, so ``filter_against_hand(g, h, c)`` is ``g[hand_margins(g, h) > c]``."""
+def hand_margins(grasps: np.ndarray, hand_grasp, gripper: np.ndarray | None = None) -> np.ndarray:
+    """(N,) metres each grasp's open gripper (``gripper``, as in ``filter_against_hand``) and the region its
+    fingers sweep when closing keep from the person's hand (grasps and hand in the object frame): what
+    ``filter_against_hand`` tests, measured whole, so ``filter_against_hand(g, h, c, p)`` is
+    ``g[hand_margins(g, h, p) > c]``."""
     if len(grasps) == 0:
         return np.zeros(0)
     T = hand_grasp.T_obj_hand
-    gpts = np.concatenate([closing_region_points(), gripper_points()])
-    world = np.einsum("nij,pj->npi", grasps[:, :3, :3], gpts) + grasps[:, None, :3, 3]
-    local = (world - T[:3, 3]) @ T[:3, :3]
-    d = hand_distance(hand_grasp, local.reshape(-1, 3), hand_primitives(hand_grasp))
-    return d.reshape(len(grasps), -1).min(axis=1)
+    gpts = np.concatenate([closing_region_points(), gripper_points() if gripper is None else gripper])
+    prims, margins = hand_primitives(hand_grasp), []
+    for chunk in np.array_split(grasps, max(1, len(grasps) * len(gpts) // 200_000)):  # bounded memory
+        world = np.einsum("nij,pj->npi", chunk[:, :3, :3], gpts) + chunk[:, None, :3, 3]
+        local = (world - T[:3, 3]) @ T[:3, :3]
+        d = hand_distance(hand_grasp, local.reshape(-1, 3), prims)
+        margins.append(d.reshape(len(chunk), -1).min(axis=1))
+    return np.concatenate(margins)
 
 
 @functools.lru_cache(maxsize=1024)
