@@ -34,7 +34,14 @@ def test_the_shipped_checkpoint_is_a_small_pretrained_folder_with_its_card():
     from genh2r_plugin.policies.genh2r.configuration_genh2r import GenH2RConfig
 
     default = GenH2RConfig()
-    for name in ("hand_shield_clearance", "centre_object_gain", "centre_hand_clearance", "near_object_step"):
+    run_time_layers = (
+        "hand_shield_clearance",
+        "hand_shield_roll",
+        "centre_object_gain",
+        "centre_hand_clearance",
+        "near_object_step",
+    )
+    for name in run_time_layers:
         if getattr(policy.config, name) != getattr(default, name):
             assert f"--policy.{name}=0" in card, f"the card does not say how to turn {name} off"
 
