@@ -640,6 +640,7 @@ def test_the_collision_hand_check_narrows_the_candidates_and_keeps_them_where_no
     assert all((loose == g).all(axis=(1, 2)).any() for g in strict)
     assert len(planners.candidate_margins(spec.object_id, spec.hand, "collision")) == len(strict)
     monkeypatch.setattr(planners, "scene_grasps_clear_of_collision", lambda *_: np.zeros((0, 4, 4)))
+    planners._checked_scene_grasps.cache_clear()
     np.testing.assert_array_equal(planners.candidate_grasps(spec.object_id, spec.hand, "collision"), loose)
     with pytest.raises(
         ValueError, match=r"unknown hand_check 'mesh'; allowed: \['points', 'collision', 'insert'\]"

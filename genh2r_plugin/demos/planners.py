@@ -37,7 +37,7 @@ import numpy as np
 from ..constants import CONTROL_DT
 from ..geometry import axis_angle_to_matrix, bounded_action, make_pose
 from ..post_grasp import GRIPPER_CLOSE, PostGrasp
-from ..scenes.grasps import gripper_collision_points
+from ..scenes.grasps import gripper_collision_points, outside_object
 from ..scenes.hand import (
     HAND_CLEARANCE,
     hand_margins,
@@ -185,6 +185,9 @@ class PlannerConfig:
     # keeps it (``scenes.hand.scene_grasps_clear_of_collision``); "insert", the reach as "points" and the
     # insert preferring, of the grasps whose corridor holds the TCP, one whose collision shapes keep it
     hand_check: str = "points"
+    # the candidates whose gripper's collision shapes stay out of the object, where any does: the sampler
+    # checks the gripper's points from 6.5 cm behind the TCP, the palm's front lies 3.7 cm behind it
+    object_check: bool = False
     # where no grasp is reachable and hand-clear for the planned pose, try as the label does: seeded also
     # from the ready pose, then the object's pose now, then a quarter of the joint-limit margin (on t0_val
     # 0-23: S 12 -> 18 of 24, hand contact 8 -> 2; scripts/expert_variants.py)
@@ -266,29 +269,42 @@ def goal_step(tcp: np.ndarray, grasp: np.ndarray, cfg: PlannerConfig) -> np.ndar
     return reach_step(tcp, standoff_pose(grasp, cfg.standoff), cfg)
 
 
-def candidate_grasps(object_id: int, hand_grasp, hand_check: str = "points") -> np.ndarray:
+def candidate_grasps(
+    object_id: int, hand_grasp, hand_check: str = "points", object_check: bool = False
+) -> np.ndarray:
     """(2N, 4, 4) the scene's hand-clear robot grasps in the object frame, each also turned half about its
     approach axis (the same grasp for a parallel gripper); empty where the scene has none. ``hand_check``
-    (HAND_CHECKS) "collision" keeps only those whose gripper's collision shapes keep the 6 mm too, where
-    any does."""
+    (HAND_CHECKS) "collision" keeps only those whose gripper's collision shapes keep the 6 mm too, and
+    ``object_check`` only those whose collision shapes stay out of the object, each where any is left."""
+    grasps = _checked_scene_grasps(object_id, hand_grasp, hand_check, object_check)
+    return np.concatenate([grasps, grasps @ GRIPPER_HALF_TURN]) if len(grasps) else grasps
+
+
+@functools.lru_cache(maxsize=256)
+def _checked_scene_grasps(object_id: int, hand_grasp, hand_check: str, object_check: bool) -> np.ndarray:
     grasps = scene_grasps(object_id, hand_grasp)
     if hand_check == "collision":
         strict = scene_grasps_clear_of_collision(object_id, hand_grasp)
         grasps = strict if len(strict) else grasps
-    return np.concatenate([grasps, grasps @ GRIPPER_HALF_TURN]) if len(grasps) else grasps
+    if object_check and len(grasps):
+        outside = outside_object(object_id, grasps)
+        grasps = grasps[outside] if outside.any() else grasps
+    return grasps
 
 
 @functools.lru_cache(maxsize=64)
-def candidate_margins(object_id: int, hand_grasp, hand_check: str = "points") -> np.ndarray:
+def candidate_margins(
+    object_id: int, hand_grasp, hand_check: str = "points", object_check: bool = False
+) -> np.ndarray:
     """(2N,) metres each of ``candidate_grasps`` keeps from the hand (``scenes.hand.hand_margins``)."""
-    return hand_margins(candidate_grasps(object_id, hand_grasp, hand_check), hand_grasp)
+    return hand_margins(candidate_grasps(object_id, hand_grasp, hand_check, object_check), hand_grasp)
 
 
 @functools.lru_cache(maxsize=64)
-def collision_clear_candidates(object_id: int, hand_grasp) -> np.ndarray:
-    """(2N,) whether each of ``candidate_grasps`` (the scene's) keeps the scene's 6 mm from the hand with
-    the gripper's collision shapes too (``scenes.grasps.gripper_collision_points``)."""
-    grasps = candidate_grasps(object_id, hand_grasp)
+def collision_clear_candidates(object_id: int, hand_grasp, object_check: bool = False) -> np.ndarray:
+    """(2N,) whether each of ``candidate_grasps`` (the scene's, ``object_check`` as given) keeps the scene's
+    6 mm from the hand with the gripper's collision shapes too (``gripper_collision_points``)."""
+    grasps = candidate_grasps(object_id, hand_grasp, "points", object_check)
     return hand_margins(grasps, hand_grasp, gripper_collision_points()) > HAND_CLEARANCE
 
 
@@ -340,13 +356,14 @@ def ranked_candidates(
     side_weight: float,
     away_weight: float = 0.0,
     hand_check: str = "points",
+    object_check: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """((N, 4, 4) world poses, (N,) distances) of the scene's candidate grasps for the object at
     ``obj_pose`` that approach from the robot's side (the cosine between the approach axis and the
     direction from the robot's base above ``side_min``), each at ``grasp_distances`` from the TCP plus
     ``side_weight`` metres per unit of (1 - that cosine) and ``away_weight`` metres per unit of (1 - the
     cosine between the approach axis and the direction from the object to the person's palm)."""
-    in_object = candidate_grasps(object_id, hand_grasp, hand_check)
+    in_object = candidate_grasps(object_id, hand_grasp, hand_check, object_check)
     if len(in_object) == 0:
         return np.zeros((0, 4, 4)), np.zeros(0)
     world = obj_pose @ in_object
@@ -416,6 +433,7 @@ def select_grasp(
     side_weight: float = 0.0,
     away_weight: float = 0.0,
     hand_check: str = "points",
+    object_check: bool = False,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """(grasp pose, IK solution) of the nearest reachable candidate grasp for the object at ``obj_pose``.
 
@@ -440,6 +458,7 @@ def select_grasp(
         side_weight=side_weight,
         away_weight=away_weight,
         hand_check=hand_check,
+        object_check=object_check,
     )
     if len(world) == 0:
         return None
@@ -620,6 +639,7 @@ class HandoverPlanner:
             side_weight=self.cfg.side_weight,
             away_weight=self.cfg.away_weight,
             hand_check=self.cfg.hand_check,
+            object_check=self.cfg.object_check,
         )
 
     def _fallback_choice(self, q_now: np.ndarray, tcp: np.ndarray) -> GraspPick | None:
@@ -801,7 +821,8 @@ class HandoverPlanner:
         """(grasp in the object frame, whether the TCP is at it) of the candidate grasp whose insertion
         corridor holds the TCP now, the deepest in if several; None when the TCP is in none."""
         spec = self.env.scene_specs[0]
-        in_object = candidate_grasps(spec.object_id, spec.hand, self.cfg.hand_check)
+        checks = (self.cfg.hand_check, self.cfg.object_check)
+        in_object = candidate_grasps(spec.object_id, spec.hand, *checks)
         if len(in_object) == 0:
             return None
         rel = np.linalg.inv(obj_pose @ in_object) @ tcp  # the TCP in each grasp's frame
@@ -810,12 +831,10 @@ class HandoverPlanner:
         if not ok.any():
             return None
         if self.cfg.hand_check == "insert":  # a corridor whose gripper's collision shapes keep clear first
-            clear = ok & collision_clear_candidates(spec.object_id, spec.hand)
+            clear = ok & collision_clear_candidates(spec.object_id, spec.hand, self.cfg.object_check)
             ok = clear if clear.any() else ok
         if self.cfg.hand_margin > 0:  # a corridor whose grasp keeps the margin first, where one holds the TCP
-            clear = ok & (
-                candidate_margins(spec.object_id, spec.hand, self.cfg.hand_check) >= self.cfg.hand_margin
-            )
+            clear = ok & (candidate_margins(spec.object_id, spec.hand, *checks) >= self.cfg.hand_margin)
             ok = clear if clear.any() else ok
         k = np.flatnonzero(ok)[np.argmax(depth[ok])]
         at_grasp = float(np.linalg.norm(rel[k, :3, 3])) < AT_GRASP

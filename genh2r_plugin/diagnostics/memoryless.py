@@ -226,6 +226,13 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         "its collision shapes (PlannerConfig.hand_check)",
     )
     ap.add_argument(
+        "--object-check",
+        action=argparse.BooleanOptionalAction,
+        default=PlannerConfig.object_check,
+        help="only candidates whose gripper's collision shapes stay out of the object, where any does "
+        "(PlannerConfig.object_check)",
+    )
+    ap.add_argument(
         "--grasp-choice",
         default=DEFAULT_GRASP_CHOICE,
         choices=list(GRASP_CHOICES),
@@ -280,6 +287,7 @@ def planner_config(a: argparse.Namespace) -> PlannerConfig:
         carry_guard=a.carry_guard,
         hand_margin=a.hand_margin,
         hand_check=a.hand_check,
+        object_check=a.object_check,
         **grasp_rule(a),
     )
 
@@ -332,6 +340,7 @@ def run(a: argparse.Namespace) -> dict:
         "carry_guard": a.carry_guard,
         "hand_margin": a.hand_margin,
         "hand_check": a.hand_check,
+        "object_check": a.object_check,
         "grasp_choice": a.grasp_choice,
         **grasp_rule(a),
         "metrics": metrics.to_dict(),

@@ -108,6 +108,18 @@ def gripper_collision_points(opening: float = MAX_OPENING) -> np.ndarray:
     return np.concatenate([palm, left, right])
 
 
+def outside_object(object_id: int, grasps: np.ndarray) -> np.ndarray:
+    """(N,) whether each grasp's gripper, as the simulator collides with it (``gripper_collision_points``),
+    stays outside the object: the sampler's own check (``gripper_points``) starts 6.5 cm behind the TCP, so
+    about half its grasps put the palm's front up to 2 cm inside the object (docs/experts.md)."""
+    from .objects.library import object_mesh
+
+    pts = gripper_collision_points()
+    world = np.einsum("nij,pj->npi", grasps[:, :3, :3], pts) + grasps[:, None, :3, 3]
+    inside = SignedDistance(object_mesh(object_id))(world.reshape(-1, 3)).reshape(len(grasps), -1)
+    return inside.min(axis=1) > 0
+
+
 def _frames(
     centers: np.ndarray, axes: np.ndarray, angles: np.ndarray, inward: np.ndarray | None = None
 ) -> np.ndarray:
