@@ -681,3 +681,21 @@ def test_the_insert_hand_check_prefers_a_corridor_grasp_whose_real_gripper_keeps
         else:  # no corridor grasp in reach is collision-clear: as without the check
             np.testing.assert_array_equal(kept[0], plain[0])
     assert preferred > 0
+
+
+def test_the_object_check_keeps_the_candidates_whose_real_gripper_stays_out_of_the_object():
+    """``object_check``: the candidates are those of the scene's whose gripper collision shapes stay out of
+    the object (``outside_object``), a subset; the sampler's own point check lets the palm's front in."""
+    from genh2r_plugin.demos import planners
+    from genh2r_plugin.scenes import make_scene
+    from genh2r_plugin.scenes.grasps import outside_object
+
+    spec = make_scene("t0_val", 2)
+    loose = planners.candidate_grasps(spec.object_id, spec.hand)
+    kept = planners.candidate_grasps(spec.object_id, spec.hand, "points", True)
+    outside = outside_object(spec.object_id, loose)
+    assert 0 < len(kept) < len(loose) and outside.sum() == len(kept)
+    np.testing.assert_array_equal(
+        kept[: len(kept) // 2], loose[: len(loose) // 2][outside[: len(loose) // 2]]
+    )
+    assert PlannerConfig("landmark").object_check is False
