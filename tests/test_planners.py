@@ -580,11 +580,25 @@ def test_away_from_hand_is_the_cosine_to_the_palm_direction_in_the_world():
     np.testing.assert_allclose(away_from_hand(grasps, obj, hand), [1.0, -1.0, 0.0], atol=1e-12)
 
 
+def _grasp_around(spec, tcp: np.ndarray, **fields):
+    """``HandoverPlanner._grasp_around`` of a landmark expert with ``fields`` in scene ``spec``, the object at
+    the origin, without an env."""
+    from types import SimpleNamespace
+
+    planner = SimpleNamespace(
+        env=SimpleNamespace(scene_specs=[spec]), cfg=PlannerConfig("landmark", **fields)
+    )
+    return HandoverPlanner._grasp_around(planner, tcp, np.eye(4))
+
+
+def _index_of(grasps: np.ndarray, grasp: np.ndarray) -> int:
+    return int(np.flatnonzero((grasps == grasp).all(axis=(1, 2)))[0])
+
+
 def test_a_hand_margin_makes_the_insert_prefer_a_grasp_that_keeps_it():
     """``hand_margin``: of the grasps whose insertion corridor holds the TCP, the insert goes for one whose
     gripper keeps the margin from the hand where any does, else as without it; the margins are what the
     scene's hand filter tests (its 6 mm cut, reproduced)."""
-    from types import SimpleNamespace
 
     from genh2r_plugin.demos.planners import candidate_grasps, candidate_margins
     from genh2r_plugin.scenes import make_scene
@@ -605,13 +619,10 @@ def test_a_hand_margin_makes_the_insert_prefer_a_grasp_that_keeps_it():
     assert len(short) and (margins >= 0.012).any()
 
     def around(margin: float, tcp: np.ndarray):
-        planner = SimpleNamespace(
-            env=SimpleNamespace(scene_specs=[spec]), cfg=PlannerConfig("landmark", hand_margin=margin)
-        )
-        return HandoverPlanner._grasp_around(planner, tcp, np.eye(4))
+        return _grasp_around(spec, tcp, hand_margin=margin)
 
     def margin_of(grasp: np.ndarray) -> float:
-        return float(margins[np.flatnonzero((in_object == grasp).all(axis=(1, 2)))[0]])
+        return float(margins[_index_of(in_object, grasp)])
 
     preferred = 0
     for k in short:  # the TCP 5 cm behind a grasp short of the margin, on its approach axis
@@ -651,7 +662,6 @@ def test_the_collision_hand_check_narrows_the_candidates_and_keeps_them_where_no
 def test_the_insert_hand_check_prefers_a_corridor_grasp_whose_real_gripper_keeps_clear():
     """``hand_check="insert"``: the reach's candidates are the scene's, and of the grasps whose insertion
     corridor holds the TCP the insert goes for one that is collision-clear where any is, else as without."""
-    from types import SimpleNamespace
 
     from genh2r_plugin.demos import planners
     from genh2r_plugin.scenes import make_scene
@@ -664,13 +674,10 @@ def test_the_insert_hand_check_prefers_a_corridor_grasp_whose_real_gripper_keeps
     assert clear.any() and not clear.all()
 
     def around(check: str, tcp: np.ndarray):
-        planner = SimpleNamespace(
-            env=SimpleNamespace(scene_specs=[spec]), cfg=PlannerConfig("landmark", hand_check=check)
-        )
-        return HandoverPlanner._grasp_around(planner, tcp, np.eye(4))
+        return _grasp_around(spec, tcp, hand_check=check)
 
     def is_clear(grasp: np.ndarray) -> bool:
-        return bool(clear[np.flatnonzero((in_object == grasp).all(axis=(1, 2)))[0]])
+        return bool(clear[_index_of(in_object, grasp)])
 
     preferred = 0
     for k in np.flatnonzero(~clear):  # the TCP 5 cm behind a grasp that is not collision-clear
