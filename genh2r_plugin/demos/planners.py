@@ -282,6 +282,7 @@ def candidate_grasps(
 
 @functools.lru_cache(maxsize=256)
 def _checked_scene_grasps(object_id: int, hand_grasp, hand_check: str, object_check: bool) -> np.ndarray:
+    """The scene's grasps after the optional checks, once per scene: the expert asks for them every step."""
     grasps = scene_grasps(object_id, hand_grasp)
     if hand_check == "collision":
         strict = scene_grasps_clear_of_collision(object_id, hand_grasp)
