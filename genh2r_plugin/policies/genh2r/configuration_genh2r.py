@@ -148,9 +148,10 @@ class GenH2RConfig(PreTrainedConfig):
     # the shielded step first only loses its translation toward the hand (it slides past it), backing away
     # where that still comes within the clearance
     hand_shield_slide: bool = False
-    # run time only (0: off): before backing away, the shield tries the step turned about the approach axis
-    # by up to this many radians (``modeling_genh2r.roll_candidates``): the fingers another way round the
-    # object instead of back along the same line
+    # Run time only (not the paper's; 0: off): before backing away, the shield tries the step turned about the
+    # approach axis by up to this many radians (``modeling_genh2r.roll_candidates``): the fingers another way
+    # round the object instead of back along the same line (the shipped checkpoint: 30°, keeping 2.5 cm;
+    # docs/results_dagger.md, section 29)
     hand_shield_roll: float = 0.0
     # metres a turned step must keep from the hand points (0: ``hand_shield_clearance``)
     hand_shield_roll_clearance: float = 0.0

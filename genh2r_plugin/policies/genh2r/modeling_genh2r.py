@@ -323,7 +323,8 @@ def hand_shield(
     approach axis by up to that much (``roll_candidates``, the smallest turn first), which points the
     fingers another way around the object, as the experts' replan goes to another grasp: backing straight
     off, the policy comes back along the same line (docs/results_dagger.md, section 28); a turned step is
-    taken only where it keeps ``roll_clearance`` (0: ``clearance``) from the hand. The arm behind the
+    taken only where it keeps ``roll_clearance`` (0: ``clearance``) from the hand (at the shield's 1.5 cm a
+    turned finger meets the side of the hand the frame does not show: section 29). The arm behind the
     gripper is not checked: no wrist frame shows it."""
     body = SHIELD_POINTS.to(delta.device, delta.dtype)
 
