@@ -336,10 +336,6 @@ def hand_shield(
         hand = pc[i, pc[i, :, HAND_CHANNEL] > 0, :3].to(delta.dtype)
         if len(hand) < MIN_HAND_POINTS or nearest_hand(delta[i], hand) >= clearance:
             continue
-        now = torch.cdist(body, hand)
-        nearest = int(now.argmin())
-        away = body[nearest // now.shape[1]] - hand[nearest % now.shape[1]]
-        away = away / away.norm().clamp_min(1e-9)
         if roll > 0:
             keep = max(clearance, roll_clearance)
             clear = (c for c in roll_candidates(delta[i], roll) if nearest_hand(c, hand) >= keep)
@@ -347,6 +343,10 @@ def hand_shield(
             if turned is not None:
                 shielded[i] = turned
                 continue
+        now = torch.cdist(body, hand)  # the way away from the hand: only a slide or a back-away needs it
+        nearest = int(now.argmin())
+        away = body[nearest // now.shape[1]] - hand[nearest % now.shape[1]]
+        away = away / away.norm().clamp_min(1e-9)
         if slide:
             slid = delta[i].clone()
             slid[:3] -= torch.clamp(slid[:3] @ away, max=0.0) * away
