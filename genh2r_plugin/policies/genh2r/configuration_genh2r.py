@@ -18,6 +18,7 @@ HYPOTHESIS_CHOICES = ("score", "nearest_last")
 # what the goal head learns (``goal_target``): the grasp where the label aims ("aim": on the landmark's
 # forecast object pose while reaching) or that grasp on the object where the frame shows it ("now")
 GOAL_TARGETS = ("aim", "now")
+PAD_DEPTH = 0.045  # metres: the Panda's finger pads along the approach axis, behind the fingertips (the TCP)
 
 
 @PreTrainedConfig.register_subclass("genh2r")
@@ -170,6 +171,12 @@ class GenH2RConfig(PreTrainedConfig):
     # translation is cut to at most this many metres (the turn kept), so the pads reach the object slowly
     # enough for the grasp rule to close before a pad brushing it makes the person let go
     near_object_step: float = 0.0
+    # Run time only (not the paper's; 0: off): where the grasp rule fires with the object points between the
+    # pads a median d behind the fingertips, d under this many metres, the first close step also moves the
+    # TCP ``close_push_depth - d`` forward along the approach axis (at most ``close_push_depth``; shorter where
+    # the gripper would come within the shield's clearance of the hand points seen): a close at the
+    # fingertips (6-9 mm in) is the drop after the close, a close 5-19 mm in holds (section 28)
+    close_push_depth: float = 0.0
     close_steps: int = 4
     retreat_steps: int = 3
     carry_step: float = 0.03
@@ -236,6 +243,11 @@ class GenH2RConfig(PreTrainedConfig):
             raise ValueError(
                 f"policy.near_object_step must be in [0, {self.max_delta_pos}] m (0: off), "
                 f"got {self.near_object_step}"
+            )
+        if not 0 <= self.close_push_depth <= PAD_DEPTH:
+            raise ValueError(
+                f"policy.close_push_depth must be in [0, {PAD_DEPTH}] m (0: off; the pads are "
+                f"{PAD_DEPTH} m deep), got {self.close_push_depth}"
             )
         if not 0 <= self.centre_hand_clearance <= 0.1:
             raise ValueError(

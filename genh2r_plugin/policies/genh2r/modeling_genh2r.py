@@ -47,7 +47,7 @@ from ...motion import (
 )
 from ...observation import ENV_OBJECT_POSE, JOINT_DIM, STATE_TCP_POSE, STATE_TCP_XYZ
 from ...post_grasp import GRIPPER_OPEN, PostGrasp
-from .configuration_genh2r import GenH2RConfig
+from .configuration_genh2r import PAD_DEPTH, GenH2RConfig
 from .cpu_memory import keep_freed_memory
 from .pointnet2 import XYZ_UNIT, PointNet2Encoder
 from .processor_genh2r import training_targets_are_kept
@@ -412,6 +412,32 @@ def centre_on_object(delta: Tensor, pc: Tensor, cfg: GenH2RConfig) -> Tensor:
     return torch.where(count >= MIN_CENTRE_POINTS, torch.cat([centred, delta[:, 3:]], -1), delta)
 
 
+def close_push(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
+    """(B, N, 5) network-layout clouds in the TCP frame at the close -> (B) metres the first close step moves
+    forward along the approach axis: ``cfg.close_push_depth`` less the median depth behind the fingertips of
+    the object points between the pads (from the pads' near end, ``PAD_DEPTH``, to the grasp rule's far end;
+    at least ``MIN_CENTRE_POINTS``, else 0), at most ``close_push_depth``; halved, then 0, where the pushed
+    gripper (``SHIELD_POINTS``) would come within ``cfg.hand_shield_clearance`` of the hand points seen."""
+    far = max(cfg.closing_region_z[1], cfg.still_region_z[1] if cfg.still_region_z else -1.0)
+    between = object_points_in_box(pc, -PAD_DEPTH, far, cfg.closing_region_half_x, cfg.closing_region_half_y)
+    body = SHIELD_POINTS.to(pc.device, pc.dtype)
+    push = torch.zeros(len(pc), dtype=pc.dtype, device=pc.device)
+    for i in range(len(pc)):
+        z = pc[i, between[i], 2]
+        if len(z) < MIN_CENTRE_POINTS:
+            continue
+        want = float((cfg.close_push_depth + z.median()).clamp(0.0, cfg.close_push_depth))
+        hand = pc[i, pc[i, :, HAND_CHANNEL] > 0, :3]
+        for length in (want, want / 2, 0.0):
+            if cfg.hand_shield_clearance <= 0 or len(hand) < MIN_HAND_POINTS or length == 0.0:
+                break
+            pushed = body + body.new_tensor([0.0, 0.0, length])
+            if torch.cdist(pushed, hand).min() >= cfg.hand_shield_clearance:
+                break
+        push[i] = length
+    return push
+
+
 def near_hand(pc: Tensor, distance: float) -> Tensor:
     """(B, N, 5) network-layout clouds -> (B, N) whether each point lies within ``distance`` of a hand point
     of its frame (none does in a frame with fewer than ``MIN_HAND_POINTS``)."""
@@ -609,6 +635,7 @@ class GenH2RPolicy(PreTrainedPolicy):
         b = len(pc)
         if self._grasp_step is None or len(self._grasp_step) != b:
             self._grasp_step = np.full(b, -1)
+            self._close_push = np.zeros(b)  # metres the first close step moves in (``close_push_depth``)
             self._hand_seen = [None] * b
         self._remember_hand(pc, tcp)
         in_region = closing_region_count(pc, cfg) >= cfg.grasp_min_points
@@ -648,11 +675,16 @@ class GenH2RPolicy(PreTrainedPolicy):
         if cfg.still_region_z is not None:  # stopped with the object between the pads: close there too
             still = delta[:, :3].norm(dim=-1) < cfg.still_translation
             in_region |= still & (closing_region_count(pc, cfg, cfg.still_region_z) >= cfg.grasp_min_points)
-        self._grasp_step[(self._grasp_step < 0) & in_region.cpu().numpy()] = 0
+        fires = (self._grasp_step < 0) & in_region.cpu().numpy()
+        if cfg.close_push_depth > 0 and fires.any():
+            self._close_push[fires] = close_push(pc[torch.from_numpy(fires).to(pc.device)], cfg).cpu().numpy()
+        self._grasp_step[fires] = 0
         action = torch.cat([delta, torch.full_like(delta[:, :1], GRIPPER_OPEN)], -1)
         tcp_np = tcp.cpu().numpy().astype(np.float64)
         for i in np.flatnonzero(self._grasp_step >= 0):  # the grasp rule: close, retreat, carry (open loop)
             step = self.post_grasp.action(tcp_np[i], int(self._grasp_step[i]), self._hand_seen[i])
+            if self._grasp_step[i] == 0:  # the close: in to the pads' depth first (``close_push_depth``)
+                step[2] += self._close_push[i]
             action[i] = torch.from_numpy(step)
             self._grasp_step[i] += 1
         return action
