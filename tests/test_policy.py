@@ -1061,3 +1061,39 @@ def test_the_slow_approach_cuts_the_step_where_the_object_lies_in_front_of_the_p
     torch.testing.assert_close(actions[0.002][3:], actions[0.0][3:])
     with pytest.raises(ValueError, match=r"near_object_step must be in \[0, 0.06\]"):
         _config(near_object_step=0.1)
+
+
+def test_the_close_push_moves_the_first_close_step_in_to_the_depth_asked():
+    """close_push: the object points between the pads 6 mm behind the fingertips and a depth of 15 mm asked
+    -> 9 mm forward along the approach axis; halved where the pushed fingertip would come within the
+    shield's clearance of the hand, none with too few object points; select_action adds it to the first
+    close step only (the gripper closing), and only when it is switched on."""
+    from genh2r_plugin.policies.genh2r.modeling_genh2r import MIN_CENTRE_POINTS, MIN_HAND_POINTS, close_push
+
+    n = MIN_CENTRE_POINTS
+    pc = torch.zeros(3, 64, 5)
+    pc[..., 2], pc[..., 3] = 0.5, 1  # far object points: outside the pads
+    between = torch.zeros(n, 3)
+    between[:, 1], between[:, 2] = torch.linspace(-0.02, 0.02, n), -0.006
+    pc[:, :n, :3] = between
+    pc[2, 1:n, 2] = 0.5  # one point between the pads: too few
+    hand = slice(n, n + MIN_HAND_POINTS)  # env 1: a hand 2 cm ahead of the +y fingertip
+    pc[1, hand, :3], pc[1, hand, 3:] = torch.tensor([0.0, 0.04, 0.02]), torch.tensor([0.0, 1.0])
+    cfg = _config(close_push_depth=0.015, hand_shield_clearance=0.015)
+    torch.testing.assert_close(close_push(pc, cfg), torch.tensor([0.009, 0.0045, 0.0]))
+    unshielded = close_push(pc, _config(close_push_depth=0.015))
+    torch.testing.assert_close(unshielded[:2], torch.tensor([0.009, 0.009]))  # no shield, no hand check
+
+    pc[0, : 6 * n, :3] = between.repeat(6, 1)  # enough points for the grasp rule (grasp_min_points 50)
+    frame = {
+        "observation.pointcloud": pc[:1],
+        "observation.state": _single_frame(_batch(b=1))["observation.state"],
+    }
+    for depth, first_z in ((0.0, 0.0), (0.015, 0.009)):
+        policy = GenH2RPolicy(_config(use_flow=False, use_prediction=False, close_push_depth=depth)).eval()
+        steps = [policy.select_action(frame)[0] for _ in range(2)]
+        assert steps[0][6] == steps[1][6] == -1  # the grasp rule fired: closing
+        assert float(steps[0][2]) == pytest.approx(first_z)
+        torch.testing.assert_close(steps[1][:6], torch.zeros(6))  # the rest of the close in place
+    with pytest.raises(ValueError, match=r"close_push_depth must be in \[0, 0.045\] m"):
+        _config(close_push_depth=0.05)

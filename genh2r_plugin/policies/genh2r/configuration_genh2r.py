@@ -173,8 +173,8 @@ class GenH2RConfig(PreTrainedConfig):
     near_object_step: float = 0.0
     # Run time only (not the paper's; 0: off): where the grasp rule fires with the object points between the
     # pads a median d behind the fingertips, d under this many metres, the first close step also moves the
-    # TCP ``close_push_depth - d`` forward along the approach axis (at most ``close_push_depth``; shorter where
-    # the gripper would come within the shield's clearance of the hand points seen): a close at the
+    # TCP ``close_push_depth - d`` forward along the approach axis (at most ``close_push_depth``; shorter
+    # where the gripper would come within the shield's clearance of the hand points seen): a close at the
     # fingertips (6-9 mm in) is the drop after the close, a close 5-19 mm in holds (section 28)
     close_push_depth: float = 0.0
     close_steps: int = 4
