@@ -70,6 +70,30 @@ def test_robot_points_follow_forward_kinematics_and_their_jacobian_is_the_slope(
         np.testing.assert_allclose(jac[:, :, j], slope, atol=2e-4)
 
 
+def test_robot_points_lie_on_the_simulators_collision_shapes_with_the_fingers_open(simple_env):
+    """Each link's points, placed by the IK model at the arm's joints now, lie on that link's collision
+    shapes where the simulator has them (the open gripper's fingers included: the model's finger joints at 0
+    put them 4 cm in, on a closed gripper, and the hand guard missed their outer sides)."""
+    from mani_skill.utils.geometry.trimesh_utils import get_component_mesh
+    from scipy.spatial import cKDTree
+
+    simple_env.reset(options={"scene_index": 4})
+    u = simple_env.unwrapped
+    assert np.allclose(u.agent.robot.get_qpos()[0, 7:].numpy(), 0.04)  # the gripper starts open
+    ik = ArmIK(simple_env)
+    points = RobotPoints(simple_env, ik)
+    world = points.world(u.agent.robot.get_qpos()[0].numpy().astype(np.float64)[:7])
+    names = ik.link_names
+    for link in u.agent.robot.links:
+        if link.name not in names or not (points.link_idx == names.index(link.name)).any():
+            continue
+        surface = get_component_mesh(link._objs[0], to_world_frame=True).sample(20_000, seed=0)
+        on_link = world[points.link_idx == names.index(link.name)]
+        gap, _ = cKDTree(surface).query(on_link)  # to a dense sample of the surface: within its spacing
+        assert gap.max() < 0.004, (link.name, gap.max())
+    assert points.finger.sum() > 0
+
+
 @pytest.mark.parametrize(
     "kind, planning", [("landmark", False), ("destination", False), ("destination", True)]
 )

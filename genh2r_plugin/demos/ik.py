@@ -9,6 +9,13 @@ import numpy as np
 import sapien
 
 from ..geometry import invert_pose, matrix_to_quat, pose_from_pq, quat_to_matrix
+from ..scenes.grasps import MAX_OPENING
+
+# Each finger joint of the open gripper (metres): the experts reach and insert with it open. The model's
+# links include both fingers, so the arm's points on them (``optimizer.RobotPoints``) sit where the joints
+# say; at 0 they sat 4 cm in, on a closed gripper, and the hand guard missed the fingers' outer sides
+# (experts version 8).
+OPEN_FINGER_JOINT = MAX_OPENING / 2
 
 
 class ArmIK:
@@ -69,10 +76,9 @@ class ArmIK:
         return list(self._link_names)
 
     def link_poses(self, q: np.ndarray, links: np.ndarray) -> np.ndarray:
-        """World poses (L, 4, 4) of Pinocchio links ``links`` at arm joints ``q`` (7), in that order."""
-        full = np.zeros(9)
-        full[:7] = q[:7]
-        self._pmodel.compute_forward_kinematics(full)
+        """World poses (L, 4, 4) of Pinocchio links ``links`` at arm joints ``q`` (7), the gripper open, in
+        that order."""
+        self._pmodel.compute_forward_kinematics(_open_gripper(q))
         poses = [self._pmodel.get_link_pose(int(k)) for k in links]
         local = np.zeros((len(poses), 4, 4))
         local[:, :3, :3] = quat_to_matrix(np.array([x.q for x in poses], np.float64))
@@ -81,10 +87,16 @@ class ArmIK:
         return self._base @ local
 
     def link_jacobians(self, q: np.ndarray, links: np.ndarray) -> np.ndarray:
-        """World-frame spatial Jacobians (L, 6, 9) of the links at ``q`` (rotated from the base frame)."""
-        full = np.zeros(9)
-        full[:7] = q[:7]
-        self._pmodel.compute_full_jacobian(full)
+        """World-frame spatial Jacobians (L, 6, 9) of the links at ``q``, the gripper open (rotated from the
+        base frame)."""
+        self._pmodel.compute_full_jacobian(_open_gripper(q))
         J = np.stack([np.asarray(self._pmodel.get_link_jacobian(int(k), local=False)) for k in links])
         R = self._base[:3, :3]
         return np.concatenate([R @ J[:, :3], R @ J[:, 3:]], axis=1)
+
+
+def _open_gripper(q: np.ndarray) -> np.ndarray:
+    """The model's 9 joint positions: the 7 arm joints of ``q`` and both fingers open."""
+    full = np.full(9, OPEN_FINGER_JOINT)
+    full[:7] = q[:7]
+    return full
