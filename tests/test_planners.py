@@ -92,6 +92,10 @@ def test_robot_points_lie_on_the_simulators_collision_shapes_with_the_fingers_op
         gap, _ = cKDTree(surface).query(on_link)  # to a dense sample of the surface: within its spacing
         assert gap.max() < 0.004, (link.name, gap.max())
     assert points.finger.sum() > 0
+    closing = np.r_[u.agent.robot.get_qpos()[0].numpy().astype(np.float64)[:7], 0.03, 0.03]  # all 9 joints
+    moved = np.linalg.norm(points.world(closing) - world, axis=1)  # fingers 1 cm in each: only they move
+    np.testing.assert_allclose(moved[points.finger], 0.01, atol=1e-5)
+    np.testing.assert_allclose(moved[~points.finger], 0.0, atol=1e-9)
 
 
 @pytest.mark.parametrize(

@@ -13,8 +13,8 @@ from ..scenes.grasps import MAX_OPENING
 
 # Each finger joint of the open gripper (metres): the experts reach and insert with it open. The model's
 # links include both fingers, so the arm's points on them (``optimizer.RobotPoints``) sit where the joints
-# say; at 0 they sat 4 cm in, on a closed gripper, and the hand guard missed the fingers' outer sides
-# (experts version 8).
+# say; at 0 (up to experts version 7) they sat 4 cm in, on a closed gripper, and the hand guard missed the
+# fingers' outer sides.
 OPEN_FINGER_JOINT = MAX_OPENING / 2
 
 
@@ -76,9 +76,9 @@ class ArmIK:
         return list(self._link_names)
 
     def link_poses(self, q: np.ndarray, links: np.ndarray) -> np.ndarray:
-        """World poses (L, 4, 4) of Pinocchio links ``links`` at arm joints ``q`` (7), the gripper open, in
-        that order."""
-        self._pmodel.compute_forward_kinematics(_open_gripper(q))
+        """World poses (L, 4, 4) of Pinocchio links ``links`` at joints ``q`` (7 arm joints, the gripper
+        open, or all 9), in that order."""
+        self._pmodel.compute_forward_kinematics(_with_fingers(q))
         poses = [self._pmodel.get_link_pose(int(k)) for k in links]
         local = np.zeros((len(poses), 4, 4))
         local[:, :3, :3] = quat_to_matrix(np.array([x.q for x in poses], np.float64))
@@ -87,16 +87,17 @@ class ArmIK:
         return self._base @ local
 
     def link_jacobians(self, q: np.ndarray, links: np.ndarray) -> np.ndarray:
-        """World-frame spatial Jacobians (L, 6, 9) of the links at ``q``, the gripper open (rotated from the
+        """World-frame spatial Jacobians (L, 6, 9) of the links at ``q`` (as ``link_poses``; rotated from the
         base frame)."""
-        self._pmodel.compute_full_jacobian(_open_gripper(q))
+        self._pmodel.compute_full_jacobian(_with_fingers(q))
         J = np.stack([np.asarray(self._pmodel.get_link_jacobian(int(k), local=False)) for k in links])
         R = self._base[:3, :3]
         return np.concatenate([R @ J[:, :3], R @ J[:, 3:]], axis=1)
 
 
-def _open_gripper(q: np.ndarray) -> np.ndarray:
-    """The model's 9 joint positions: the 7 arm joints of ``q`` and both fingers open."""
+def _with_fingers(q: np.ndarray) -> np.ndarray:
+    """The model's 9 joint positions: ``q``'s, its fingers where it has them (all 9: the robot's joints, in
+    the carry closed on the object), else open (7 arm joints: a reach's plan)."""
     full = np.full(9, OPEN_FINGER_JOINT)
-    full[:7] = q[:7]
+    full[: min(len(q), 9)] = q[:9]
     return full

@@ -97,7 +97,8 @@ class RobotPoints:
         self._slot = np.searchsorted(self.links, self.link_idx)  # each point's row in link_poses
 
     def world(self, q: np.ndarray, jacobian: bool = False):
-        """World points (P, 3), and with ``jacobian`` their (P, 3, 7) derivatives w.r.t. the arm joints."""
+        """World points (P, 3) at joints ``q`` (7 arm joints, the gripper open, or all 9, the fingers as
+        given), and with ``jacobian`` their (P, 3, 7) derivatives w.r.t. the arm joints."""
         T = self.ik.link_poses(q, self.links)[self._slot]  # each point's link pose (P, 4, 4)
         pts = np.einsum("pij,pj->pi", T[:, :3, :3], self.local) + T[:, :3, 3]
         if not jacobian:

@@ -719,8 +719,8 @@ class HandoverPlanner:
         ``step_clearance`` of where the hand will be one step later; None when that step is clear."""
         if self.cfg.step_clearance <= 0:
             return None
-        q = self._joints()[:7]
-        q_next = q if q_next is None else q_next[:7]
+        q = self._joints()  # all 9: the fingers where they are (open in the reach, on the object in a carry)
+        q_next = q if q_next is None else q_next
         hand = self._hand_next_step()
         d, g = clearance([hand], self.points.world(q_next), 2 * self.cfg.step_clearance)
         if d.min() >= self.cfg.step_clearance:
