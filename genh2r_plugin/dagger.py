@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .constants import METRICS_FILE
-from .demos import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
+from .demos import DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
 
 log = logging.getLogger("genh2r.dagger")
 
@@ -58,6 +58,7 @@ ROUND0_FIELDS = (
     "grasp_choice",
     "carry_guard",
     "hand_margin",
+    "hand_check",
     "act_by_label",
     "goal_labels",
 )
@@ -120,6 +121,7 @@ class DaggerRecipe:
     # the expert's carry checks the arm against the hand (genh2r-generate --carry-guard; not the default)
     carry_guard: bool = False
     hand_margin: float = 0.0  # metres (genh2r-generate --hand-margin; 0: off, the default)
+    hand_check: str = DEFAULT_HAND_CHECK  # the gripper the candidates keep clear of the hand (--hand-check)
     # every round also records the grasp each label heads for (genh2r-generate --goal-labels), for a
     # policy trained with "goal_head" in train.policy
     goal_labels: bool = False
@@ -193,7 +195,7 @@ class DaggerRecipe:
             )
         from lerobot.policies.act.configuration_act import ACTConfig
 
-        from .demos.planners import GRASP_CHOICES, LABEL_REACH, MAX_HAND_MARGIN
+        from .demos.planners import GRASP_CHOICES, HAND_CHECKS, LABEL_REACH, MAX_HAND_MARGIN
         from .policies.genh2r.configuration_genh2r import GenH2RConfig
 
         if not isinstance(self.hand_margin, (int, float)) or not 0.0 <= self.hand_margin <= MAX_HAND_MARGIN:
@@ -211,6 +213,10 @@ class DaggerRecipe:
         if self.grasp_choice not in GRASP_CHOICES:
             raise ValueError(
                 f"{path}: grasp_choice must be one of {list(GRASP_CHOICES)}, got {self.grasp_choice!r}"
+            )
+        if self.hand_check not in HAND_CHECKS:
+            raise ValueError(
+                f"{path}: hand_check must be one of {list(HAND_CHECKS)}, got {self.hand_check!r}"
             )
         learners = {"genh2r": GenH2RConfig, "act": ACTConfig}  # what the rounds train and roll out
         if self.policy not in learners:
@@ -467,6 +473,7 @@ class DaggerRun:
             grasp_choice=r.grasp_choice,
             carry_guard=r.carry_guard,
             hand_margin=r.hand_margin,
+            hand_check=r.hand_check,
             goal_labels=r.goal_labels,
             act_by_label=r.act_by_label,  # one dataset, one recipe (a driven round's expert only labels)
             driver=driver,

@@ -20,7 +20,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from genh2r_plugin.demos import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
+from genh2r_plugin.demos import DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
 from genh2r_plugin.demos.card import recorded_flag
 from genh2r_plugin.demos.failures import FAILURE_CAUSES, LAST_WINDOW_S, WAITING_MOTION, failure_counts
 from genh2r_plugin.demos.planners import PLANNERS
@@ -70,6 +70,12 @@ def main(argv: list[str] | None = None) -> None:
         default=0.0,
         help="metres a grasp's gripper should keep from the hand (genh2r-generate's option; 0: off)",
     )
+    ap.add_argument(
+        "--hand-check",
+        default=DEFAULT_HAND_CHECK,
+        help="the gripper the grasp candidates keep clear of the hand with: points | collision | insert "
+        "(genh2r-generate's option)",
+    )
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--root", type=Path, default=None, help="default outputs/expert_table")
     ap.add_argument("--out", type=Path, default=None, help="default docs/expert_table.md")
@@ -116,6 +122,7 @@ def main(argv: list[str] | None = None) -> None:
             **({} if args.grasp_choice is None else {"grasp_choice": args.grasp_choice}),
             carry_guard=args.carry_guard,
             hand_margin=args.hand_margin,
+            hand_check=args.hand_check,
         )
         try:
             cfg.validate()
@@ -149,6 +156,9 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
         planner = f"{planner}, carry guard"
     if float(config.get("hand_margin", 0.0)) > 0:
         planner = f"{planner}, hand margin {1000 * float(config['hand_margin']):.0f} mm"
+    check = config.get("hand_check", "points")  # a run made before hand_check existed: points
+    if check != DEFAULT_HAND_CHECK:  # the default check goes unnamed
+        planner = f"{planner}, {check} hand check"
     if not attempts:
         return None
     m = compute_metrics([EpisodeResult(v["outcome"], v["time"]) for _, v in sorted(attempts.items())])

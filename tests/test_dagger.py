@@ -77,6 +77,9 @@ def test_a_bad_recipe_names_the_file_and_the_field(tmp_path):
     with pytest.raises(ValueError, match=r"recipe\.json: hand_margin must be in \[0, 0.05\] metres"):
         DaggerRecipe.load(_write(tmp_path, hand_margin=0.2))
     assert DaggerRecipe.load(_write(tmp_path, hand_margin=0.012)).hand_margin == 0.012
+    with pytest.raises(ValueError, match=r"recipe\.json: hand_check must be one of \['points', 'collision'"):
+        DaggerRecipe.load(_write(tmp_path, hand_check="mesh"))
+    assert DaggerRecipe.load(_write(tmp_path, hand_check="collision")).hand_check == "collision"
     with pytest.raises(
         ValueError, match=r"recipe\.json: policy must be one of \['genh2r', 'act'\], got 'pi0'"
     ):

@@ -114,6 +114,8 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
         (["--carry-guard", None], "--carry-guard needs a planner"),  # None: a flag without a value
         (["--hand-margin", "0.01"], "--hand-margin needs a planner"),
         (["--planner", "landmark", "--hand-margin", "-0.01"], "--hand-margin must be in [0, 0.05]"),
+        (["--planner", "landmark", "--hand-check", "mesh"], "unknown --hand-check 'mesh'"),
+        (["--hand-check", "collision"], "--hand-check needs a planner"),
         (["--object-source", "no_such_folder"], "object_source='no_such_folder' is not a folder"),
     ],
 )
@@ -165,6 +167,9 @@ def test_the_card_gives_the_label_lead_and_the_users_mesh_folder():
         and "keeps 12 mm from the person's hand" in margin
     )
     assert "--hand-margin" not in card_kwargs({**config, "hand_margin": "0.0"}, {})["dataset_description"]
+    checked = card_kwargs({**config, "hand_check": "collision"}, {})["dataset_description"]
+    assert "--hand-check collision" in checked and "the gripper's collision shapes too" in checked
+    assert "--hand-check" not in text  # a dataset made before the field, or with the sampled gripper
     record = {"folder": "my", "meshes": 3, "skipped": [{"path": "my/x.obj", "reason": "empty file"}]}
     text = card_kwargs({**config, "object_source": "my", "object_source_record": record}, {})
     assert "--object-source my" in text["dataset_description"]
@@ -179,12 +184,20 @@ def test_every_option_of_a_run_reaches_the_episode_workers():
     from genh2r_plugin.demos.generate import GenerateConfig, _episode_kwargs, run_episode
 
     cfg = GenerateConfig(
-        "simple_train", "landmark", 2, Path("r"), "local/r", carry_guard=True, hand_margin=0.012, label_lead=2
+        "simple_train",
+        "landmark",
+        2,
+        Path("r"),
+        "local/r",
+        carry_guard=True,
+        hand_margin=0.012,
+        hand_check="collision",
+        label_lead=2,
     )
     kwargs = _episode_kwargs(cfg, 7)
     assert list(kwargs) == list(inspect.signature(run_episode).parameters)
     assert (kwargs["index"], kwargs["carry_guard"], kwargs["label_lead"]) == (7, True, 2)
-    assert kwargs["hand_margin"] == 0.012
+    assert kwargs["hand_margin"] == 0.012 and kwargs["hand_check"] == "collision"
     assert kwargs["grasp_choice"] == cfg.grasp_choice and kwargs["label_reach"] == "along"
 
 

@@ -22,3 +22,5 @@ EXPERT_VERSION = 8
 # PlannerConfig, genh2r-generate, genh2r-dagger's recipes and the diagnostics, defined here once
 DEFAULT_LABEL_REACH = "along"
 DEFAULT_GRASP_CHOICE = "steady"
+# which gripper a grasp candidate keeps 6 mm from the person's hand with (planners.HAND_CHECKS)
+DEFAULT_HAND_CHECK = "points"

@@ -104,6 +104,9 @@ def card_kwargs(config: dict, report: dict) -> dict:
     margin = float(config.get("hand_margin", 0.0))  # a dataset made before hand_margin existed: 0 (off)
     if margin > 0:
         cmd += f" --hand-margin {margin:g}"
+    check = config.get("hand_check", "points")  # a dataset made before hand_check existed: points
+    if config.get("planner") != "scripted" and check != "points":
+        cmd += f" --hand-check {check}"
     goal = recorded_flag(config, "goal_labels")
     if goal:
         cmd += " --goal-labels"
@@ -138,6 +141,11 @@ def card_kwargs(config: dict, report: dict) -> dict:
         labels += (
             f"; its insert prefers a grasp whose open gripper keeps {1000 * margin:.0f} mm from the person's "
             f"hand (`--hand-margin {margin:g}`)"
+        )
+    if check != "points":
+        labels += (
+            "; its grasp candidates keep 6 mm from the person's hand with the gripper's collision shapes "
+            f"too (`--hand-check {check}`)"
         )
     if goal:
         labels += (

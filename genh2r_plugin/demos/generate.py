@@ -29,7 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from ..constants import ENV_ID
-from . import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
+from . import DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
 
 log = logging.getLogger("genh2r.generate")
 
@@ -60,6 +60,7 @@ RECIPE_FIELDS = (
     "grasp_choice",
     "carry_guard",
     "hand_margin",
+    "hand_check",
     "goal_labels",
 )
 # What the ``action`` column holds: "plan", the action the expert executed from its current plan (the
@@ -115,6 +116,8 @@ class GenerateConfig:
     carry_guard: bool = False
     # metres a grasp's gripper should keep from the hand (PlannerConfig.hand_margin; 0: off, the default)
     hand_margin: float = 0.0
+    # which gripper the candidates keep 6 mm from the hand with (PlannerConfig.hand_check; HAND_CHECKS)
+    hand_check: str = DEFAULT_HAND_CHECK
     # with labels "replan": also record the grasp each label heads for, in the frame's TCP frame
     # (``writer.GOAL_FEATURES``), the target of the policy's goal head (``GenH2RConfig.goal_head``)
     goal_labels: bool = False
@@ -187,6 +190,12 @@ class GenerateConfig:
             raise ValueError(
                 f"--hand-margin must be in [0, {MAX_HAND_MARGIN}] metres (0: off), got {self.hand_margin}"
             )
+        from .planners import HAND_CHECKS
+
+        if self.hand_check not in HAND_CHECKS:
+            raise ValueError(f"unknown --hand-check {self.hand_check!r}; allowed: {list(HAND_CHECKS)}")
+        if self.hand_check != DEFAULT_HAND_CHECK and self.planner == "scripted":
+            raise ValueError("--hand-check needs a planner (destination, dense, landmark), not 'scripted'")
         if self.act_by_label and self.planner == "scripted":
             raise ValueError("--act-by-label needs a planner (destination, dense, landmark), not 'scripted'")
         if self.goal_labels and self.labels != "replan":
@@ -298,6 +307,7 @@ def run_episode(
     grasp_choice: str = DEFAULT_GRASP_CHOICE,
     carry_guard: bool = False,
     hand_margin: float = 0.0,
+    hand_check: str = DEFAULT_HAND_CHECK,
     goal_labels: bool = False,
 ) -> EpisodeRecord:
     """Simulate one expert episode (in a worker) and return its outcome, and its frames if it is kept
@@ -332,6 +342,7 @@ def run_episode(
                 act_by_label=act_by_label,
                 carry_guard=carry_guard,
                 hand_margin=hand_margin,
+                hand_check=hand_check,
                 **grasp_choice_fields(grasp_choice),
             ),
         )
@@ -616,6 +627,7 @@ def _episode_kwargs(cfg: GenerateConfig, index: int) -> dict:
         "grasp_choice": cfg.grasp_choice,
         "carry_guard": cfg.carry_guard,
         "hand_margin": cfg.hand_margin,
+        "hand_check": cfg.hand_check,
         "goal_labels": cfg.goal_labels,
     }
 
@@ -899,6 +911,13 @@ def main(argv: list[str] | None = None) -> None:
         "(PlannerConfig.hand_margin; 0: off, the experts' default; every candidate keeps 6 mm)",
     )
     p.add_argument(
+        "--hand-check",
+        default=DEFAULT_HAND_CHECK,
+        help="which gripper the grasp candidates keep 6 mm from the person's hand with: points (the scene's "
+        "sampled gripper), collision (also the gripper's collision shapes, where any candidate keeps it) or "
+        f"insert (only the insert prefers those) (PlannerConfig.hand_check; default {DEFAULT_HAND_CHECK})",
+    )
+    p.add_argument(
         "--goal-labels",
         action=argparse.BooleanOptionalAction,
         default=False,
@@ -964,6 +983,7 @@ def main(argv: list[str] | None = None) -> None:
         grasp_choice=a.grasp_choice,
         carry_guard=a.carry_guard,
         hand_margin=a.hand_margin,
+        hand_check=a.hand_check,
         goal_labels=a.goal_labels,
     )
     try:

@@ -49,7 +49,7 @@ from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
 from ..sim.agent import READY_QPOS
 from ..sim.rules import GOAL_CENTER
-from . import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
+from . import DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
 from .ik import ArmIK
 from .optimizer import Obstacle, RobotPoints, clearance, mesh_obstacle, optimize_path, resample_path
 
@@ -62,7 +62,7 @@ SWITCH_CAUSES = ("stage", "off_side", "standoff_ik", "grasp_ik", "hand", "scores
 # grasp is reachable the label steps toward the ready pose instead of standing still.
 LABEL_VERSION = 2
 ENDPOINTS = ("forecast", "true", "none")
-HAND_CHECKS = ("points", "collision", "insert")  # PlannerConfig.hand_check
+HAND_CHECKS = ("points", "collision", "insert", "prefer")  # PlannerConfig.hand_check
 # how the state-based label reaches for the grasp's stand-off: a step along the optimised joint path
 # (``label_lead``), or a straight, bounded step in the TCP's space (a function of where the grasp lies from
 # the gripper, which the wrist cloud shows; the path also depends on the arm's joints, which it does not),
@@ -183,8 +183,10 @@ class PlannerConfig:
     # check (``scenes.grasps.gripper_points``, which leaves out the palm's front and parts of the fingers);
     # "collision", also the gripper's collision shapes as the simulator builds them, where any candidate
     # keeps it (``scenes.hand.scene_grasps_clear_of_collision``); "insert", the reach as "points" and the
-    # insert preferring, of the grasps whose corridor holds the TCP, one whose collision shapes keep it
-    hand_check: str = "points"
+    # insert preferring, of the grasps whose corridor holds the TCP, one whose collision shapes keep it;
+    # "prefer", the reach going for the nearest reachable collision-clear grasp and, where none is
+    # reachable, the nearest of the others (not waiting for one), the insert as "insert"
+    hand_check: str = DEFAULT_HAND_CHECK
     # the candidates whose gripper's collision shapes stay out of the object, where any does: the sampler
     # checks the gripper's points from 6.5 cm behind the TCP, the palm's front lies 3.7 cm behind it
     object_check: bool = False
@@ -621,7 +623,17 @@ class HandoverPlanner:
     def _fresh_choice(
         self, obj_pose: np.ndarray, q_now: np.ndarray, tcp: np.ndarray, extra_seeds=(), margin=None
     ):
-        """(grasp pose, IK at its stand-off) of the nearest reachable, hand-clear grasp, chosen afresh."""
+        """(grasp pose, IK at its stand-off) of the nearest reachable, hand-clear grasp, chosen afresh (with
+        ``hand_check`` "prefer": a collision-clear one where any is reachable)."""
+        checks = ("collision", "points") if self.cfg.hand_check == "prefer" else (self.cfg.hand_check,)
+        for check in checks:
+            found = self._fresh_choice_among(check, obj_pose, q_now, tcp, extra_seeds, margin)
+            if found is not None:
+                return found
+        return None
+
+    def _fresh_choice_among(self, hand_check: str, obj_pose, q_now, tcp, extra_seeds, margin):
+        """``_fresh_choice`` among the candidates of one ``hand_check``."""
         return select_grasp(
             obj_pose,
             self.env.scene_specs[0].object_id,
@@ -639,7 +651,7 @@ class HandoverPlanner:
             side_min=self.cfg.side_min,
             side_weight=self.cfg.side_weight,
             away_weight=self.cfg.away_weight,
-            hand_check=self.cfg.hand_check,
+            hand_check=hand_check,
             object_check=self.cfg.object_check,
         )
 
@@ -831,7 +843,7 @@ class HandoverPlanner:
         ok = in_insert_corridor(rel, self.cfg.standoff, self.cfg.insert_corridor)
         if not ok.any():
             return None
-        if self.cfg.hand_check == "insert":  # a corridor whose gripper's collision shapes keep clear first
+        if self.cfg.hand_check in ("insert", "prefer"):  # a corridor whose collision shapes keep clear first
             clear = ok & collision_clear_candidates(spec.object_id, spec.hand, self.cfg.object_check)
             ok = clear if clear.any() else ok
         if self.cfg.hand_margin > 0:  # a corridor whose grasp keeps the margin first, where one holds the TCP
