@@ -682,7 +682,7 @@ def test_the_collision_hand_check_narrows_the_candidates_and_keeps_them_where_no
     planners._checked_scene_grasps.cache_clear()
     np.testing.assert_array_equal(planners.candidate_grasps(spec.object_id, spec.hand, "collision"), loose)
     with pytest.raises(
-        ValueError, match=r"unknown hand_check 'mesh'; allowed: \['points', 'collision', 'insert'\]"
+        ValueError, match=r"unknown hand_check 'mesh'; allowed: \['points', 'collision', 'insert', 'prefer'\]"
     ):
         PlannerConfig("landmark", hand_check="mesh")
 
@@ -716,6 +716,44 @@ def test_the_insert_hand_check_prefers_a_corridor_grasp_whose_real_gripper_keeps
         else:  # no corridor grasp in reach is collision-clear: as without the check
             np.testing.assert_array_equal(kept[0], plain[0])
     assert preferred > 0
+
+
+def test_the_prefer_hand_check_reaches_for_a_collision_clear_grasp_first_and_inserts_as_insert():
+    """``hand_check="prefer"``: the fresh choice is the nearest reachable collision-clear grasp, and where
+    none is reachable the nearest of the scene's others (where "collision" would find none and wait); the
+    insert prefers a collision-clear corridor grasp exactly as "insert" does."""
+    from types import SimpleNamespace
+
+    from genh2r_plugin.demos import planners
+    from genh2r_plugin.scenes import make_scene
+
+    def fresh(check: str, reachable: set[str]) -> list[str]:
+        tried = []
+
+        def among(hand_check, *_):
+            tried.append(hand_check)
+            return ("grasp", "q") if hand_check in reachable else None
+
+        planner = SimpleNamespace(cfg=PlannerConfig("landmark", hand_check=check), _fresh_choice_among=among)
+        found = HandoverPlanner._fresh_choice(planner, np.eye(4), np.zeros(9), np.eye(4))
+        return tried + ([] if found is None else ["found"])
+
+    assert fresh("prefer", {"collision", "points"}) == ["collision", "found"]
+    assert fresh("prefer", {"points"}) == ["collision", "points", "found"]
+    assert fresh("prefer", set()) == ["collision", "points"]
+    assert fresh("collision", {"points"}) == ["collision"]
+    assert fresh("points", {"points"}) == ["points", "found"]
+
+    spec = make_scene("t0_val", 23)
+    in_object = planners.candidate_grasps(spec.object_id, spec.hand)
+    np.testing.assert_array_equal(planners.candidate_grasps(spec.object_id, spec.hand, "prefer"), in_object)
+    for k in range(0, len(in_object), max(1, len(in_object) // 12)):
+        tcp = in_object[k] @ make_pose(translation=[0.0, 0.0, -0.05])
+        prefer, insert = (
+            _grasp_around(spec, tcp, hand_check="prefer"),
+            _grasp_around(spec, tcp, hand_check="insert"),
+        )
+        np.testing.assert_array_equal(prefer[0], insert[0])
 
 
 def test_the_object_check_keeps_the_candidates_whose_real_gripper_stays_out_of_the_object():
