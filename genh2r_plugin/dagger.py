@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .constants import METRICS_FILE
-from .demos import DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
+from .demos import DEFAULT_CARRY_GUARD, DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
 
 log = logging.getLogger("genh2r.dagger")
 
@@ -118,8 +118,9 @@ class DaggerRecipe:
     # by default (experts version 7: along, steady; a recipe written for versions 5-6 names straight, nearest)
     label_reach: str = DEFAULT_LABEL_REACH
     grasp_choice: str = DEFAULT_GRASP_CHOICE
-    # the expert's carry checks the arm against the hand (genh2r-generate --carry-guard; not the default)
-    carry_guard: bool = False
+    # the expert's carry checks the arm against the hand (genh2r-generate --carry-guard; the default since
+    # experts version 8)
+    carry_guard: bool = DEFAULT_CARRY_GUARD
     hand_margin: float = 0.0  # metres (genh2r-generate --hand-margin; 0: off, the default)
     hand_check: str = DEFAULT_HAND_CHECK  # the gripper the candidates keep clear of the hand (--hand-check)
     # every round also records the grasp each label heads for (genh2r-generate --goal-labels), for a

@@ -20,7 +20,12 @@ import subprocess
 import time
 from pathlib import Path
 
-from genh2r_plugin.demos import DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
+from genh2r_plugin.demos import (
+    DEFAULT_CARRY_GUARD,
+    DEFAULT_GRASP_CHOICE,
+    DEFAULT_HAND_CHECK,
+    DEFAULT_LABEL_REACH,
+)
 from genh2r_plugin.demos.card import recorded_flag
 from genh2r_plugin.demos.failures import FAILURE_CAUSES, LAST_WINDOW_S, WAITING_MOTION, failure_counts
 from genh2r_plugin.demos.planners import PLANNERS
@@ -61,8 +66,10 @@ def main(argv: list[str] | None = None) -> None:
     )
     ap.add_argument(
         "--carry-guard",
-        action="store_true",
-        help="the carry checks the arm against the hand (genh2r-generate's option; not the default)",
+        action=argparse.BooleanOptionalAction,
+        default=DEFAULT_CARRY_GUARD,
+        help="the carry checks the arm against the hand (genh2r-generate's option; the default since experts "
+        "version 8)",
     )
     ap.add_argument(
         "--hand-margin",
@@ -152,8 +159,9 @@ def _row(root: Path, split: str, planner: str, count: int) -> dict | None:
     choice = config.get("grasp_choice", "nearest")  # a dataset made before grasp_choice existed: nearest
     if choice != DEFAULT_GRASP_CHOICE:  # the default grasp rule goes unnamed
         planner = f"{planner}, {choice} grasp choice"
-    if recorded_flag(config, "carry_guard"):
-        planner = f"{planner}, carry guard"
+    guarded = recorded_flag(config, "carry_guard")  # a run made before the field: off
+    if guarded != DEFAULT_CARRY_GUARD:  # the default goes unnamed
+        planner = f"{planner}, {'carry guard' if guarded else 'no carry guard'}"
     if float(config.get("hand_margin", 0.0)) > 0:
         planner = f"{planner}, hand margin {1000 * float(config['hand_margin']):.0f} mm"
     check = config.get("hand_check", "points")  # a run made before hand_check existed: points

@@ -242,9 +242,10 @@ def test_the_memoryless_probes_grasp_rule_is_the_named_choice_with_each_given_fl
     assert memoryless.grasp_rule(ap.parse_args([])) == GRASP_CHOICES["steady"]  # the experts' (version 7)
     nearest = memoryless.grasp_rule(ap.parse_args(["--grasp-choice", "nearest", "--side-weight", "0.3"]))
     assert nearest == {**GRASP_CHOICES["nearest"], "side_weight": 0.3}
-    # the carry guard: off as in the experts, on by its flag
-    assert not memoryless.planner_config(ap.parse_args([])).carry_guard
-    assert memoryless.planner_config(ap.parse_args(["--carry-guard"])).carry_guard
+    # the carry guard: on as in the experts (since version 8), off by its flag; the experts' hand check
+    assert memoryless.planner_config(ap.parse_args([])).carry_guard
+    assert not memoryless.planner_config(ap.parse_args(["--no-carry-guard"])).carry_guard
+    assert memoryless.planner_config(ap.parse_args([])).hand_check == "prefer"
     assert memoryless.planner_config(ap.parse_args(["--hand-margin", "0.012"])).hand_margin == 0.012
 
 

@@ -111,7 +111,7 @@ def test_generate_two_workers_then_resume_without_duplicates(tmp_path):
         (["--label-reach", "straight"], "--label-reach straight needs --labels replan"),
         (["--label-reach", "curved"], "unknown --label-reach 'curved'"),
         (["--grasp-choice", "sticky"], "unknown --grasp-choice 'sticky'"),
-        (["--carry-guard", None], "--carry-guard needs a planner"),  # None: a flag without a value
+        (["--no-carry-guard", None], "--no-carry-guard needs a planner"),  # None: a flag without a value
         (["--hand-margin", "0.01"], "--hand-margin needs a planner"),
         (["--planner", "landmark", "--hand-margin", "-0.01"], "--hand-margin must be in [0, 0.05]"),
         (["--planner", "landmark", "--hand-check", "mesh"], "unknown --hand-check 'mesh'"),
@@ -158,18 +158,22 @@ def test_the_card_gives_the_label_lead_and_the_users_mesh_folder():
     assert "--grasp-choice nearest" in text
     steady = card_kwargs({**config, "grasp_choice": "steady"}, {})["dataset_description"]
     assert "--grasp-choice steady" in steady and "rarely changes between neighbouring states" in steady
-    assert "--carry-guard" not in text  # an option: named only where it was on
+    # the carry guard and the hand check are always named (their defaults changed in experts version 8); a
+    # dataset made before either field had neither
+    assert "--grasp-choice nearest --no-carry-guard" in text and "backs away" not in text
     guarded = card_kwargs({**config, "carry_guard": "True"}, {})["dataset_description"]
     assert "--grasp-choice nearest --carry-guard" in guarded and "backs away, gripper closed" in guarded
     margin = card_kwargs({**config, "hand_margin": "0.012"}, {})["dataset_description"]
     assert (
-        "--grasp-choice nearest --hand-margin 0.012" in margin
+        "--grasp-choice nearest --no-carry-guard --hand-margin 0.012" in margin
         and "keeps 12 mm from the person's hand" in margin
     )
     assert "--hand-margin" not in card_kwargs({**config, "hand_margin": "0.0"}, {})["dataset_description"]
     checked = card_kwargs({**config, "hand_check": "collision"}, {})["dataset_description"]
     assert "--hand-check collision" in checked and "the gripper's collision shapes too" in checked
-    assert "--hand-check" not in text  # a dataset made before the field, or with the sampled gripper
+    assert "--hand-check points" in text and "collision shapes" not in text  # made before the field
+    prefer = card_kwargs({**config, "hand_check": "prefer"}, {})["dataset_description"]
+    assert "--hand-check prefer" in prefer and "where one is reachable" in prefer
     record = {"folder": "my", "meshes": 3, "skipped": [{"path": "my/x.obj", "reason": "empty file"}]}
     text = card_kwargs({**config, "object_source": "my", "object_source_record": record}, {})
     assert "--object-source my" in text["dataset_description"]
@@ -356,7 +360,12 @@ def test_the_experts_execute_their_along_labels_by_default_and_the_card_says_so(
     planning = card_kwargs({**config, "act_by_label": "False", "label_reach": "path"}, {})
     assert "--no-act-by-label" in planning["dataset_description"]
     assert "from its current plan" in planning["dataset_description"]
-    assert RECORDED_BEFORE_FIELD == {"label_reach": "path", "act_by_label": False}
+    assert RECORDED_BEFORE_FIELD == {
+        "label_reach": "path",
+        "act_by_label": False,
+        "carry_guard": False,
+        "hand_check": "points",
+    }
 
 
 def test_replan_labels_are_recorded_beside_what_was_executed(tmp_path):

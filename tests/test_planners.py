@@ -10,7 +10,7 @@ import pytest
 
 from genh2r_plugin.demos import DEFAULT_GRASP_CHOICE, DEFAULT_LABEL_REACH
 from genh2r_plugin.demos.ik import ArmIK
-from genh2r_plugin.demos.optimizer import Obstacle, RobotPoints, optimize_path, resample_path
+from genh2r_plugin.demos.optimizer import Obstacle, RobotPoints, clearance, optimize_path, resample_path
 from genh2r_plugin.demos.planners import HandoverPlanner, PlannerConfig
 from genh2r_plugin.geometry import make_pose
 from genh2r_plugin.scenes.trajectories import object_pose_at
@@ -207,7 +207,8 @@ def test_the_planner_backs_away_when_the_hand_will_be_where_the_arm_goes_next(t0
     action = planner.act()
     assert planner.guard_count == 1 and planner.waypoints == [] and planner.replan_now
     move = tcp[:3, :3] @ action[:3]  # the action's translation, in the world frame
-    assert np.linalg.norm(move) > 0.01 and move @ (tcp[:3, 3] - ahead) > 0  # away from the hand
+    d, g = clearance([box], planner.points.world(planner._joints()), 0.2)
+    assert np.linalg.norm(move) > 0.01 and move @ g[np.argmin(d)] > 0  # away from the hand, where nearest
     assert action[6] == 1.0  # the gripper stays open
     monkeypatch.setattr(
         planner, "_hand_next_step", lambda: replace(box, pose=make_pose(translation=[9, 9, 9]))

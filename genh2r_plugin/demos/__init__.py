@@ -14,13 +14,17 @@
 # 7: the reach label turns in proportion to its step, across the whole approach ("along"), and the grasp is
 # chosen by its stand-off, turn and approach side ("steady"); version 6: ``label_reach="straight"``,
 # ``grasp_choice="nearest"``. On t0_test 0-199 the landmark expert's S 72.5 -> 83.0, AS 42.0 -> 49.6
-# (docs/experts.md). 8: the arm's points on the fingers sit on the open gripper (``ik.OPEN_FINGER_JOINT``;
-# up to 7 they sat on a closed one, 4 cm in, and the hand guard and the path optimiser missed the fingers'
-# outer sides, where the reach's hand contacts touched).
+# (docs/experts.md). 8: the arm's points on the fingers sit where the fingers are (``ik.OPEN_FINGER_JOINT``;
+# up to 7 they sat on a closed gripper, 4 cm in, and the hand guard and the path optimiser missed the
+# fingers' outer sides, where the reach's hand contacts touched); the reach goes for a grasp whose
+# collision shapes keep clear of the hand where one is reachable (``hand_check`` "prefer"), and the carry
+# checks the arm against the hand (``carry_guard``); version 7: "points", no carry guard.
 EXPERT_VERSION = 8
 # the experts' own reach label and grasp rule (planners.LABEL_REACH, planners.GRASP_CHOICES): the defaults of
 # PlannerConfig, genh2r-generate, genh2r-dagger's recipes and the diagnostics, defined here once
 DEFAULT_LABEL_REACH = "along"
 DEFAULT_GRASP_CHOICE = "steady"
-# which gripper a grasp candidate keeps 6 mm from the person's hand with (planners.HAND_CHECKS)
-DEFAULT_HAND_CHECK = "points"
+# which gripper a grasp candidate keeps 6 mm from the person's hand with (planners.HAND_CHECKS), and whether
+# the carry checks the arm against the hand (PlannerConfig.carry_guard): the experts' own since version 8
+DEFAULT_HAND_CHECK = "prefer"
+DEFAULT_CARRY_GUARD = True

@@ -61,6 +61,16 @@ def write_episode_metadata(root: Path, records: list[dict]) -> None:
     tmp.replace(path)
 
 
+# what a card says of each hand check but the scene's own sampled gripper ("points")
+HAND_CHECK_WORDS = {
+    "collision": "its grasp candidates keep 6 mm from the person's hand with the gripper's collision shapes "
+    "too",
+    "insert": "its insert prefers a grasp whose gripper's collision shapes keep 6 mm from the person's hand",
+    "prefer": "it reaches for a grasp whose gripper's collision shapes keep 6 mm from the person's hand "
+    "where one is reachable, and its insert prefers one",
+}
+
+
 def recorded_flag(config: dict, name: str) -> bool:
     """A boolean option of a generation state's recorded config (which holds str(value)); False where the
     run was made before the option existed."""
@@ -98,14 +108,15 @@ def card_kwargs(config: dict, report: dict) -> dict:
     choice = config.get("grasp_choice", "nearest")  # a dataset made before grasp_choice existed: nearest
     if config.get("planner") != "scripted":  # its grasp rule, always named (the default changed in version 7)
         cmd += (" --act-by-label" if acts else " --no-act-by-label") + f" --grasp-choice {choice}"
-    guarded = recorded_flag(config, "carry_guard")
-    if guarded:
-        cmd += " --carry-guard"
+    planned = config.get("planner") != "scripted"
+    guarded = recorded_flag(config, "carry_guard")  # a dataset made before carry_guard existed: off
+    if planned:  # always named, as the hand check (the defaults changed in version 8)
+        cmd += " --carry-guard" if guarded else " --no-carry-guard"
     margin = float(config.get("hand_margin", 0.0))  # a dataset made before hand_margin existed: 0 (off)
     if margin > 0:
         cmd += f" --hand-margin {margin:g}"
     check = config.get("hand_check", "points")  # a dataset made before hand_check existed: points
-    if config.get("planner") != "scripted" and check != "points":
+    if planned:
         cmd += f" --hand-check {check}"
     goal = recorded_flag(config, "goal_labels")
     if goal:
@@ -142,10 +153,10 @@ def card_kwargs(config: dict, report: dict) -> dict:
             f"; its insert prefers a grasp whose open gripper keeps {1000 * margin:.0f} mm from the person's "
             f"hand (`--hand-margin {margin:g}`)"
         )
-    if check != "points":
+    if planned and check != "points":
         labels += (
-            "; its grasp candidates keep 6 mm from the person's hand with the gripper's collision shapes "
-            f"too (`--hand-check {check}`)"
+            f"; {HAND_CHECK_WORDS.get(check, 'its grasp candidates are checked against the hand')} "
+            f"(`--hand-check {check}`)"
         )
     if goal:
         labels += (

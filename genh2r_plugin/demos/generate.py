@@ -29,7 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from ..constants import ENV_ID
-from . import DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
+from . import DEFAULT_CARRY_GUARD, DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
 
 log = logging.getLogger("genh2r.generate")
 
@@ -112,8 +112,8 @@ class GenerateConfig:
     # the planners' grasp rule (planners.GRASP_CHOICES; the experts' own: planners.DEFAULT_GRASP_CHOICE)
     grasp_choice: str = DEFAULT_GRASP_CHOICE
     # the planners' carry checks the stepped arm against the hand and backs away, gripper closed
-    # (PlannerConfig.carry_guard; an option, not the experts' default)
-    carry_guard: bool = False
+    # (PlannerConfig.carry_guard; the experts' default since version 8)
+    carry_guard: bool = DEFAULT_CARRY_GUARD
     # metres a grasp's gripper should keep from the hand (PlannerConfig.hand_margin; 0: off, the default)
     hand_margin: float = 0.0
     # which gripper the candidates keep 6 mm from the hand with (PlannerConfig.hand_check; HAND_CHECKS)
@@ -180,8 +180,10 @@ class GenerateConfig:
 
         if self.grasp_choice not in GRASP_CHOICES:
             raise ValueError(f"unknown --grasp-choice {self.grasp_choice!r}; allowed: {list(GRASP_CHOICES)}")
-        if self.carry_guard and self.planner == "scripted":
-            raise ValueError("--carry-guard needs a planner (destination, dense, landmark), not 'scripted'")
+        if not self.carry_guard and self.planner == "scripted":
+            raise ValueError(
+                "--no-carry-guard needs a planner (destination, dense, landmark), not 'scripted'"
+            )
         if self.hand_margin and self.planner == "scripted":
             raise ValueError("--hand-margin needs a planner (destination, dense, landmark), not 'scripted'")
         from .planners import MAX_HAND_MARGIN
@@ -305,7 +307,7 @@ def run_episode(
     label_reach: str = DEFAULT_LABEL_REACH,
     act_by_label: bool = True,
     grasp_choice: str = DEFAULT_GRASP_CHOICE,
-    carry_guard: bool = False,
+    carry_guard: bool = DEFAULT_CARRY_GUARD,
     hand_margin: float = 0.0,
     hand_check: str = DEFAULT_HAND_CHECK,
     goal_labels: bool = False,
@@ -546,7 +548,12 @@ class ExpertVersionError(ValueError):
 
 
 # What a run recorded before a recipe field existed did, where that is not the field's default now
-RECORDED_BEFORE_FIELD = {"label_reach": "path", "act_by_label": False}
+RECORDED_BEFORE_FIELD = {
+    "label_reach": "path",
+    "act_by_label": False,
+    "carry_guard": False,
+    "hand_check": "points",
+}
 
 
 class RecipeMismatchError(ValueError):
@@ -898,9 +905,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument(
         "--carry-guard",
         action=argparse.BooleanOptionalAction,
-        default=False,
+        default=DEFAULT_CARRY_GUARD,
         help="in the carry (after the close and the retreat) the planner checks the stepped arm against the "
-        "person's hand and backs away, gripper closed (PlannerConfig.carry_guard; not the experts' default)",
+        "person's hand and backs away, gripper closed (PlannerConfig.carry_guard; the experts' default since "
+        "version 8; --no-carry-guard: version 7's script alone)",
     )
     p.add_argument(
         "--hand-margin",

@@ -49,7 +49,7 @@ from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
 from ..sim.agent import READY_QPOS
 from ..sim.rules import GOAL_CENTER
-from . import DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
+from . import DEFAULT_CARRY_GUARD, DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
 from .ik import ArmIK
 from .optimizer import Obstacle, RobotPoints, clearance, mesh_obstacle, optimize_path, resample_path
 
@@ -173,7 +173,7 @@ class PlannerConfig:
     # the carry (after the close and the retreat) checks the arm where each step would take it against the
     # hand, as the reach's guard does, and backs away from the hand instead, gripper closed; False: the
     # script alone, whose detour checks only the TCP's way against the hand's centre seen at the grasp
-    carry_guard: bool = False
+    carry_guard: bool = DEFAULT_CARRY_GUARD
     # metres the open gripper (and its closing sweep) should keep from the hand at the grasp the insert
     # goes for, beyond the 6 mm every candidate keeps: of the candidates whose corridor holds the TCP, those
     # that keep it first, where any does; 0: off (the experts' default). The reach's choice is left as it

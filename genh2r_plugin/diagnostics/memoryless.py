@@ -209,7 +209,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         action=argparse.BooleanOptionalAction,
         default=PlannerConfig.carry_guard,
         help="in the carry the arm's next step is checked against the hand, backing away with the gripper "
-        "closed (PlannerConfig.carry_guard; genh2r-generate --carry-guard)",
+        "closed (PlannerConfig.carry_guard, the default since experts version 8; genh2r-generate's option)",
     )
     ap.add_argument(
         "--hand-margin",
