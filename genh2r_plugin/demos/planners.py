@@ -171,8 +171,9 @@ class PlannerConfig:
     # the version-3 landmark expert's t0 timeouts were still carrying at 13 s (docs/expert_table.md)
     post_grasp: PostGrasp = PostGrasp(goal=tuple(map(float, GOAL_CENTER)), carry_step=0.05, retreat_step=0.03)
     # the carry (after the close and the retreat) checks the arm where each step would take it against the
-    # hand, as the reach's guard does, and backs away from the hand instead, gripper closed; False: the
-    # script alone, whose detour checks only the TCP's way against the hand's centre seen at the grasp
+    # hand, as the reach's guard does, and backs away from the hand instead, gripper closed (the default since
+    # version 8); False: the script alone, whose detour checks only the TCP's way against the hand's centre
+    # seen at the grasp
     carry_guard: bool = DEFAULT_CARRY_GUARD
     # metres the open gripper (and its closing sweep) should keep from the hand at the grasp the insert
     # goes for, beyond the 6 mm every candidate keeps: of the candidates whose corridor holds the TCP, those
@@ -185,7 +186,8 @@ class PlannerConfig:
     # keeps it (``scenes.hand.scene_grasps_clear_of_collision``); "insert", the reach as "points" and the
     # insert preferring, of the grasps whose corridor holds the TCP, one whose collision shapes keep it;
     # "prefer", the reach going for the nearest reachable collision-clear grasp and, where none is
-    # reachable, the nearest of the others (not waiting for one), the insert as "insert"
+    # reachable, the nearest of the others (not waiting for one), the insert as "insert" (the default since
+    # version 8: on t0_val it keeps "points"' successes with a third of its hand contacts, docs/experts.md)
     hand_check: str = DEFAULT_HAND_CHECK
     # the candidates whose gripper's collision shapes stay out of the object, where any does: the sampler
     # checks the gripper's points from 6.5 cm behind the TCP, the palm's front lies 3.7 cm behind it
