@@ -427,15 +427,22 @@ def close_push(pc: Tensor, cfg: GenH2RConfig) -> Tensor:
         if len(z) < MIN_CENTRE_POINTS:
             continue
         want = float((cfg.close_push_depth + z.median()).clamp(0.0, cfg.close_push_depth))
-        hand = pc[i, pc[i, :, HAND_CHANNEL] > 0, :3]
-        for length in (want, want / 2, 0.0):
-            if cfg.hand_shield_clearance <= 0 or len(hand) < MIN_HAND_POINTS or length == 0.0:
-                break
-            pushed = body + body.new_tensor([0.0, 0.0, length])
-            if torch.cdist(pushed, hand).min() >= cfg.hand_shield_clearance:
-                break
-        push[i] = length
+        push[i] = _push_clear_of_hand(
+            want, body, pc[i, pc[i, :, HAND_CHANNEL] > 0, :3], cfg.hand_shield_clearance
+        )
     return push
+
+
+def _push_clear_of_hand(want: float, body: Tensor, hand: Tensor, clearance: float) -> float:
+    """The first of ``want``, half of it and 0 metres whose push along the approach axis keeps the gripper's
+    ``body`` points ``clearance`` from the ``hand`` points (``want`` itself with the shield off or too few
+    hand points to check)."""
+    if clearance <= 0 or len(hand) < MIN_HAND_POINTS:
+        return want
+    for length in (want, want / 2):
+        if torch.cdist(body + body.new_tensor([0.0, 0.0, length]), hand).min() >= clearance:
+            return length
+    return 0.0
 
 
 def near_hand(pc: Tensor, distance: float) -> Tensor:
