@@ -80,8 +80,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument(
         "--hand-check",
         default=DEFAULT_HAND_CHECK,
-        help="the gripper the grasp candidates keep clear of the hand with: points | collision | insert "
-        "(genh2r-generate's option)",
+        help="the gripper the grasp candidates keep clear of the hand with: prefer (default) | points | "
+        "collision | insert (genh2r-generate's option)",
     )
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--root", type=Path, default=None, help="default outputs/expert_table")

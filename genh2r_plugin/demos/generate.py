@@ -922,8 +922,10 @@ def main(argv: list[str] | None = None) -> None:
         "--hand-check",
         default=DEFAULT_HAND_CHECK,
         help="which gripper the grasp candidates keep 6 mm from the person's hand with: points (the scene's "
-        "sampled gripper), collision (also the gripper's collision shapes, where any candidate keeps it) or "
-        f"insert (only the insert prefers those) (PlannerConfig.hand_check; default {DEFAULT_HAND_CHECK})",
+        "sampled gripper), collision (also the gripper's collision shapes, where any candidate keeps it), "
+        "insert (only the insert prefers those) or prefer (the reach goes for one of those where one is "
+        "reachable, the insert prefers them) (PlannerConfig.hand_check; default since experts version 8: "
+        f"{DEFAULT_HAND_CHECK})",
     )
     p.add_argument(
         "--goal-labels",

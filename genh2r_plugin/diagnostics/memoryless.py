@@ -223,7 +223,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         default=PlannerConfig.hand_check,
         choices=list(HAND_CHECKS),
         help="the gripper the candidates keep 6 mm from the hand with: the scene's sampled points, or also "
-        "its collision shapes (PlannerConfig.hand_check)",
+        "its collision shapes, in the reach and the insert, the insert only, or first where one is reachable "
+        "(PlannerConfig.hand_check: points | collision | insert | prefer, the default since version 8)",
     )
     ap.add_argument(
         "--object-check",
