@@ -719,6 +719,24 @@ def test_the_insert_hand_check_prefers_a_corridor_grasp_whose_real_gripper_keeps
     assert preferred > 0
 
 
+@pytest.mark.parametrize("object_check", [False, True])
+def test_the_collision_clear_candidates_are_the_margins_the_real_gripper_keeps(object_check):
+    """``collision_clear_candidates`` (the scene's set reused for the first half turn, the early-out test
+    for the rest) is exactly ``hand_margins`` over both half turns with the collision shapes, cut at 6 mm."""
+    from genh2r_plugin.demos import planners
+    from genh2r_plugin.scenes import make_scene
+    from genh2r_plugin.scenes.grasps import gripper_collision_points
+    from genh2r_plugin.scenes.hand import HAND_CLEARANCE, hand_margins
+
+    for index in (0, 23):
+        spec = make_scene("t0_val", index)
+        grasps = planners.candidate_grasps(spec.object_id, spec.hand, "points", object_check)
+        exact = hand_margins(grasps, spec.hand, gripper_collision_points()) > HAND_CLEARANCE
+        clear = planners.collision_clear_candidates(spec.object_id, spec.hand, object_check)
+        np.testing.assert_array_equal(clear, exact)
+        assert clear.any() and not clear.all()
+
+
 def test_the_prefer_hand_check_reaches_for_a_collision_clear_grasp_first_and_inserts_as_insert():
     """``hand_check="prefer"``: the fresh choice is the nearest reachable collision-clear grasp, and where
     none is reachable the nearest of the scene's others (where "collision" would find none and wait); the

@@ -40,10 +40,12 @@ from ..post_grasp import GRIPPER_CLOSE, PostGrasp
 from ..scenes.grasps import gripper_collision_points, outside_object
 from ..scenes.hand import (
     HAND_CLEARANCE,
+    clear_of_hand,
     hand_margins,
     hand_mesh,
     scene_grasps,
     scene_grasps_clear_of_collision,
+    scene_grasps_collision_clear,
 )
 from ..scenes.objects.library import object_mesh
 from ..scenes.trajectories import object_pose_at
@@ -310,7 +312,16 @@ def collision_clear_candidates(object_id: int, hand_grasp, object_check: bool = 
     """(2N,) whether each of ``candidate_grasps`` (the scene's, ``object_check`` as given) keeps the scene's
     6 mm from the hand with the gripper's collision shapes too (``gripper_collision_points``)."""
     grasps = candidate_grasps(object_id, hand_grasp, "points", object_check)
-    return hand_margins(grasps, hand_grasp, gripper_collision_points()) > HAND_CLEARANCE
+    if object_check:
+        return clear_of_hand(grasps, hand_grasp, HAND_CLEARANCE, gripper_collision_points())
+    # the first half is the scene's grasps, whose check the reach's set has made already
+    turned = grasps[len(grasps) // 2 :]
+    return np.concatenate(
+        [
+            scene_grasps_collision_clear(object_id, hand_grasp),
+            clear_of_hand(turned, hand_grasp, HAND_CLEARANCE, gripper_collision_points()),
+        ]
+    )
 
 
 # metres: the largest ``PlannerConfig.hand_margin`` (at 25 mm no candidate keeps it in 59 of t0_val's first

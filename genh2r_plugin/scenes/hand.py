@@ -320,8 +320,17 @@ def filter_against_hand(
     scenes and the hand's solver use), and the region its fingers sweep when closing, keep ``clearance``
     from the person's hand (grasps and hand both in the object frame; the hand's exact distance, from
     the box and capsules the simulator collides with)."""
+    return grasps[clear_of_hand(grasps, hand_grasp, clearance, gripper)]
+
+
+def clear_of_hand(
+    grasps: np.ndarray, hand_grasp, clearance: float = HAND_CLEARANCE, gripper: np.ndarray | None = None
+) -> np.ndarray:
+    """(N,) whether each grasp keeps ``clearance`` from the hand: ``filter_against_hand``'s test, as a mask
+    (``hand_margins(g, h, p) > clearance``, without measuring the grasps already found too close whole)."""
+    keep = np.zeros(len(grasps), bool)
     if len(grasps) == 0:
-        return grasps
+        return keep
     T = hand_grasp.T_obj_hand
     # the closing region first: it is where a hand holding the object usually is, so most blocked
     # grasps are found after a few points and the rest are only checked for the grasps still clear
@@ -334,7 +343,8 @@ def filter_against_hand(
         alive = alive[hand_distance(hand_grasp, local, prims).min(axis=1) > clearance]
         if len(alive) == 0:
             break
-    return grasps[alive]
+    keep[alive] = True
+    return keep
 
 
 def hand_margins(grasps: np.ndarray, hand_grasp, gripper: np.ndarray | None = None) -> np.ndarray:
@@ -361,12 +371,16 @@ def scene_grasps(object_id: int, hand_grasp) -> np.ndarray:
     return filter_against_hand(object_grasps(object_id), hand_grasp)
 
 
-@functools.lru_cache(maxsize=256)
 def scene_grasps_clear_of_collision(object_id: int, hand_grasp) -> np.ndarray:
     """``scene_grasps`` less those whose gripper, as the simulator collides with it
     (``gripper_collision_points``: the palm's front and the whole fingers too), comes within the same 6 mm
     of the hand: the experts' stricter candidate set (``PlannerConfig.hand_check`` "collision"). The
     scene itself, and the hand's solver, keep ``scene_grasps``."""
-    return filter_against_hand(
-        scene_grasps(object_id, hand_grasp), hand_grasp, gripper=gripper_collision_points()
-    )
+    return scene_grasps(object_id, hand_grasp)[scene_grasps_collision_clear(object_id, hand_grasp)]
+
+
+@functools.lru_cache(maxsize=256)
+def scene_grasps_collision_clear(object_id: int, hand_grasp) -> np.ndarray:
+    """(N,) which of ``scene_grasps`` keep the 6 mm with the gripper's collision shapes too (once a scene:
+    the experts ask every step)."""
+    return clear_of_hand(scene_grasps(object_id, hand_grasp), hand_grasp, gripper=gripper_collision_points())
