@@ -311,17 +311,18 @@ def candidate_margins(
 def collision_clear_candidates(object_id: int, hand_grasp, object_check: bool = False) -> np.ndarray:
     """(2N,) whether each of ``candidate_grasps`` (the scene's, ``object_check`` as given) keeps the scene's
     6 mm from the hand with the gripper's collision shapes too (``gripper_collision_points``)."""
-    grasps = candidate_grasps(object_id, hand_grasp, "points", object_check)
-    if object_check:
-        return clear_of_hand(grasps, hand_grasp, HAND_CLEARANCE, gripper_collision_points())
-    # the first half is the scene's grasps, whose check the reach's set has made already
-    turned = grasps[len(grasps) // 2 :]
-    return np.concatenate(
-        [
-            scene_grasps_collision_clear(object_id, hand_grasp),
-            clear_of_hand(turned, hand_grasp, HAND_CLEARANCE, gripper_collision_points()),
-        ]
+    grasps = _checked_scene_grasps(object_id, hand_grasp, "points", object_check)
+    if len(grasps) == 0:
+        return np.zeros(0, bool)
+    gripper = gripper_collision_points()
+    # without the object check these are the scene's grasps, whose check the reach's set has made already
+    first = (
+        clear_of_hand(grasps, hand_grasp, HAND_CLEARANCE, gripper)
+        if object_check
+        else scene_grasps_collision_clear(object_id, hand_grasp)
     )
+    turned = clear_of_hand(grasps @ GRIPPER_HALF_TURN, hand_grasp, HAND_CLEARANCE, gripper)
+    return np.concatenate([first, turned])  # in candidate_grasps' order
 
 
 # metres: the largest ``PlannerConfig.hand_margin`` (at 25 mm no candidate keeps it in 59 of t0_val's first
