@@ -106,9 +106,9 @@ def card_kwargs(config: dict, report: dict) -> dict:
     if replan or acts:  # a label is computed: its reach, always named (the default changed in version 5)
         cmd += f" --label-reach {reach}"
     choice = config.get("grasp_choice", "nearest")  # a dataset made before grasp_choice existed: nearest
-    if config.get("planner") != "scripted":  # its grasp rule, always named (the default changed in version 7)
-        cmd += (" --act-by-label" if acts else " --no-act-by-label") + f" --grasp-choice {choice}"
     planned = config.get("planner") != "scripted"
+    if planned:  # its grasp rule, always named (the default changed in version 7)
+        cmd += (" --act-by-label" if acts else " --no-act-by-label") + f" --grasp-choice {choice}"
     guarded = recorded_flag(config, "carry_guard")  # a dataset made before carry_guard existed: off
     if planned:  # always named, as the hand check (the defaults changed in version 8)
         cmd += " --carry-guard" if guarded else " --no-carry-guard"

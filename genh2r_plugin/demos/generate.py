@@ -176,7 +176,7 @@ class GenerateConfig:
                 f"--label-reach {self.label_reach} needs --labels replan or --act-by-label: it shapes the "
                 "state-based label"
             )
-        from .planners import GRASP_CHOICES
+        from .planners import GRASP_CHOICES, HAND_CHECKS, MAX_HAND_MARGIN
 
         if self.grasp_choice not in GRASP_CHOICES:
             raise ValueError(f"unknown --grasp-choice {self.grasp_choice!r}; allowed: {list(GRASP_CHOICES)}")
@@ -186,14 +186,10 @@ class GenerateConfig:
             )
         if self.hand_margin and self.planner == "scripted":
             raise ValueError("--hand-margin needs a planner (destination, dense, landmark), not 'scripted'")
-        from .planners import MAX_HAND_MARGIN
-
         if not 0.0 <= self.hand_margin <= MAX_HAND_MARGIN:
             raise ValueError(
                 f"--hand-margin must be in [0, {MAX_HAND_MARGIN}] metres (0: off), got {self.hand_margin}"
             )
-        from .planners import HAND_CHECKS
-
         if self.hand_check not in HAND_CHECKS:
             raise ValueError(f"unknown --hand-check {self.hand_check!r}; allowed: {list(HAND_CHECKS)}")
         if self.hand_check != DEFAULT_HAND_CHECK and self.planner == "scripted":
