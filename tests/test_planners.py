@@ -791,3 +791,66 @@ def test_the_object_check_keeps_the_candidates_whose_real_gripper_stays_out_of_t
         kept[: len(kept) // 2], loose[: len(loose) // 2][outside[: len(loose) // 2]]
     )
     assert PlannerConfig("landmark").object_check is False
+
+
+@pytest.fixture(scope="module")
+def simple_train_env():
+    import gymnasium as gym
+
+    env = gym.make("GenH2R-Handover-v0", split="simple_train", camera="raycast")
+    yield env
+    env.close()
+
+
+def _label_once_stopped(env, scene: int, cfg: PlannerConfig):
+    """The label of ``cfg``'s expert once the person has come to rest, the arm left at the ready pose."""
+    from genh2r_plugin.demos.planners import _WAIT
+
+    env.reset(options={"scene_index": scene})
+    expert = HandoverPlanner(env, cfg)
+    for _ in range(40):  # 5.2 s: a simple scene's person is still after ~3 s
+        env.step(_WAIT.copy())
+    return expert, expert.label()
+
+
+def test_the_wide_fallbacks_try_every_candidate_then_any_approach_side(simple_env, simple_train_env):
+    """Version 9's last fallbacks: the loose stage tries IK on every candidate, not the nearest MAX_TRIES,
+    and a last stage takes any approach side. simple_train 5070 holds the object where the arm's only
+    reachable grasps rank beyond MAX_TRIES (version 8 waited 13 s); in 5025 the hand covers the robot's
+    side, so none approaches from it (version 8 waited too)."""
+    from genh2r_plugin.demos.planners import ANY_SIDE, MAX_TRIES
+
+    simple_env.reset(options={"scene_index": 0})
+    wide = HandoverPlanner(simple_env, PlannerConfig("landmark")).fallback_stages()
+    narrow = HandoverPlanner(simple_env, PlannerConfig("landmark", wide_fallbacks=False)).fallback_stages()
+    assert [s.name for s in narrow] == ["ahead", "now", "now_loose"]
+    assert all(s.max_tries == MAX_TRIES and s.side_min is None for s in narrow)
+    assert [s.name for s in wide] == ["ahead", "now", "now_loose", "now_any_side"]
+    assert wide[:2] == narrow[:2] and wide[2] == narrow[2]._replace(max_tries=None)
+    assert wide[3].side_min == ANY_SIDE and wide[3].max_tries is None
+
+    for scene, stage in ((5070, "now_loose"), (5025, "now_any_side")):
+        _, old = _label_once_stopped(simple_train_env, scene, PlannerConfig("landmark", wide_fallbacks=False))
+        assert old.phase == "wait", (scene, old.phase)
+        expert, new = _label_once_stopped(simple_train_env, scene, PlannerConfig("landmark"))
+        assert new.phase == "reach" and new.stage == stage, (scene, new.phase, new.stage)
+        if stage == "now_any_side":
+            from genh2r_plugin.demos.planners import approach_side
+
+            aim = new.aim
+            assert approach_side(aim[None], expert.ik.base_position)[0] <= expert.cfg.side_min
+
+
+def test_the_planners_table_is_the_simulators_table(simple_env):
+    """The path optimiser's table box (``_obstacles``) is the table the simulator collides with: the same
+    top, the same extent (one definition, ``sim.task``'s)."""
+    import sapien
+
+    simple_env.reset(options={"scene_index": 0})
+    u = simple_env.unwrapped
+    table = HandoverPlanner(simple_env, PlannerConfig("landmark"))._obstacles(np.eye(4))[0]
+    actor = u.table._objs[0]
+    shape = actor.find_component_by_type(sapien.physx.PhysxRigidStaticComponent)
+    (box,) = shape.get_collision_shapes()
+    np.testing.assert_allclose(table.pose[:3, 3], actor.pose.p, atol=1e-6)
+    np.testing.assert_allclose(table.box_half, box.half_size, atol=1e-6)

@@ -18,8 +18,11 @@
 # up to 7 they sat on a closed gripper, 4 cm in, and the hand guard and the path optimiser missed the
 # fingers' outer sides, where the reach's hand contacts touched); the reach goes for a grasp whose
 # collision shapes keep clear of the hand where one is reachable (``hand_check`` "prefer"), and the carry
-# checks the arm against the hand (``carry_guard``); version 7: "points", no carry guard.
-EXPERT_VERSION = 8
+# checks the arm against the hand (``carry_guard``); version 7: "points", no carry guard. 9: where no
+# fallback finds a grasp among the nearest 40, the last tries every candidate, then every approach side
+# (``PlannerConfig.wide_fallbacks``; version 8: False): a person holding the object near the arm's limits or
+# with the hand over the robot's side no longer leaves the arm waiting 13 s.
+EXPERT_VERSION = 9
 # the experts' own reach label and grasp rule (planners.LABEL_REACH, planners.GRASP_CHOICES): the defaults of
 # PlannerConfig, genh2r-generate, genh2r-dagger's recipes and the diagnostics, defined here once
 DEFAULT_LABEL_REACH = "along"

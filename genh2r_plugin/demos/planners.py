@@ -48,9 +48,10 @@ from ..scenes.hand import (
     scene_grasps_collision_clear,
 )
 from ..scenes.objects.library import object_mesh
-from ..scenes.trajectories import object_pose_at
+from ..scenes.trajectories import TABLE_HEIGHT, object_pose_at
 from ..sim.agent import READY_QPOS
 from ..sim.rules import GOAL_CENTER
+from ..sim.task import TABLE_CENTER, TABLE_HALF_SIZE
 from . import DEFAULT_CARRY_GUARD, DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
 from .ik import ArmIK
 from .optimizer import Obstacle, RobotPoints, clearance, mesh_obstacle, optimize_path, resample_path
@@ -139,6 +140,9 @@ class PlannerConfig:
     side_weight: float = GRASP_CHOICES[DEFAULT_GRASP_CHOICE]["side_weight"]
     away_weight: float = GRASP_CHOICES[DEFAULT_GRASP_CHOICE]["away_weight"]
     limit_margin: float = 0.2  # radians an IK solution keeps from every joint limit
+    # where no fallback finds a grasp among the nearest MAX_TRIES candidates, the last tries every candidate,
+    # and then every approach side (fallback_stages; since experts version 9; False: version 8's fallbacks)
+    wide_fallbacks: bool = True
     # metres the arm keeps from the person's hand at the stand-off and (less the fingers) at the grasp;
     # 0: not checked
     hand_clearance: float = 0.015
@@ -410,12 +414,21 @@ def approach_side(world: np.ndarray, base: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", world[:, :3, 2], toward)
 
 
+# the simulator's table as a box obstacle: its centre, half its thickness below the top
+TABLE_BOX_CENTER = (*TABLE_CENTER, TABLE_HEIGHT - TABLE_HALF_SIZE[2])
+MAX_TRIES = 40  # select_grasp's IK tries: the nearest candidates only (fallback_stages' last: every one)
+ANY_SIDE = -1.0 - 1e-9  # a side cut no approach axis fails (approach_side is a cosine)
+
+
 class FallbackStage(NamedTuple):
-    """One try of the grasp choice's fallbacks: its name, the person's time it plans for, the IK margin."""
+    """One try of the grasp choice's fallbacks: its name, the person's time it plans for, the IK margin,
+    the side cut (None: the config's) and how many of the nearest candidates it tries IK on (None: all)."""
 
     name: str
     time: float
     margin: float
+    side_min: float | None = None
+    max_tries: int | None = MAX_TRIES
 
 
 @dataclass(frozen=True)
@@ -439,7 +452,7 @@ def select_grasp(
     ik: ArmIK,
     q0: np.ndarray,
     standoff: float,
-    max_tries: int = 40,
+    max_tries: int | None = MAX_TRIES,
     limit_margin: float = 0.0,
     clear_of: Callable[..., float] | None = None,
     min_clearance: float = 0.0,
@@ -551,7 +564,7 @@ class HandoverPlanner:
             )
         hand, obj = self._meshes
         return [
-            Obstacle(None, make_pose(translation=[0.61, 0.28, 0.9]), box_half=np.array([0.6, 0.45, 0.02])),
+            Obstacle(None, make_pose(translation=TABLE_BOX_CENTER), box_half=np.array(TABLE_HALF_SIZE)),
             replace(hand, pose=obj_pose @ spec.hand.T_obj_hand),
             replace(obj, pose=obj_pose),
         ]
@@ -635,19 +648,26 @@ class HandoverPlanner:
         return list(resample_path(path, self.cfg.resample_step))
 
     def _fresh_choice(
-        self, obj_pose: np.ndarray, q_now: np.ndarray, tcp: np.ndarray, extra_seeds=(), margin=None
+        self,
+        obj_pose: np.ndarray,
+        q_now: np.ndarray,
+        tcp: np.ndarray,
+        extra_seeds=(),
+        stage: FallbackStage | None = None,
     ):
         """(grasp pose, IK at its stand-off) of the nearest reachable, hand-clear grasp, chosen afresh (with
-        ``hand_check`` "prefer": a collision-clear one where any is reachable)."""
+        ``hand_check`` "prefer": a collision-clear one where any is reachable), with a fallback ``stage``'s
+        IK margin, side cut and tries (None: the config's, on the nearest ``MAX_TRIES``)."""
         checks = ("collision", "points") if self.cfg.hand_check == "prefer" else (self.cfg.hand_check,)
         for check in checks:
-            found = self._fresh_choice_among(check, obj_pose, q_now, tcp, extra_seeds, margin)
+            found = self._fresh_choice_among(check, obj_pose, q_now, tcp, extra_seeds, stage)
             if found is not None:
                 return found
         return None
 
-    def _fresh_choice_among(self, hand_check: str, obj_pose, q_now, tcp, extra_seeds, margin):
+    def _fresh_choice_among(self, hand_check: str, obj_pose, q_now, tcp, extra_seeds, stage):
         """``_fresh_choice`` among the candidates of one ``hand_check``."""
+        side_min = self.cfg.side_min if stage is None or stage.side_min is None else stage.side_min
         return select_grasp(
             obj_pose,
             self.env.scene_specs[0].object_id,
@@ -656,13 +676,14 @@ class HandoverPlanner:
             self.ik,
             q_now,
             self.cfg.standoff,
-            limit_margin=self.cfg.limit_margin if margin is None else margin,
+            max_tries=MAX_TRIES if stage is None else stage.max_tries,
+            limit_margin=self.cfg.limit_margin if stage is None else stage.margin,
             clear_of=self._hand_clearance(obj_pose),
             min_clearance=self.cfg.hand_clearance,
             extra_seeds=extra_seeds,
             turn_weight=self.cfg.grasp_turn_weight,
             score=self.cfg.grasp_score,
-            side_min=self.cfg.side_min,
+            side_min=side_min,
             side_weight=self.cfg.side_weight,
             away_weight=self.cfg.away_weight,
             hand_check=hand_check,
@@ -684,20 +705,27 @@ class HandoverPlanner:
         traj = self.env.scene_specs[0].trajectory
         for stage in self.fallback_stages():
             obj_pose = object_pose_at(traj, stage.time)
-            choice = self._fresh_choice(obj_pose, q_now, tcp, (READY_QPOS,), stage.margin)
+            choice = self._fresh_choice(obj_pose, q_now, tcp, (READY_QPOS,), stage)
             if choice is not None:
                 return GraspPick(choice[0], choice[1], obj_pose, stage.margin, stage.name)
         return None
 
     def fallback_stages(self) -> list[FallbackStage]:
         """``_fallback_choice``'s tries in order, each once (where the person has stopped, the pose
-        planned for is the pose now)."""
+        planned for is the pose now). With ``wide_fallbacks`` the loose one tries every candidate, not the
+        nearest ``MAX_TRIES`` (an object the person holds near the arm's limits leaves its reachable grasps
+        far down the ranking: simple_train 5058 and 5070 waited 13 s with 8 and 4 of them, ranked 46-126),
+        and a last one takes any approach side (5025: a hand that covers the robot's side leaves none)."""
         margin, now, ahead = self.cfg.limit_margin, self.env.person_time(0), self._target_time()
         tries = [(ahead, margin), (now, margin), (now, margin / 4)]
-        return [
+        stages = [
             FallbackStage(("now" if t == now else "ahead") + ("" if m == margin else "_loose"), t, m)
             for t, m in dict.fromkeys(tries)
         ]
+        if self.cfg.wide_fallbacks:
+            stages[-1] = stages[-1]._replace(max_tries=None)
+            stages.append(FallbackStage("now_any_side", now, margin / 4, side_min=ANY_SIDE, max_tries=None))
+        return stages
 
     def passed_over(self, grasp_in_object: np.ndarray, stage: str | None, chosen_stage: str | None) -> str:
         """Why the state-based label's choice from the current state (found at ``chosen_stage``) is no
@@ -707,10 +735,12 @@ class HandoverPlanner:
         stages = {s.name: s for s in self.fallback_stages()}
         if stage != chosen_stage or chosen_stage not in stages:
             return "stage"
-        t, margin = stages[chosen_stage].time, stages[chosen_stage].margin
+        chosen = stages[chosen_stage]
+        t, margin = chosen.time, chosen.margin
+        side_min = self.cfg.side_min if chosen.side_min is None else chosen.side_min
         obj_pose = object_pose_at(self.env.scene_specs[0].trajectory, t)
         grasp = obj_pose @ grasp_in_object
-        if approach_side(grasp[None], self.ik.base_position)[0] <= self.cfg.side_min:
+        if approach_side(grasp[None], self.ik.base_position)[0] <= side_min:
             return "off_side"
         q_now = self._joints()
         q_pre = _standoff_ik(grasp, self.ik, (q_now, READY_QPOS), self.cfg.standoff, margin)
