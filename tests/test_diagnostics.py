@@ -247,6 +247,9 @@ def test_the_memoryless_probes_grasp_rule_is_the_named_choice_with_each_given_fl
     assert not memoryless.planner_config(ap.parse_args(["--no-carry-guard"])).carry_guard
     assert memoryless.planner_config(ap.parse_args([])).hand_check == "prefer"
     assert memoryless.planner_config(ap.parse_args(["--hand-margin", "0.012"])).hand_margin == 0.012
+    # the wide fallbacks: on as in the experts (since version 9), version 8's by their flag
+    assert memoryless.planner_config(ap.parse_args([])).wide_fallbacks
+    assert not memoryless.planner_config(ap.parse_args(["--no-wide-fallbacks"])).wide_fallbacks
 
 
 def test_the_label_twin_holds_the_plan_labels(replan_dataset, tmp_path):

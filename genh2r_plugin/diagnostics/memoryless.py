@@ -234,6 +234,14 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         "(PlannerConfig.object_check)",
     )
     ap.add_argument(
+        "--wide-fallbacks",
+        action=argparse.BooleanOptionalAction,
+        default=PlannerConfig.wide_fallbacks,
+        help="where no fallback finds a grasp among the nearest 40, the last tries every candidate, then any "
+        "approach side (PlannerConfig.wide_fallbacks, since experts version 9; --no-wide-fallbacks: "
+        "version 8's)",
+    )
+    ap.add_argument(
         "--grasp-choice",
         default=DEFAULT_GRASP_CHOICE,
         choices=list(GRASP_CHOICES),
@@ -289,6 +297,7 @@ def planner_config(a: argparse.Namespace) -> PlannerConfig:
         hand_margin=a.hand_margin,
         hand_check=a.hand_check,
         object_check=a.object_check,
+        wide_fallbacks=a.wide_fallbacks,
         **grasp_rule(a),
     )
 
@@ -342,6 +351,7 @@ def run(a: argparse.Namespace) -> dict:
         "hand_margin": a.hand_margin,
         "hand_check": a.hand_check,
         "object_check": a.object_check,
+        "wide_fallbacks": a.wide_fallbacks,
         "grasp_choice": a.grasp_choice,
         **grasp_rule(a),
         "metrics": metrics.to_dict(),
