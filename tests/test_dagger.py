@@ -348,17 +348,23 @@ def test_a_driven_round_labels_every_frame_with_the_expert_and_is_deterministic(
 
 
 @pytest.mark.slow
-def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path):
+def test_the_dagger_loop_runs_trains_evaluates_and_resumes(tmp_path, monkeypatch):
     """Round 0 (expert), one driven round, each trained with lerobot-train and evaluated with lerobot-eval
     (real processes); run again, nothing is redone; a changed recipe is refused."""
-    # the version-6 expert (straight labels, nearest grasps) fails on scenes 0 and 1; version 7's takes one
-    v6 = {"label_reach": "straight", "grasp_choice": "nearest"}
+    from genh2r_plugin.demos.planners import HandoverPlanner
+
+    # an expert whose fallbacks never find a reachable grasp hands nothing over (one worker: in this process,
+    # where the patch holds); which real scenes an expert fails moves with every expert version
     too_few = DaggerRecipe(
-        expert_scenes=2, train=TrainSettings(batch_size=4, first_steps=2, num_workers=0), **v6
+        expert_scenes=2, workers=1, train=TrainSettings(batch_size=4, first_steps=2, num_workers=0)
     )
-    with pytest.raises(
-        RuntimeError, match=r"no episode to train on: .* simple_train scenes 0-1 .* expert_scenes"
+    with (
+        monkeypatch.context() as patched,
+        pytest.raises(
+            RuntimeError, match=r"no episode to train on: .* simple_train scenes 0-1 .* expert_scenes"
+        ),
     ):
+        patched.setattr(HandoverPlanner, "_fallback_choice", lambda self, q_now, tcp: None)
         DaggerRun(too_few, tmp_path / "few").run()
     recipe = DaggerRecipe(
         expert_scenes=3,
