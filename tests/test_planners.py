@@ -824,7 +824,7 @@ def test_the_wide_fallbacks_try_every_candidate_then_any_approach_side(simple_en
     wide = HandoverPlanner(simple_env, PlannerConfig("landmark")).fallback_stages()
     narrow = HandoverPlanner(simple_env, PlannerConfig("landmark", wide_fallbacks=False)).fallback_stages()
     assert [s.name for s in narrow] == ["ahead", "now", "now_loose"]
-    assert all(s.max_tries == MAX_TRIES and s.side_min is None for s in narrow)
+    assert all(s.max_tries == MAX_TRIES and s.side_min == PlannerConfig("landmark").side_min for s in narrow)
     assert [s.name for s in wide] == ["ahead", "now", "now_loose", "now_any_side"]
     assert wide[:2] == narrow[:2] and wide[2] == narrow[2]._replace(max_tries=None)
     assert wide[3].side_min == ANY_SIDE and wide[3].max_tries is None

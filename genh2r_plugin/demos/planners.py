@@ -48,10 +48,10 @@ from ..scenes.hand import (
     scene_grasps_collision_clear,
 )
 from ..scenes.objects.library import object_mesh
-from ..scenes.trajectories import TABLE_HEIGHT, object_pose_at
+from ..scenes.trajectories import object_pose_at
 from ..sim.agent import READY_QPOS
 from ..sim.rules import GOAL_CENTER
-from ..sim.task import TABLE_CENTER, TABLE_HALF_SIZE
+from ..sim.task import TABLE_BOX_CENTER, TABLE_HALF_SIZE
 from . import DEFAULT_CARRY_GUARD, DEFAULT_GRASP_CHOICE, DEFAULT_HAND_CHECK, DEFAULT_LABEL_REACH
 from .ik import ArmIK
 from .optimizer import Obstacle, RobotPoints, clearance, mesh_obstacle, optimize_path, resample_path
@@ -414,20 +414,18 @@ def approach_side(world: np.ndarray, base: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", world[:, :3, 2], toward)
 
 
-# the simulator's table as a box obstacle: its centre, half its thickness below the top
-TABLE_BOX_CENTER = (*TABLE_CENTER, TABLE_HEIGHT - TABLE_HALF_SIZE[2])
 MAX_TRIES = 40  # select_grasp's IK tries: the nearest candidates only (fallback_stages' last: every one)
 ANY_SIDE = -1.0 - 1e-9  # a side cut no approach axis fails (approach_side is a cosine)
 
 
 class FallbackStage(NamedTuple):
     """One try of the grasp choice's fallbacks: its name, the person's time it plans for, the IK margin,
-    the side cut (None: the config's) and how many of the nearest candidates it tries IK on (None: all)."""
+    the side cut and how many of the nearest candidates it tries IK on (None: all)."""
 
     name: str
     time: float
     margin: float
-    side_min: float | None = None
+    side_min: float
     max_tries: int | None = MAX_TRIES
 
 
@@ -667,7 +665,7 @@ class HandoverPlanner:
 
     def _fresh_choice_among(self, hand_check: str, obj_pose, q_now, tcp, extra_seeds, stage):
         """``_fresh_choice`` among the candidates of one ``hand_check``."""
-        side_min = self.cfg.side_min if stage is None or stage.side_min is None else stage.side_min
+        side_min = self.cfg.side_min if stage is None else stage.side_min
         return select_grasp(
             obj_pose,
             self.env.scene_specs[0].object_id,
@@ -719,7 +717,9 @@ class HandoverPlanner:
         margin, now, ahead = self.cfg.limit_margin, self.env.person_time(0), self._target_time()
         tries = [(ahead, margin), (now, margin), (now, margin / 4)]
         stages = [
-            FallbackStage(("now" if t == now else "ahead") + ("" if m == margin else "_loose"), t, m)
+            FallbackStage(
+                ("now" if t == now else "ahead") + ("" if m == margin else "_loose"), t, m, self.cfg.side_min
+            )
             for t, m in dict.fromkeys(tries)
         ]
         if self.cfg.wide_fallbacks:
@@ -737,10 +737,9 @@ class HandoverPlanner:
             return "stage"
         chosen = stages[chosen_stage]
         t, margin = chosen.time, chosen.margin
-        side_min = self.cfg.side_min if chosen.side_min is None else chosen.side_min
         obj_pose = object_pose_at(self.env.scene_specs[0].trajectory, t)
         grasp = obj_pose @ grasp_in_object
-        if approach_side(grasp[None], self.ik.base_position)[0] <= side_min:
+        if approach_side(grasp[None], self.ik.base_position)[0] <= chosen.side_min:
             return "off_side"
         q_now = self._joints()
         q_pre = _standoff_ik(grasp, self.ik, (q_now, READY_QPOS), self.cfg.standoff, margin)

@@ -49,6 +49,7 @@ MAX_EPISODE_STEPS = 100  # 13 s
 STOP_DISTANCE = 0.1
 TABLE_CENTER = (0.61, 0.28)
 TABLE_HALF_SIZE = (0.6, 0.45, 0.02)
+TABLE_BOX_CENTER = (*TABLE_CENTER, TABLE_HEIGHT - TABLE_HALF_SIZE[2])  # its top at TABLE_HEIGHT
 NUM_FUTURE_POSES = 3
 HAND_OBJECT_NO_COLLIDE_BIT = 29
 
@@ -220,7 +221,7 @@ class HandoverEnv(BaseEnv):
         builder.add_box_visual(
             half_size=TABLE_HALF_SIZE, material=sapien.render.RenderMaterial(base_color=[0.55, 0.42, 0.3, 1])
         )
-        builder.initial_pose = sapien.Pose(p=[*TABLE_CENTER, TABLE_HEIGHT - TABLE_HALF_SIZE[2]])
+        builder.initial_pose = sapien.Pose(p=list(TABLE_BOX_CENTER))
         self.table = builder.build_static(name="table")
         floor = self.scene.create_actor_builder()
         floor.add_box_visual(
